@@ -147,6 +147,12 @@ class PhysicalBendFitter:
         shaft_length_m: the rest shaft's butt -> heel length (default: ``config.shaft_length_m``,
             else 1.45 m).
 
+        backend: ``"warp"`` (default): the fit as Warp kernels in one fixed launch schedule
+            (:class:`stickwarp.bendfit.solver.BendFitSolver`; a CUDA graph on CUDA, no host sync);
+            ``"torch"``: the reference implementation in batched torch ops (this class's methods),
+            the same algorithm step for step (the tests compare the two).
+        use_graph: with the ``warp`` backend on CUDA, replay the frame as one captured CUDA graph.
+
     ``fitter(bin_sum, bin_u, bin_count, anchors)``: warp arrays as the skeleton stage fills them
     (bin sums of positions (B, vec3), of chord parameters (B,), sample counts (B,) int32, anchors
     (2, vec3: butt, heel)). Fills :attr:`curve` (a :class:`PhysicalBendCurve`), :attr:`polyline`
@@ -156,7 +162,7 @@ class PhysicalBendFitter:
     """
 
     def __init__(self, n_bins: int, config: BendFitConfig | None = None, device: str = "cpu", *,
-                 shaft_length_m: float | None = None) -> None:
+                 shaft_length_m: float | None = None, backend: str = "warp", use_graph: bool = True) -> None:
         self.config = cfg = config or BendFitConfig()
         self.device = device
         self.n_bins = int(n_bins)
@@ -191,6 +197,17 @@ class PhysicalBendFitter:
         self._prev_ok = torch.zeros((), dtype=torch.bool, device=dev)
         self._prev_anchors = torch.zeros(2, 3, **f64)
         self._have_prev = False
+        if backend not in ("warp", "torch"):
+            raise ValueError(f"backend: expected 'warp' or 'torch', got {backend!r}")
+        self.backend = backend
+        self._solver = None
+        if backend == "warp":
+            from stickwarp.bendfit.solver import BendFitSolver
+
+            out = dict(params=self.params, frame=self.frame, points_table=self.points_table,
+                       tangents_table=self.tangents_table, s_range=self.s_range, quality=self.quality,
+                       polyline=self.polyline, polyline_valid=self.polyline_valid, weights=self.weights)
+            self._solver = BendFitSolver(self.n_bins, cfg, device, self.length_m, out, self.s_table, use_graph=use_graph)
 
     def reset(self) -> None:
         """Forget the warm start (the next frame starts straight along the anchors)."""
@@ -199,6 +216,11 @@ class PhysicalBendFitter:
     # -- one frame ------------------------------------------------------------------------------
 
     def __call__(self, bin_sum: wp.array, bin_u: wp.array, bin_count: wp.array, anchors: wp.array) -> PhysicalBendCurve:
+        if self._solver is not None:
+            warm = self.config.warm_start and self._have_prev
+            self._solver.step_bins(bin_sum, bin_count, anchors, warm)
+            self._have_prev = True
+            return self.curve
         s = wp.to_torch(bin_sum).to(torch.float64)
         n = wp.to_torch(bin_count)
         valid = n > 0
@@ -220,6 +242,14 @@ class PhysicalBendFitter:
         dev = self.s_table.device
         if points.shape[0] != self.n_bins:
             raise ValueError(f"points: expected ({self.n_bins}, 3), got {tuple(points.shape)}")
+        if self._solver is not None:
+            sv = self._solver
+            sv.points.copy_(points)
+            sv.valid.copy_(valid)
+            sv.anchors.copy_(anchors)
+            sv.step_points(cfg.warm_start and self._have_prev)
+            self._have_prev = True
+            return self.curve
         x = points.to(dev, torch.float64)
         valid = valid.to(dev).bool()
         anchors = anchors.to(dev, torch.float64)
@@ -490,6 +520,7 @@ def fit_physical_bend(
     config: BendFitConfig | None = None,
     shaft_length_m: float | None = None,
     device: str = "cpu",
+    backend: str = "warp",
 ) -> PhysicalBendCurve:
     """The physical centreline through shaft skeleton points (a functional wrapper, cold start).
 
@@ -498,6 +529,7 @@ def fit_physical_bend(
         butt, heel: (3,) the aligned template's butt and heel, metres (world).
         config: :class:`BendFitConfig`.
         shaft_length_m: the rest shaft's length, metres (default: the config's, else 1.45).
+        backend: ``"warp"`` (kernels) or ``"torch"`` (the reference), see :class:`PhysicalBendFitter`.
 
     Returns:
         :class:`PhysicalBendCurve` (its own buffers) on ``device``.
@@ -507,6 +539,6 @@ def fit_physical_bend(
         raise ValueError(f"polyline: expected at least 6 points, got {len(p)}")
     anchors = torch.stack([torch.as_tensor(np.asarray(torch.as_tensor(a).detach().cpu().numpy(), np.float64).reshape(3))
                            for a in (butt, heel)])
-    fitter = PhysicalBendFitter(len(p), config, device, shaft_length_m=shaft_length_m)
+    fitter = PhysicalBendFitter(len(p), config, device, shaft_length_m=shaft_length_m, backend=backend)
     fitter.fit(p.to(device), torch.ones(len(p), dtype=torch.bool, device=device), anchors.to(device))
     return fitter.curve

@@ -1,0 +1,845 @@
+"""Warp kernels of the physical bend fit (issue 8): device code only, orchestration in
+:class:`stickwarp.bendfit.solver.BendFitSolver`.
+
+The fit is the one of :mod:`stickwarp.bendfit.fit` (the torch reference), evaluated the same way
+in float64: per Levenberg-Marquardt step of K knot candidates, the centreline tables of each
+candidate's parameters and of their 14 finite-difference neighbours (``setup``: section base and
+bend-plane angle per parameter set; ``tangents``: one thread per sample; ``prefix``: the
+trapezoidal integral and the extra residual rows, one thread per parameter set), the foot points
+and residuals (one thread per polyline point), the robust scale (a rank count instead of a sort:
+the same lower median), the normal equations (one thread per entry), the damped solve with the
+knots' bound handling (one thread per candidate, Cholesky), the trial's tables and residuals, and
+the accept test. No launch depends on a value read back on the host: a fixed schedule that a CUDA
+graph replays.
+
+Layout: parameters ``(K, 14)`` float64 (:mod:`stickwarp.bendfit.model`); tables ``(K, Q, S)``
+``vec3d`` with ``Q = 15`` (the parameters, then one neighbour per parameter) or 1; residuals
+``(K, B)`` ``vec3d``; Jacobian ``(K, 14, B)`` ``vec3d``; extra rows ``(K, Q, R)``: the gauge, the
+elastic energy's curvature samples (``2 Ne``, unscaled: the robust scale multiplies them where they
+are used) and the sign rows. Contraction of multiply-adds is off (``fuse_fp``) so that CPU and
+CUDA round as the torch reference does.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"fuse_fp": False, "enable_backward": False})
+
+N_PARAMS = wp.constant(14)
+# state_i slots
+SI_NVALID = wp.constant(0)
+SI_SIZE = 4
+
+F64_0 = wp.constant(wp.float64(0.0))
+F64_HALF = wp.constant(wp.float64(0.5))
+F64_1 = wp.constant(wp.float64(1.0))
+
+vec14d = wp.types.vector(length=14, dtype=wp.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers (float64)
+
+
+@wp.func
+def sinc(x: wp.float64):
+    """sin(x) / x, 1 at 0."""
+    if x == wp.float64(0.0):
+        return wp.float64(1.0)
+    return wp.sin(x) / x
+
+
+@wp.func
+def rotation_vector_matrix(v: wp.vec3d):
+    """Rodrigues' rotation of the rotation vector ``v`` (radians), as the reference's."""
+    theta = wp.length(v)
+    K = wp.mat33d(F64_0, -v[2], v[1], v[2], F64_0, -v[0], -v[1], v[0], F64_0)
+    a = sinc(theta)
+    s2 = sinc(theta * F64_HALF)
+    b = F64_HALF * s2 * s2
+    I = wp.identity(n=3, dtype=wp.float64)
+    return I + a * K + b * (K * K)
+
+
+@wp.func
+def frame_col(F: wp.mat33d, j: int):
+    return wp.vec3d(F[0, j], F[1, j], F[2, j])
+
+
+@wp.func
+def frame_from_cols(e1: wp.vec3d, e2: wp.vec3d, e3: wp.vec3d):
+    return wp.mat33d(e1[0], e2[0], e3[0], e1[1], e2[1], e3[1], e1[2], e2[2], e3[2])
+
+
+@wp.func
+def safe_normalize(v: wp.vec3d, eps: wp.float64):
+    return v / wp.max(wp.length(v), eps)
+
+
+@wp.func
+def param(theta: wp.array2d(dtype=wp.float64), k: int, q: int, j: int, fd_h: wp.array(dtype=wp.float64)):
+    """Parameter ``j`` of candidate ``k``'s parameter set ``q`` (0: itself, q > 0: its neighbour
+    with parameter ``q - 1`` moved by the finite-difference step)."""
+    v = theta[k, j]
+    if q == j + 1:
+        v = v + fd_h[j]
+    return v
+
+
+@wp.func
+def curvature_integral(s: wp.float64, st: wp.float64, sb: wp.float64, a: wp.float64, b: wp.float64,
+                       c: wp.float64, r: wp.float64):
+    """Integral from 0 to s of ``a + b (s - r) + c max(0, s - sb)`` above ``st`` (zero below)."""
+    d = wp.max(s, st)
+    hinge = wp.max(s - sb, F64_0)
+    return a * (d - st) + F64_HALF * b * ((d - r) * (d - r) - (st - r) * (st - r)) + F64_HALF * c * hinge * hinge
+
+
+@wp.func
+def curvature_at(s: wp.float64, st: wp.float64, sb: wp.float64, a: wp.float64, b: wp.float64, c: wp.float64,
+                 r: wp.float64):
+    kap = a + b * (s - r) + c * wp.max(s - sb, F64_0)
+    if s < st:
+        kap = F64_0
+    return kap
+
+
+# --------------------------------------------------------------------------------------------
+# input and start
+
+
+@wp.kernel
+def bendfit_bins_to_points(
+    bin_sum: wp.array(dtype=wp.vec3),
+    bin_count: wp.array(dtype=wp.int32),
+    anchors: wp.array(dtype=wp.vec3),
+    x: wp.array(dtype=wp.vec3d),
+    valid: wp.array(dtype=wp.int32),
+    anchors_d: wp.array(dtype=wp.vec3d),
+):
+    """Bin means (float64) of the skeleton's bins, their validity, the anchors in float64."""
+    j = wp.tid()
+    n = bin_count[j]
+    s = bin_sum[j]
+    d = wp.float64(wp.max(n, 1))
+    x[j] = wp.vec3d(wp.float64(s[0]) / d, wp.float64(s[1]) / d, wp.float64(s[2]) / d)
+    if n > 0:
+        valid[j] = 1
+    else:
+        valid[j] = 0
+    if j < 2:
+        a = anchors[j]
+        anchors_d[j] = wp.vec3d(wp.float64(a[0]), wp.float64(a[1]), wp.float64(a[2]))
+
+
+@wp.kernel
+def bendfit_start(
+    anchors: wp.array(dtype=wp.vec3d),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    warm: int,
+    prev_params: wp.array(dtype=wp.float64),
+    prev_frame: wp.array(dtype=wp.mat33d),
+    prev_anchors: wp.array(dtype=wp.vec3d),
+    prev_ok: wp.array(dtype=wp.int32),
+    knot_start: wp.vec2d,
+    grid: wp.array(dtype=wp.float64),
+    n_candidates: int,
+    damping: wp.float64,
+    theta: wp.array2d(dtype=wp.float64),
+    lam: wp.array(dtype=wp.float64),
+    frame: wp.array(dtype=wp.mat33d),
+    state_i: wp.array(dtype=wp.int32),
+):
+    """The start (one thread): the previous fit moved rigidly with the anchors when ``warm`` and it
+    was ok, else straight from the butt; every candidate gets it with its grid knot."""
+    butt = anchors[0]
+    heel = anchors[1]
+    nv = int(0)
+    for j in range(n_points):
+        nv += valid[j]
+    state_i[SI_NVALID] = nv
+    # cold: the base frame of the anchors (blend of world axes, as model.base_frame)
+    e3 = safe_normalize(heel - butt, wp.float64(1.0e-12))
+    ref = wp.vec3d((F64_1 - e3[0] * e3[0]), (F64_1 - e3[1] * e3[1]) * F64_HALF,
+                   (F64_1 - e3[2] * e3[2]) * wp.float64(0.25))
+    e1 = safe_normalize(ref - wp.dot(ref, e3) * e3, wp.float64(1.0e-12))
+    e2 = wp.cross(e3, e1)
+    F = frame_from_cols(e1, e2, e3)
+    p = vec14d()
+    p[0] = butt[0]
+    p[1] = butt[1]
+    p[2] = butt[2]
+    p[11] = knot_start[0]
+    p[12] = knot_start[1]
+    if warm != 0 and prev_ok[0] != 0:
+        b0 = prev_anchors[0]
+        h0 = prev_anchors[1]
+        a = safe_normalize(h0 - b0, wp.float64(1.0e-12))
+        b = safe_normalize(heel - butt, wp.float64(1.0e-12))
+        axis = wp.cross(a, b)
+        ln = wp.length(axis)
+        v = axis / wp.max(ln, wp.float64(1.0e-30)) * wp.atan2(ln, wp.dot(a, b))
+        R = rotation_vector_matrix(v)
+        Fp = prev_frame[0]
+        base = rotation_vector_matrix(prev_params[3] * frame_col(Fp, 0) + prev_params[4] * frame_col(Fp, 1)) * Fp
+        for j in range(14):
+            p[j] = prev_params[j]
+        p0 = R * (wp.vec3d(prev_params[0], prev_params[1], prev_params[2]) - b0) + butt
+        p[0] = p0[0]
+        p[1] = p0[1]
+        p[2] = p0[2]
+        p[3] = F64_0
+        p[4] = F64_0
+        F = R * base
+    frame[0] = F
+    for k in range(n_candidates):
+        for j in range(14):
+            theta[k, j] = p[j]
+        theta[k, 12] = grid[k]
+        lam[k] = damping
+
+
+# --------------------------------------------------------------------------------------------
+# centreline tables
+
+
+@wp.kernel
+def bendfit_setup(
+    theta: wp.array2d(dtype=wp.float64),
+    fd_h: wp.array(dtype=wp.float64),
+    frame: wp.array(dtype=wp.mat33d),
+    base: wp.array2d(dtype=wp.mat33d),
+    plane: wp.array2d(dtype=wp.vec2d),
+):
+    """Per parameter set (k, q): the section base ``Rot(tilt) frame`` and (cos, sin) of the bend
+    plane's angle."""
+    k, q = wp.tid()
+    F = frame[0]
+    v = param(theta, k, q, 3, fd_h) * frame_col(F, 0) + param(theta, k, q, 4, fd_h) * frame_col(F, 1)
+    base[k, q] = rotation_vector_matrix(v) * F
+    beta = param(theta, k, q, 13, fd_h)
+    plane[k, q] = wp.vec2d(wp.cos(beta), wp.sin(beta))
+
+
+@wp.kernel
+def bendfit_tangents(
+    theta: wp.array2d(dtype=wp.float64),
+    fd_h: wp.array(dtype=wp.float64),
+    base: wp.array2d(dtype=wp.mat33d),
+    plane: wp.array2d(dtype=wp.vec2d),
+    s_table: wp.array(dtype=wp.float64),
+    reference_m: wp.float64,
+    tangents: wp.array3d(dtype=wp.vec3d),
+):
+    """Unit tangent of parameter set (k, q) at table sample i: ``base Rot((w1, w2, 0)) e_z`` with
+    ``w`` the curvature integral relative to the reference section, turned into the bend plane."""
+    k, q, i = wp.tid()
+    s = s_table[i]
+    r = reference_m
+    st = param(theta, k, q, 11, fd_h)
+    sb = param(theta, k, q, 12, fd_h)
+    a1 = param(theta, k, q, 5, fd_h)
+    b1 = param(theta, k, q, 6, fd_h)
+    c1 = param(theta, k, q, 7, fd_h)
+    a2 = param(theta, k, q, 8, fd_h)
+    b2 = param(theta, k, q, 9, fd_h)
+    c2 = param(theta, k, q, 10, fd_h)
+    w0 = curvature_integral(s, st, sb, a1, b1, c1, r) - curvature_integral(r, st, sb, a1, b1, c1, r)
+    w1 = curvature_integral(s, st, sb, a2, b2, c2, r) - curvature_integral(r, st, sb, a2, b2, c2, r)
+    cs = plane[k, q]
+    u1 = cs[0] * w0 - cs[1] * w1
+    u2 = cs[1] * w0 + cs[0] * w1
+    phi = wp.sqrt(u1 * u1 + u2 * u2)
+    sc = sinc(phi)
+    local = wp.vec3d(u2 * sc, -u1 * sc, wp.cos(phi))
+    tangents[k, q, i] = base[k, q] * local
+
+
+@wp.kernel
+def bendfit_prefix(
+    theta: wp.array2d(dtype=wp.float64),
+    fd_h: wp.array(dtype=wp.float64),
+    tangents: wp.array3d(dtype=wp.vec3d),
+    s_table: wp.array(dtype=wp.float64),
+    n_samples: int,
+    anchors: wp.array(dtype=wp.vec3d),
+    energy_s: wp.array(dtype=wp.float64),
+    n_energy: int,
+    energy_w: wp.float64,
+    sign_rows: int,
+    sign_w: wp.float64,
+    gauge_w: wp.float64,
+    reference_m: wp.float64,
+    length_m: wp.float64,
+    points: wp.array3d(dtype=wp.vec3d),
+    extra: wp.array3d(dtype=wp.float64),
+):
+    """Per parameter set (k, q): the centreline (butt point plus the trapezoidal integral of the
+    tangents) and the extra residual rows: gauge, energy (unscaled), sign."""
+    k, q = wp.tid()
+    p0 = wp.vec3d(param(theta, k, q, 0, fd_h), param(theta, k, q, 1, fd_h), param(theta, k, q, 2, fd_h))
+    h2 = F64_HALF * (s_table[1] - s_table[0])
+    acc = wp.vec3d(F64_0, F64_0, F64_0)
+    points[k, q, 0] = acc + p0
+    prev = tangents[k, q, 0]
+    for i in range(1, n_samples):
+        t = tangents[k, q, i]
+        acc = acc + h2 * (t + prev)
+        points[k, q, i] = acc + p0
+        prev = t
+    butt = anchors[0]
+    extra[k, q, 0] = gauge_w * wp.dot(points[k, q, 0] - butt, tangents[k, q, 0])
+    r = reference_m
+    st = param(theta, k, q, 11, fd_h)
+    sb = param(theta, k, q, 12, fd_h)
+    row = int(1)
+    if n_energy > 0:
+        for c in range(2):
+            a = param(theta, k, q, 5 + 3 * c, fd_h)
+            b = param(theta, k, q, 6 + 3 * c, fd_h)
+            cc = param(theta, k, q, 7 + 3 * c, fd_h)
+            for e in range(n_energy):
+                extra[k, q, row] = energy_w * curvature_at(energy_s[e], st, sb, a, b, cc, r)
+                row += 1
+    if sign_rows != 0:
+        a = param(theta, k, q, 5, fd_h)
+        b = param(theta, k, q, 6, fd_h)
+        cc = param(theta, k, q, 7, fd_h)
+        L = length_m
+        extra[k, q, row] = sign_w * wp.min(a + b * (st - r), F64_0)
+        extra[k, q, row + 1] = sign_w * wp.min(a + b * (sb - r), F64_0)
+        extra[k, q, row + 2] = sign_w * wp.min(a + b * (L - r) + cc * (L - sb), F64_0)
+
+
+# --------------------------------------------------------------------------------------------
+# foot points, residuals, Jacobian, robust scale
+
+
+@wp.kernel
+def bendfit_foot(
+    points: wp.array3d(dtype=wp.vec3d),
+    tangents: wp.array3d(dtype=wp.vec3d),
+    n_sets: int,
+    s_table: wp.array(dtype=wp.float64),
+    n_samples: int,
+    length_m: wp.float64,
+    x: wp.array(dtype=wp.vec3d),
+    fd_h: wp.array(dtype=wp.float64),
+    r0: wp.array2d(dtype=wp.vec3d),
+    mag: wp.array2d(dtype=wp.float64),
+    s_foot: wp.array2d(dtype=wp.float64),
+    jac: wp.array3d(dtype=wp.vec3d),
+):
+    """Per candidate and polyline point: the nearest table sample of the candidate's curve (exact
+    argmin, first of ties; samples that the step bound ``|c_i - c_m| <= |i - m| ds`` proves farther
+    than the best so far are skipped), the foot point along its tangent, the orthogonal residual of
+    every parameter set at that foot point and the finite-difference Jacobian."""
+    k, j = wp.tid()
+    p = x[j]
+    S = n_samples
+    ds = s_table[1] - s_table[0]
+    bound = ds * wp.float64(1.000001)
+    # a first guess: the point's position along the chord
+    c_first = points[k, 0, 0]
+    chord = points[k, 0, S - 1] - c_first
+    cc = wp.dot(chord, chord)
+    m = int(0)
+    if cc > F64_0:
+        u = wp.dot(p - c_first, chord) / cc * wp.float64(S - 1)
+        u = wp.clamp(u, F64_0, wp.float64(S - 1))
+        m = int(u + F64_HALF)
+        m = wp.clamp(m, 0, S - 1)
+    dm = p - points[k, 0, m]
+    best = m
+    d2b = wp.dot(dm, dm)
+    db = wp.sqrt(d2b)
+    i = int(0)
+    while i < S:
+        di = p - points[k, 0, i]
+        d2 = wp.dot(di, di)
+        if d2 < d2b or (d2 == d2b and i < best):
+            best = i
+            d2b = d2
+            db = wp.sqrt(d2b)
+        jump = (wp.sqrt(d2) - db) / bound
+        step = int(1)
+        if jump >= wp.float64(S):
+            step = S
+        elif jump > F64_1:
+            step = int(jump)
+        i += step
+    ck = points[k, 0, best]
+    tk = tangents[k, 0, best]
+    sj = wp.clamp(s_table[best] + wp.dot(p - ck, tk), F64_0, length_m)
+    idx = int(wp.floor(sj / ds))
+    idx = wp.clamp(idx, 0, S - 2)
+    f = (sj - s_table[idx]) / ds
+    ta = tangents[k, 0, idx]
+    tj = ta + f * (tangents[k, 0, idx + 1] - ta)
+    tj = tj / wp.length(tj)
+    s_foot[k, j] = sj
+    ca = points[k, 0, idx]
+    e = p - (ca + f * (points[k, 0, idx + 1] - ca))
+    res0 = e - wp.dot(e, tj) * tj
+    r0[k, j] = res0
+    mag[k, j] = wp.length(res0)
+    for q in range(1, n_sets):
+        ca = points[k, q, idx]
+        e = p - (ca + f * (points[k, q, idx + 1] - ca))
+        res = e - wp.dot(e, tj) * tj
+        jac[k, q - 1, j] = (res - res0) / fd_h[q - 1]
+
+
+@wp.kernel
+def bendfit_scale(
+    mag: wp.array2d(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    state_i: wp.array(dtype=wp.int32),
+    min_scale_m: wp.float64,
+    scale: wp.array(dtype=wp.float64),
+):
+    """Robust scale ``max(1.4826 x lower median of the valid residuals, floor)`` per candidate: the
+    point whose rank (ties by index) is the median's writes it."""
+    k, j = wp.tid()
+    nv = wp.max(state_i[SI_NVALID], 1)
+    target = (nv - 1) // 2
+    if state_i[SI_NVALID] == 0:
+        if j == 0:
+            scale[k] = wp.float64(wp.inf)
+        return
+    if valid[j] == 0:
+        return
+    mj = mag[k, j]
+    rank = int(0)
+    for i in range(n_points):
+        if valid[i] != 0:
+            mi = mag[k, i]
+            if mi < mj or (mi == mj and i < j):
+                rank += 1
+    if rank == target:
+        scale[k] = wp.max(wp.float64(1.4826) * mj, min_scale_m)
+
+
+@wp.func
+def robust_weight(m: wp.float64, scale: wp.float64, ls: int, c: wp.float64):
+    if ls != 0:
+        return F64_1
+    x = wp.min(m / scale / c, F64_1)
+    y = F64_1 - x * x
+    return y * y
+
+
+@wp.func
+def robust_rho(m: wp.float64, scale: wp.float64, ls: int, c: wp.float64):
+    u = m / scale
+    if ls != 0:
+        return F64_HALF * u * u
+    x = wp.min(u / c, F64_1)
+    y = F64_1 - x * x
+    return (c * c / wp.float64(6.0)) * (F64_1 - y * y * y)
+
+
+@wp.func
+def extra_factor(row: int, n_energy: int, scale: wp.float64):
+    """The energy rows (1 .. 2 Ne) are weighted by the robust scale (a MAP prior's weight)."""
+    if row >= 1 and row <= 2 * n_energy:
+        return scale
+    return F64_1
+
+
+# --------------------------------------------------------------------------------------------
+# normal equations, solve, accept
+
+
+@wp.kernel
+def bendfit_normal(
+    jac: wp.array3d(dtype=wp.vec3d),
+    r0: wp.array2d(dtype=wp.vec3d),
+    mag: wp.array2d(dtype=wp.float64),
+    extra: wp.array3d(dtype=wp.float64),
+    n_rows: int,
+    n_energy: int,
+    scale: wp.array(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    ls: int,
+    tukey_c: wp.float64,
+    fd_h: wp.array(dtype=wp.float64),
+    theta: wp.array2d(dtype=wp.float64),
+    prior_w: wp.array(dtype=wp.float64),
+    prior_mean: wp.array(dtype=wp.float64),
+    lam: wp.array(dtype=wp.float64),
+    A: wp.array3d(dtype=wp.float64),
+    g: wp.array2d(dtype=wp.float64),
+):
+    """Entry (p, q) of the damped normal matrix (q = 14: the gradient's entry p) of candidate k:
+    robustly weighted point rows, the extra rows (energy rows at the robust scale), the knots'
+    prior, Levenberg-Marquardt damping of the diagonal."""
+    k, p, q = wp.tid()
+    if q < p:
+        return
+    sc = scale[k]
+    acc = F64_0
+    if q < N_PARAMS:
+        for j in range(n_points):
+            if valid[j] != 0:
+                w = robust_weight(mag[k, j], sc, ls, tukey_c)
+                acc += w * wp.dot(jac[k, p, j], jac[k, q, j])
+        ext = F64_0
+        for rr in range(n_rows):
+            f = extra_factor(rr, n_energy, sc)
+            e0 = extra[k, 0, rr] * f
+            jp = (extra[k, p + 1, rr] * f - e0) / fd_h[p]
+            jq = (extra[k, q + 1, rr] * f - e0) / fd_h[q]
+            ext += jp * jq
+        a = acc + ext
+        if p == q:
+            a = a + prior_w[p]
+            a = a + (lam[k] * a + wp.float64(1.0e-12))
+        A[k, p, q] = a
+        A[k, q, p] = a
+    else:
+        for j in range(n_points):
+            if valid[j] != 0:
+                w = robust_weight(mag[k, j], sc, ls, tukey_c)
+                acc += w * wp.dot(jac[k, p, j], r0[k, j])
+        ext = F64_0
+        for rr in range(n_rows):
+            f = extra_factor(rr, n_energy, sc)
+            e0 = extra[k, 0, rr] * f
+            jp = (extra[k, p + 1, rr] * f - e0) / fd_h[p]
+            ext += jp * e0
+        g[k, p] = acc + ext + prior_w[p] * (theta[k, p] - prior_mean[p])
+
+
+@wp.func
+def solve_free(
+    A: wp.array3d(dtype=wp.float64),
+    g: wp.array2d(dtype=wp.float64),
+    k: int,
+    held: int,
+    L: wp.array3d(dtype=wp.float64),
+    delta: wp.array2d(dtype=wp.float64),
+):
+    """``delta = -A^-1 g`` over the free unknowns (held ones: 0), Cholesky in ``L[k]`` (scratch)."""
+    n = N_PARAMS
+    for i in range(n):
+        for j in range(n):
+            v = A[k, i, j]
+            if ((held >> i) & 1) != 0 or ((held >> j) & 1) != 0:
+                v = F64_0
+                if i == j:
+                    v = F64_1
+            L[k, i, j] = v
+    for j in range(n):
+        d = L[k, j, j]
+        for m in range(j):
+            d = d - L[k, j, m] * L[k, j, m]
+        d = wp.sqrt(d)
+        L[k, j, j] = d
+        for i in range(j + 1, n):
+            v = L[k, i, j]
+            for m in range(j):
+                v = v - L[k, i, m] * L[k, j, m]
+            L[k, i, j] = v / d
+    # forward: L y = -g (held: 0), kept in delta
+    for i in range(n):
+        b = -g[k, i]
+        if ((held >> i) & 1) != 0:
+            b = F64_0
+        for m in range(i):
+            b = b - L[k, i, m] * delta[k, m]
+        delta[k, i] = b / L[k, i, i]
+    # backward: L^T delta = y
+    for ii in range(n):
+        i = n - 1 - ii
+        b = delta[k, i]
+        for m in range(i + 1, n):
+            b = b - L[k, m, i] * delta[k, m]
+        delta[k, i] = b / L[k, i, i]
+    for i in range(n):
+        if ((held >> i) & 1) != 0:
+            delta[k, i] = F64_0
+
+
+@wp.kernel
+def bendfit_solve(
+    A: wp.array3d(dtype=wp.float64),
+    g: wp.array2d(dtype=wp.float64),
+    theta: wp.array2d(dtype=wp.float64),
+    held_bits: int,
+    knot_lo: wp.vec2d,
+    knot_hi: wp.vec2d,
+    frame: wp.array(dtype=wp.mat33d),
+    L: wp.array3d(dtype=wp.float64),
+    delta: wp.array2d(dtype=wp.float64),
+    cand: wp.array2d(dtype=wp.float64),
+    cand_base: wp.array2d(dtype=wp.mat33d),
+    cand_plane: wp.array2d(dtype=wp.vec2d),
+):
+    """Per candidate: the damped step over the free unknowns; a knot at its bound stepping outward
+    is held and the step solved again without it; the trial (knots clamped, non-finite entries
+    kept from the current parameters) and its section base."""
+    k = wp.tid()
+    held = held_bits
+    solve_free(A, g, k, held, L, delta)
+    more = held
+    for c in range(2):
+        kn = theta[k, 11 + c]
+        dk = delta[k, 11 + c]
+        if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
+            more = more | (1 << (11 + c))
+    if more != held:  # the same hold gives the same step: solve again only when it changed
+        solve_free(A, g, k, more, L, delta)
+    for j in range(14):
+        t = theta[k, j]
+        v = t + delta[k, j]
+        if j == 11 or j == 12:
+            if wp.isnan(v):
+                v = t
+            else:
+                v = wp.min(wp.max(v, knot_lo[j - 11]), knot_hi[j - 11])
+        elif not wp.isfinite(v):
+            v = t
+        cand[k, j] = v
+    F = frame[0]
+    v3 = cand[k, 3] * frame_col(F, 0) + cand[k, 4] * frame_col(F, 1)
+    cand_base[k, 0] = rotation_vector_matrix(v3) * F
+    cand_plane[k, 0] = wp.vec2d(wp.cos(cand[k, 13]), wp.sin(cand[k, 13]))
+
+
+@wp.func
+def robust_cost(
+    r: wp.array2d(dtype=wp.vec3d),
+    extra: wp.array3d(dtype=wp.float64),
+    theta: wp.array2d(dtype=wp.float64),
+    k: int,
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    n_rows: int,
+    n_energy: int,
+    sc: wp.float64,
+    ls: int,
+    tukey_c: wp.float64,
+    prior_w: wp.array(dtype=wp.float64),
+    prior_mean: wp.array(dtype=wp.float64),
+):
+    """Robust cost of candidate k: sum of rho over the valid points times the scale squared, plus
+    the squared extra rows (energy rows at the scale) and the knots' prior."""
+    data = F64_0
+    for j in range(n_points):
+        if valid[j] != 0:
+            data += robust_rho(wp.length(r[k, j]), sc, ls, tukey_c)
+    data = data * (sc * sc)
+    ext = F64_0
+    for rr in range(n_rows):
+        e = extra[k, 0, rr] * extra_factor(rr, n_energy, sc)
+        ext += e * e
+    pr = F64_0
+    for j in range(14):
+        d = theta[k, j] - prior_mean[j]
+        pr += prior_w[j] * d * d
+    return data + ext + pr
+
+
+@wp.kernel
+def bendfit_accept(
+    r0: wp.array2d(dtype=wp.vec3d),
+    extra: wp.array3d(dtype=wp.float64),
+    trial_r: wp.array2d(dtype=wp.vec3d),
+    trial_extra: wp.array3d(dtype=wp.float64),
+    cand: wp.array2d(dtype=wp.float64),
+    scale: wp.array(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    n_rows: int,
+    n_energy: int,
+    ls: int,
+    tukey_c: wp.float64,
+    prior_w: wp.array(dtype=wp.float64),
+    prior_mean: wp.array(dtype=wp.float64),
+    theta: wp.array2d(dtype=wp.float64),
+    lam: wp.array(dtype=wp.float64),
+    taken: wp.array(dtype=wp.float64),
+):
+    """The trial replaces the parameters if it does not raise the robust cost (damping x 0.3,
+    floored at 1e-7), else the damping grows x 10."""
+    k = wp.tid()
+    sc = scale[k]
+    c0 = robust_cost(r0, extra, theta, k, valid, n_points, n_rows, n_energy, sc, ls, tukey_c, prior_w, prior_mean)
+    c1 = robust_cost(trial_r, trial_extra, cand, k, valid, n_points, n_rows, n_energy, sc, ls, tukey_c, prior_w,
+                     prior_mean)
+    if c1 <= c0:
+        for j in range(14):
+            theta[k, j] = cand[k, j]
+        lam[k] = wp.max(lam[k] * wp.float64(0.3), wp.float64(1.0e-7))
+        taken[k] = taken[k] + F64_1
+    else:
+        lam[k] = lam[k] * wp.float64(10.0)
+
+
+@wp.kernel
+def bendfit_to_plane(theta: wp.array2d(dtype=wp.float64)):
+    """Candidates turned planar: the bend plane is the one of the two components' net turn, the
+    in-plane curvature their projection on it."""
+    k = wp.tid()
+    u1 = theta[k, 5] + wp.float64(0.1) * theta[k, 6]
+    u2 = theta[k, 8] + wp.float64(0.1) * theta[k, 9]
+    gamma = wp.atan2(u2, u1)
+    c = wp.cos(gamma)
+    s = wp.sin(gamma)
+    for j in range(3):
+        theta[k, 5 + j] = c * theta[k, 5 + j] + s * theta[k, 8 + j]
+        theta[k, 8 + j] = F64_0
+    theta[k, 13] = theta[k, 13] + gamma
+
+
+@wp.kernel
+def bendfit_select(
+    theta: wp.array2d(dtype=wp.float64),
+    n_candidates: int,
+    r0: wp.array2d(dtype=wp.vec3d),
+    extra: wp.array3d(dtype=wp.float64),
+    scale: wp.array(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    n_rows: int,
+    n_energy: int,
+    tukey_c: wp.float64,
+    prior_w: wp.array(dtype=wp.float64),
+    prior_mean: wp.array(dtype=wp.float64),
+    grid: wp.array(dtype=wp.float64),
+    damping: wp.float64,
+    cost: wp.array(dtype=wp.float64),
+    best_theta: wp.array2d(dtype=wp.float64),
+    lam: wp.array(dtype=wp.float64),
+    taken: wp.array(dtype=wp.float64),
+):
+    """The best candidate by robust cost at their smallest scale, its knot refined by a parabola
+    through its neighbours' costs; the start of the refinement (one thread)."""
+    K = n_candidates
+    common = scale[0]
+    for k in range(1, K):
+        common = wp.min(common, scale[k])
+    best = int(0)
+    for k in range(K):
+        cost[k] = robust_cost(r0, extra, theta, k, valid, n_points, n_rows, n_energy, common, 0, tukey_c, prior_w,
+                              prior_mean)
+        if cost[k] < cost[best]:
+            best = k
+    i = wp.clamp(best, 1, K - 2)
+    cm = cost[i - 1]
+    c0 = cost[i]
+    cp = cost[i + 1]
+    h = grid[1] - grid[0]
+    curv = cp - wp.float64(2.0) * c0 + cm
+    shift = F64_0
+    if curv > F64_0:
+        shift = F64_HALF * h * (cm - cp) / wp.max(curv, wp.float64(1.0e-30))
+    shift = wp.clamp(shift, -h, h)
+    for j in range(14):
+        best_theta[0, j] = theta[best, j]
+    if best == i:
+        best_theta[0, 12] = grid[i] + shift
+    lam[0] = damping
+    taken[0] = F64_0
+
+
+@wp.kernel
+def bendfit_finish(
+    theta: wp.array2d(dtype=wp.float64),
+    frame_work: wp.array(dtype=wp.mat33d),
+    points: wp.array3d(dtype=wp.vec3d),
+    tangents: wp.array3d(dtype=wp.vec3d),
+    n_samples: int,
+    s_table: wp.array(dtype=wp.float64),
+    r0: wp.array2d(dtype=wp.vec3d),
+    mag: wp.array2d(dtype=wp.float64),
+    s_foot: wp.array2d(dtype=wp.float64),
+    scale: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.vec3d),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    state_i: wp.array(dtype=wp.int32),
+    anchors: wp.array(dtype=wp.vec3d),
+    tukey_c: wp.float64,
+    min_bins: int,
+    reference_m: wp.float64,
+    taken: wp.array(dtype=wp.float64),
+    out_params: wp.array(dtype=wp.float64),
+    out_frame: wp.array(dtype=wp.mat33d),
+    out_points: wp.array(dtype=wp.vec3d),
+    out_tangents: wp.array(dtype=wp.vec3d),
+    out_s_range: wp.array(dtype=wp.float32),
+    out_quality: wp.array(dtype=wp.float32),
+    out_polyline: wp.array(dtype=wp.vec3),
+    out_valid: wp.array(dtype=wp.int32),
+    out_weights: wp.array(dtype=wp.float32),
+    prev_anchors: wp.array(dtype=wp.vec3d),
+    prev_ok: wp.array(dtype=wp.int32),
+):
+    """The fit's outputs (thread i: table row i, polyline row i; thread 0 also the parameters,
+    quality and the warm start's state)."""
+    i = wp.tid()
+    if i < n_samples:
+        out_points[i] = points[0, 0, i]
+        out_tangents[i] = tangents[0, 0, i]
+    sc = scale[0]
+    if i < n_points:
+        p = x[i]
+        out_polyline[i] = wp.vec3(wp.float32(p[0]), wp.float32(p[1]), wp.float32(p[2]))
+        out_valid[i] = valid[i]
+        w = F64_0
+        if valid[i] != 0:
+            w = robust_weight(mag[0, i], sc, 0, tukey_c)
+        out_weights[i] = wp.float32(w)
+    if i != 0:
+        return
+    n_in = int(0)
+    ss = F64_0
+    s_lo = wp.float64(wp.inf)
+    s_hi = wp.float64(-wp.inf)
+    for j in range(n_points):
+        if valid[j] != 0:
+            if robust_weight(mag[0, j], sc, 0, tukey_c) > F64_0:
+                n_in += 1
+                rj = r0[0, j]
+                ss += wp.dot(rj, rj)
+                s_lo = wp.min(s_lo, s_foot[0, j])
+                s_hi = wp.max(s_hi, s_foot[0, j])
+    rms = wp.sqrt(ss / wp.float64(wp.max(n_in, 1)))
+    finite = int(1)
+    for j in range(14):
+        out_params[j] = theta[0, j]
+        if not wp.isfinite(theta[0, j]):
+            finite = 0
+    st = theta[0, 11]
+    sb = theta[0, 12]
+    kmax = F64_0
+    for m in range(n_samples):
+        s = s_table[m]
+        k1 = curvature_at(s, st, sb, theta[0, 5], theta[0, 6], theta[0, 7], reference_m)
+        k2 = curvature_at(s, st, sb, theta[0, 8], theta[0, 9], theta[0, 10], reference_m)
+        kmax = wp.max(kmax, wp.sqrt(k1 * k1 + k2 * k2))
+    nv = state_i[SI_NVALID]
+    ok = int(0)
+    if nv >= min_bins and n_in >= min_bins and finite != 0 and wp.isfinite(rms):
+        ok = 1
+    out_frame[0] = frame_work[0]
+    out_s_range[0] = wp.float32(s_lo)
+    out_s_range[1] = wp.float32(s_hi)
+    out_quality[0] = wp.float32(ok)
+    out_quality[1] = wp.float32(rms)
+    out_quality[2] = wp.float32(wp.float64(n_in) / wp.float64(wp.max(nv, 1)))
+    out_quality[3] = wp.float32(sc)
+    out_quality[4] = wp.float32(nv)
+    out_quality[5] = wp.float32(st)
+    out_quality[6] = wp.float32(sb)
+    out_quality[7] = wp.float32(kmax)
+    out_quality[8] = wp.float32(taken[0])
+    prev_anchors[0] = anchors[0]
+    prev_anchors[1] = anchors[1]
+    prev_ok[0] = ok
