@@ -136,6 +136,28 @@ def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root:
     return table + f"\n\ntargets: {TARGETS}\n" + "\n".join(lines)
 
 
+def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None) -> str:
+    """Generates (once) and runs one shot with the per-stage diagnosis against its truth
+    (:mod:`stickwarp.pipeline.diagnose`); returns the Markdown table."""
+    from stickwarp.pipeline.config import load_config
+    from stickwarp.pipeline.diagnose import diagnose_shot, format_diagnosis
+    from stickwarp.synth import generate_shot
+
+    name = f"{shot}-seed{seed}"
+    shot_dir, truth_dir = root / name, root / f"{name}_truth"
+    if not (truth_dir / "truth.json").is_file():
+        generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir)
+    config = load_config(config_file) if config_file else None
+    if config is not None:
+        import dataclasses
+
+        config = dataclasses.replace(config, run=dataclasses.replace(config.run, plot=False, overlay_video=False,
+                                                                      recording=False, write_stage_data=False))
+    t0 = time.perf_counter()
+    rows = diagnose_shot(shot_dir, truth_dir, root / f"{name}_diag", config=config, device=device)
+    return f"## {name} ({time.perf_counter() - t0:.0f} s)\n\n" + format_diagnosis(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -145,6 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
     a.add_argument("--frames", type=int, default=30)
     a.add_argument("--root", type=Path, default=None, help="where shots and runs go (default: a temporary folder)")
+    dg = sub.add_parser("diagnose", help="per-stage figures against the truth on one generated shot")
+    dg.add_argument("--device", default="cpu")
+    dg.add_argument("--shot", default="slap")
+    dg.add_argument("--seed", type=int, default=0)
+    dg.add_argument("--frames", type=int, default=30)
+    dg.add_argument("--root", type=Path, required=True, help="where the shot and the run go (reused)")
+    dg.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
     args = p.parse_args(argv)
     import warp as wp
 
@@ -152,6 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     from stickwarp.device import resolve_device
 
     device = resolve_device(args.device)
+    if args.command == "diagnose":
+        args.root.mkdir(parents=True, exist_ok=True)
+        print(diagnose(args.shot, args.seed, args.frames, device, args.root, args.config))
+        return 0
     if args.root is None:
         with tempfile.TemporaryDirectory(prefix="stickwarp-accuracy-") as tmp:
             print(accuracy(args.shots, args.seeds, args.frames, device, Path(tmp)))

@@ -62,6 +62,9 @@ class RunConfig:
             slap shot (seed 0) it brought the peak A-B angle within 0.5 deg (18.0 against 18.5),
             but A-C overshot (34.1 against 28.3) and on the wrist shot (seed 0) tracking was lost
             after the peak (17/30 frames ok against 28/30).
+        bend_passes: after the bend fit, this many more passes of skeleton and fit, each with the
+            template bent along the last fit (plane sections, no FEM) as the skeleton's gate and
+            re-centring surface (0: the thesis's single pass around the last frame's bent template).
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -84,6 +87,7 @@ class RunConfig:
     global_agree_m: float = 0.03
     predict_motion: bool = True
     predict_bend: bool = False
+    bend_passes: int = 0
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

@@ -95,6 +95,7 @@ class Pipeline:
         self.reference_fitness: float | None = None
         self.last_ok: tuple[int, np.ndarray] | None = None  # (frame, pose) of the last measured frame
         self.rest_centroid = surface.mean(axis=0)
+        self._skin_samples = 257
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
 
@@ -106,6 +107,7 @@ class Pipeline:
         result = self.motion(frame.left, frame.left_next, frame.right, frame.right_next, frame.points)
         moving = self.motion.kept_points(frame.points, result.keep)
         frame.data["motion_points"] = moving
+        frame.data["motion_keep"] = result.keep  # (N,) bool view of the stage's buffer (diagnostics)
         frame.data["mask_left"], frame.data["mask_right"] = result.mask_left, result.mask_right
         frame.quality["motion_points"] = float(moving.shape[0])
         if moving.shape[0] < self.min_motion_points:
@@ -177,9 +179,21 @@ class Pipeline:
     def _skeleton(self, frame: Frame) -> None:
         skeleton = self.skeleton.run(frame.data["motion_points"], frame.data["aligned_vertices"])
         frame.data["skeleton"] = skeleton
+        n = frame.data["motion_points"].shape[0]  # views of the stage's buffers (diagnostics)
+        frame.data["prune_keep"] = self.skeleton.pruned.keep[:n]
+        frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
 
     def _curve(self, frame: Frame) -> None:
         curve = self.curve.run(frame.data["skeleton"])
+        # in-frame bend passes: the template bent along this fit gates and re-centres the skeleton's
+        # points again (a bend that grew since the last frame moves the blade by centimetres, further
+        # than the skeleton's gate around the last frame's bent template reaches)
+        for _ in range(self.config.run.bend_passes):
+            R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
+            bent = self.skin(curve, R)
+            frame.data["aligned_vertices"] = bent
+            frame.data["skeleton"] = self.skeleton.run(frame.data["motion_points"], bent)
+            curve = self.curve.run(frame.data["skeleton"])
         quality = {**self.skeleton.quality(), **self.curve.quality()}
         values = torch.stack([v.float().reshape(()) for v in quality.values()]).cpu().numpy()
         frame.quality.update({k: float(v) for k, v in zip(quality, values)})
@@ -275,6 +289,30 @@ class Pipeline:
                                          f"frame {last[0]}'s pose, {gap} frame(s) earlier")
             return True
         return False
+
+    def skin(self, curve: Any, rotation: torch.Tensor) -> torch.Tensor:
+        """The rest template's surface bent along ``curve`` by plane-section kinematics, (V, 3) float32
+        world metres: a vertex at height ``z`` with section offset ``(x, y)`` goes to
+        ``c(s) + Q(s) (x, y, z - s)``, ``s = min(z, L)``, with the sections ``Q`` transported along the
+        curve's tangents from ``rotation`` (3, 3) at the butt (no FEM: for the in-frame passes)."""
+        from stickwarp.bendfit.model import transport_frames
+
+        L = self.shaft_length
+        n = self._skin_samples
+        s = torch.linspace(0.0, L, n, dtype=torch.float64, device=self.device)
+        c = curve.points(s).to(torch.float64)
+        t = curve.tangents(s).to(torch.float64)
+        t = t / t.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        Q = transport_frames(t, rotation)
+        v = self.rest_surface.to(torch.float64)
+        arc = v[:, 2].clamp(0.0, L)
+        f = arc / (L / (n - 1))
+        i = f.floor().long().clamp(0, n - 2)
+        f = (f - i)[:, None]
+        ci = c[i] + f * (c[i + 1] - c[i])
+        Qi = torch.where((f > 0.5)[..., None], Q[i + 1], Q[i])
+        off = torch.stack([v[:, 0], v[:, 1], v[:, 2] - arc], -1)
+        return (ci + (Qi @ off[..., None])[..., 0]).float().contiguous()
 
     # ---------------------------------------------------------------- loop hooks
     def warm_up(self) -> None:

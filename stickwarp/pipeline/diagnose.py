@@ -1,0 +1,201 @@
+"""Where accuracy is lost, stage by stage, on a generated shot (its ground truth beside it).
+
+:func:`diagnose_shot` runs the pipeline on a shot written by :func:`stickwarp.synth.generate_shot`
+and, per frame, compares each stage's output with the truth:
+
+* **motion**: stick points (labels shaft/blade) kept of the cloud's, and non-stick points kept
+  (per object class);
+* **align**: RMS distance of the aligned template's vertices to the true bent vertices (mm), and
+  the same after the best rigid fit of one onto the other (the shape part: what the previous
+  frame's bend leaves; the difference is the pose error); the rotation between the aligned and
+  true rest frames (deg);
+* **prune**: of the motion-kept stick points, the share the proximity pruning keeps, the
+  non-stick points it keeps, and the same for the skeleton's (gated) input;
+* **skeleton**: RMS distance of the active L1-medial samples to the true shaft centreline (mm);
+* **curve**: RMS distance of the fitted bend curve to the true centreline (mm);
+* **fem / measure**: vertex RMS of the bent template (mm), marker RMS (mm), angle errors (deg).
+
+Host-side numpy only, outside the timed stages (it reads the frame's views in ``on_frame``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["diagnose_shot", "format_diagnosis", "point_polyline_distance"]
+
+
+def point_polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each point (N, 3) to the polyline (S, 3), metres, and its arc parameter in [0, 1]."""
+    p = np.asarray(points, np.float64)[:, None, :]
+    a = np.asarray(line[:-1], np.float64)[None]
+    b = np.asarray(line[1:], np.float64)[None]
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-18), 0.0, 1.0)
+    d = np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
+    j = d.argmin(axis=1)
+    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = (cum[j] + t[np.arange(len(j)), j] * seg[j]) / max(cum[-1], 1e-18)
+    return d[np.arange(len(j)), j], s
+
+
+def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """RMS of ``a - b`` after the best rigid motion of ``a`` onto ``b`` (m), and its rotation (deg)."""
+    ca, cb = a.mean(0), b.mean(0)
+    H = (a - ca).T @ (b - cb)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    r = (a - ca) @ R.T + cb - b
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))))
+    return float(np.sqrt((r * r).sum(1).mean())), angle
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+@dataclasses.dataclass
+class FrameDiagnosis:
+    frame: int
+    status: str
+    values: dict[str, float]
+
+
+def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Path, *, config: Any = None,
+                  device: str = "cpu", frames: tuple[int, int] | None = None) -> list[FrameDiagnosis]:
+    """Runs the pipeline on a generated shot and returns per-frame stage figures (see the module doc)."""
+    import torch
+
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+    from stickwarp.synth import labels as L
+    from stickwarp.synth import read_truth
+
+    truth = read_truth(truth_dir)
+    rest = None
+    config = config or PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                                    write_stage_data=False))
+    rows: list[FrameDiagnosis] = []
+    stick_labels = np.array(L.STICK_LABELS)
+
+    def on_frame(frame: Any) -> None:
+        nonlocal rest
+        i = frame.index
+        v: dict[str, float] = {}
+        d = frame.data
+        lab = truth.labels(i).cloud
+        tv = truth.vertices[i].astype(np.float64)
+        centre = truth.centreline[i].astype(np.float64)
+        is_stick = np.isin(lab, stick_labels)
+        v["cloud_stick"] = float(is_stick.sum())
+        keep = d.get("motion_keep")
+        if keep is not None and keep.shape[0] == len(lab):
+            k = keep.bool().cpu().numpy()
+            mlab = lab[k]
+            v["motion_stick"] = float(np.isin(mlab, stick_labels).sum())
+            v["motion_other"] = float((~np.isin(mlab, stick_labels)).sum())
+            for name, code in (("glove", L.GLOVE), ("arm", L.ARM), ("floor", L.FLOOR), ("wall", L.WALL),
+                               ("body", L.BODY), ("puck", L.PUCK), ("outlier", L.OUTLIER)):
+                v[f"motion_{name}"] = float((mlab == code).sum())
+            if "prune_keep" in d:
+                pk = d["prune_keep"].bool().cpu().numpy()
+                si = d["skeleton_input"].cpu().numpy().astype(bool)
+                ms = np.isin(mlab, stick_labels)
+                v["prune_stick"] = float((pk & ms).sum())
+                v["prune_other"] = float((pk & ~ms).sum())
+                v["skin_stick"] = float((si & ms).sum())
+                v["skin_other"] = float((si & ~ms).sum())
+                # stick points the gate dropped, and where the kept non-stick points are from
+                v["skin_glove_arm"] = float((si & ((mlab == L.GLOVE) | (mlab == L.ARM))).sum())
+        if "aligned_vertices" in d:
+            av = d["aligned_vertices"].double().cpu().numpy()
+            v["align_rms_mm"] = _rms(np.linalg.norm(av - tv, axis=1)) * 1e3
+            shape_rms, rot = _kabsch_rms(av, tv)
+            v["align_shape_mm"] = shape_rms * 1e3
+            v["align_rot_deg"] = rot
+            v["align_global"] = float(d.get("align_mode") == "global")
+            # the aligned template's visible-side offset: mean signed distance along the view ray
+        sk = d.get("skeleton")
+        if sk is not None:
+            act = sk.active.bool().cpu().numpy()
+            pts = sk.samples.double().cpu().numpy()[act]
+            if len(pts):
+                dist, s = point_polyline_distance(pts, centre)
+                inner = (s > 0.02) & (s < 0.93)
+                v["skel_rms_mm"] = _rms(dist[inner]) * 1e3
+                v["skel_med_mm"] = float(np.median(dist[inner])) * 1e3 if inner.any() else float("nan")
+                v["skel_cover"] = float(np.ptp(s[dist < 0.01])) if (dist < 0.01).any() else 0.0
+        cp = d.get("curve_points")
+        if cp is not None:
+            c = cp.double().cpu().numpy()
+            dist, _ = point_polyline_distance(c, centre)
+            v["curve_rms_mm"] = _rms(dist) * 1e3
+        if "surface_vertices" in d:
+            sv = d["surface_vertices"].double().cpu().numpy()
+            v["fem_rms_mm"] = _rms(np.linalg.norm(sv - tv, axis=1)) * 1e3
+        if "markers" in d and truth.markers:
+            names = list(truth.markers)
+            meas = d["markers"].double().cpu().numpy()
+            tm = np.stack([truth.markers[n][i] for n in names]).astype(np.float64)
+            if meas.shape == tm.shape:
+                v["marker_rms_mm"] = _rms(np.linalg.norm((meas - tm).reshape(-1, 3), axis=1)) * 1e3
+        ang = d.get("angles_deg")
+        for key, true in truth.angles_deg.items():
+            v[f"true_{key}"] = float(true[i])
+            if ang is not None and key in ang:
+                v[f"err_{key}"] = float(ang[key] - true[i])
+        v.update({f"q_{k}": float(x) for k, x in frame.quality.items() if k in ("align_fitness", "align_rmse_m")})
+        rows.append(FrameDiagnosis(i, frame.status, v))
+
+    run_shot(shot_dir, out_dir, config=config, device=device, frames=frames, on_frame=on_frame)
+    return rows
+
+
+_COLUMNS = (
+    ("stick kept", lambda v: f"{v.get('motion_stick', math.nan):.0f}/{v.get('cloud_stick', math.nan):.0f}"),
+    ("other kept", lambda v: f"{v.get('motion_other', math.nan):.0f}"),
+    ("glove+arm", lambda v: f"{v.get('motion_glove', math.nan) + v.get('motion_arm', math.nan):.0f}"),
+    ("align RMS mm", lambda v: f"{v.get('align_rms_mm', math.nan):.1f}"),
+    ("align shape mm", lambda v: f"{v.get('align_shape_mm', math.nan):.1f}"),
+    ("prune stick %", lambda v: f"{100 * v.get('prune_stick', math.nan) / max(v.get('motion_stick', math.nan), 1):.0f}"),
+    ("prune other", lambda v: f"{v.get('prune_other', math.nan):.0f}"),
+    ("skel-in stick/other", lambda v: f"{v.get('skin_stick', math.nan):.0f}/{v.get('skin_other', math.nan):.0f}"),
+    ("skel RMS mm", lambda v: f"{v.get('skel_rms_mm', math.nan):.1f}"),
+    ("curve RMS mm", lambda v: f"{v.get('curve_rms_mm', math.nan):.1f}"),
+    ("fem RMS mm", lambda v: f"{v.get('fem_rms_mm', math.nan):.1f}"),
+    ("marker mm", lambda v: f"{v.get('marker_rms_mm', math.nan):.1f}"),
+)
+
+
+def format_diagnosis(rows: list[FrameDiagnosis]) -> str:
+    """A Markdown table, one row per frame, then the medians over the ok frames."""
+    keys = sorted({k[4:] for r in rows for k in r.values if k.startswith("err_")})
+    head = ["frame", "status"] + [c for c, _ in _COLUMNS] + [f"true/err {k}" for k in keys]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [str(r.frame), r.status] + [f(r.values) for _, f in _COLUMNS]
+        cells += [f"{r.values.get('true_' + k, math.nan):.1f}/{r.values.get('err_' + k, math.nan):+.2f}" for k in keys]
+        lines.append("| " + " | ".join(cells) + " |")
+    ok = [r for r in rows if r.status == "ok"]
+    if ok:
+        def med(name: str) -> float:
+            vals = [r.values[name] for r in ok if name in r.values and math.isfinite(r.values[name])]
+            return float(np.median(vals)) if vals else math.nan
+
+        summary = {name: med(name) for name in ("motion_stick", "cloud_stick", "motion_other", "align_rms_mm",
+                                                "align_shape_mm", "skel_rms_mm", "curve_rms_mm", "fem_rms_mm",
+                                                "marker_rms_mm")}
+        summary["prune_stick_frac"] = float(np.median([r.values.get("prune_stick", 0) / max(r.values.get("motion_stick", 1), 1) for r in ok]))
+        for k in keys:
+            e = np.array([r.values["err_" + k] for r in ok if "err_" + k in r.values])
+            summary[f"angle_rms_{k}"] = _rms(e)
+        lines.append("")
+        lines.append(f"ok {len(ok)}/{len(rows)}; medians over ok frames: " +
+                     ", ".join(f"{k} {v:.3g}" for k, v in summary.items()))
+    return "\n".join(lines)
