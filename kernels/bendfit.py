@@ -209,6 +209,7 @@ def bendfit_start(
 def bendfit_setup(
     theta: wp.array2d(dtype=wp.float64),
     fd_h: wp.array(dtype=wp.float64),
+    held: int,
     frame: wp.array(dtype=wp.mat33d),
     base: wp.array2d(dtype=wp.mat33d),
     plane: wp.array2d(dtype=wp.vec2d),
@@ -216,6 +217,8 @@ def bendfit_setup(
     """Per parameter set (k, q): the section base ``Rot(tilt) frame`` and (cos, sin) of the bend
     plane's angle."""
     k, q = wp.tid()
+    if is_held(held, q):
+        return
     F = frame[0]
     v = param(theta, k, q, 3, fd_h) * frame_col(F, 0) + param(theta, k, q, 4, fd_h) * frame_col(F, 1)
     base[k, q] = rotation_vector_matrix(v) * F
@@ -223,21 +226,17 @@ def bendfit_setup(
     plane[k, q] = wp.vec2d(wp.cos(beta), wp.sin(beta))
 
 
-@wp.kernel
-def bendfit_tangents(
-    theta: wp.array2d(dtype=wp.float64),
-    fd_h: wp.array(dtype=wp.float64),
-    base: wp.array2d(dtype=wp.mat33d),
-    plane: wp.array2d(dtype=wp.vec2d),
-    s_table: wp.array(dtype=wp.float64),
-    reference_m: wp.float64,
-    tangents: wp.array3d(dtype=wp.vec3d),
-):
-    """Unit tangent of parameter set (k, q) at table sample i: ``base Rot((w1, w2, 0)) e_z`` with
-    ``w`` the curvature integral relative to the reference section, turned into the bend plane."""
-    k, q, i = wp.tid()
-    s = s_table[i]
-    r = reference_m
+@wp.func
+def is_held(held: int, q: int):
+    """Parameter set q (> 0) moves a held unknown: its Jacobian column is never used."""
+    return q > 0 and ((held >> (q - 1)) & 1) != 0
+
+
+@wp.func
+def local_tangent(theta: wp.array2d(dtype=wp.float64), k: int, q: int, fd_h: wp.array(dtype=wp.float64),
+                  cs: wp.vec2d, s: wp.float64, r: wp.float64):
+    """``Rot((w1, w2, 0)) e_z`` of parameter set (k, q) at arc length s: ``w`` the curvature
+    integral relative to the reference section, turned into the bend plane (cos, sin) ``cs``."""
     st = param(theta, k, q, 11, fd_h)
     sb = param(theta, k, q, 12, fd_h)
     a1 = param(theta, k, q, 5, fd_h)
@@ -248,13 +247,53 @@ def bendfit_tangents(
     c2 = param(theta, k, q, 10, fd_h)
     w0 = curvature_integral(s, st, sb, a1, b1, c1, r) - curvature_integral(r, st, sb, a1, b1, c1, r)
     w1 = curvature_integral(s, st, sb, a2, b2, c2, r) - curvature_integral(r, st, sb, a2, b2, c2, r)
-    cs = plane[k, q]
     u1 = cs[0] * w0 - cs[1] * w1
     u2 = cs[1] * w0 + cs[0] * w1
     phi = wp.sqrt(u1 * u1 + u2 * u2)
     sc = sinc(phi)
-    local = wp.vec3d(u2 * sc, -u1 * sc, wp.cos(phi))
-    tangents[k, q, i] = base[k, q] * local
+    return wp.vec3d(u2 * sc, -u1 * sc, wp.cos(phi))
+
+
+@wp.kernel
+def bendfit_tangents(
+    theta: wp.array2d(dtype=wp.float64),
+    fd_h: wp.array(dtype=wp.float64),
+    held: int,
+    base: wp.array2d(dtype=wp.mat33d),
+    plane: wp.array2d(dtype=wp.vec2d),
+    s_table: wp.array(dtype=wp.float64),
+    n_samples: int,
+    chunk: int,
+    reference_m: wp.float64,
+    tangents: wp.array3d(dtype=wp.vec3d),
+):
+    """Unit tangents ``base Rot((w1, w2, 0)) e_z`` at table samples ``c chunk .. (c + 1) chunk``.
+    Thread (k, m, c): m = 0 the parameter set 0 and its neighbours in the butt point and the tilt
+    (the same section turns, other bases), m = 1 .. 9 the neighbours in the curvature, the knots
+    and the plane's angle (sets 6 .. 14); sets of held unknowns are skipped. ``chunk``: 1 on CUDA
+    (a thread per sample), the whole table on CPU (one call per set)."""
+    k, m, c = wp.tid()
+    i0 = c * chunk
+    i1 = wp.min(i0 + chunk, n_samples)
+    r = reference_m
+    if m == 0:
+        cs = plane[k, 0]
+        B0 = base[k, 0]
+        for i in range(i0, i1):
+            local = local_tangent(theta, k, 0, fd_h, cs, s_table[i], r)
+            tangents[k, 0, i] = B0 * local
+            if tangents.shape[1] > 1:
+                for q in range(1, 6):
+                    if not is_held(held, q):
+                        tangents[k, q, i] = base[k, q] * local
+    else:
+        q = m + 5
+        if is_held(held, q):
+            return
+        cs = plane[k, q]
+        Bq = base[k, q]
+        for i in range(i0, i1):
+            tangents[k, q, i] = Bq * local_tangent(theta, k, q, fd_h, cs, s_table[i], r)
 
 
 @wp.kernel
@@ -262,6 +301,7 @@ def bendfit_prefix(
     theta: wp.array2d(dtype=wp.float64),
     fd_h: wp.array(dtype=wp.float64),
     tangents: wp.array3d(dtype=wp.vec3d),
+    held: int,
     s_table: wp.array(dtype=wp.float64),
     n_samples: int,
     anchors: wp.array(dtype=wp.vec3d),
@@ -279,6 +319,8 @@ def bendfit_prefix(
     """Per parameter set (k, q): the centreline (butt point plus the trapezoidal integral of the
     tangents) and the extra residual rows: gauge, energy (unscaled), sign."""
     k, q = wp.tid()
+    if is_held(held, q):
+        return
     p0 = wp.vec3d(param(theta, k, q, 0, fd_h), param(theta, k, q, 1, fd_h), param(theta, k, q, 2, fd_h))
     h2 = F64_HALF * (s_table[1] - s_table[0])
     acc = wp.vec3d(F64_0, F64_0, F64_0)
@@ -326,7 +368,9 @@ def bendfit_foot(
     n_samples: int,
     length_m: wp.float64,
     x: wp.array(dtype=wp.vec3d),
+    valid: wp.array(dtype=wp.int32),
     fd_h: wp.array(dtype=wp.float64),
+    held: int,
     r0: wp.array2d(dtype=wp.vec3d),
     mag: wp.array2d(dtype=wp.float64),
     s_foot: wp.array2d(dtype=wp.float64),
@@ -337,6 +381,11 @@ def bendfit_foot(
     than the best so far are skipped), the foot point along its tangent, the orthogonal residual of
     every parameter set at that foot point and the finite-difference Jacobian."""
     k, j = wp.tid()
+    if valid[j] == 0:  # masked everywhere downstream
+        r0[k, j] = wp.vec3d(F64_0, F64_0, F64_0)
+        mag[k, j] = F64_0
+        s_foot[k, j] = F64_0
+        return
     p = x[j]
     S = n_samples
     ds = s_table[1] - s_table[0]
@@ -386,6 +435,8 @@ def bendfit_foot(
     r0[k, j] = res0
     mag[k, j] = wp.length(res0)
     for q in range(1, n_sets):
+        if is_held(held, q):
+            continue
         ca = points[k, q, idx]
         e = p - (ca + f * (points[k, q, idx + 1] - ca))
         res = e - wp.dot(e, tj) * tj
@@ -472,6 +523,7 @@ def bendfit_normal(
     prior_w: wp.array(dtype=wp.float64),
     prior_mean: wp.array(dtype=wp.float64),
     lam: wp.array(dtype=wp.float64),
+    held: int,
     A: wp.array3d(dtype=wp.float64),
     g: wp.array2d(dtype=wp.float64),
 ):
@@ -479,7 +531,7 @@ def bendfit_normal(
     robustly weighted point rows, the extra rows (energy rows at the robust scale), the knots'
     prior, Levenberg-Marquardt damping of the diagonal."""
     k, p, q = wp.tid()
-    if q < p:
+    if q < p or is_held(held, p + 1) or is_held(held, q + 1):  # held rows: not read by the solve
         return
     sc = scale[k]
     acc = F64_0

@@ -154,6 +154,12 @@ class BendFitSolver:
         self._prev_anchors = z(2, wp.vec3d)
         self._prev_ok = z(1, wp.int32)
         self.use_graph = bool(use_graph)
+        # samples per thread of the tangents: one on CUDA; the whole table on CPU, where a launch
+        # runs its threads one after the other and a thread's set-up would be repeated per sample
+        # (set :attr:`samples_per_thread` before the first step to choose; the tests run the CUDA
+        # layout on CPU too)
+        self.samples_per_thread = 1 if self.wp_device.is_cuda else S
+        self._torch_streams: dict[int, object] = {}
         self._bins_in = None  # the bins' arrays the bins schedule was recorded for
         self._schedules: dict[tuple, list] = {}
         self._graphs: dict[tuple, object] = {}
@@ -163,21 +169,24 @@ class BendFitSolver:
     def _record(self, kernel, dim, inputs) -> object:
         return wp.launch(kernel, dim=dim, inputs=inputs, device=self.wp_device, record_cmd=True)
 
-    def _tables(self, cmds: list, theta: wp.array, n: int, sets: int, base, plane, T, C, E, setup: bool) -> None:
+    def _tables(self, cmds: list, theta: wp.array, n: int, sets: int, base, plane, T, C, E, setup: bool,
+                held: int = 0) -> None:
         K, cfg = self.K, self.config
         if setup:
-            cmds.append(self._record(K.bendfit_setup, (n, sets), [theta, self._fd_h, self._frame, base, plane]))
-        cmds.append(self._record(K.bendfit_tangents, (n, sets, self.n_samples),
-                                 [theta, self._fd_h, base, plane, self._s, wp.float64(cfg.reference_m), T]))
+            cmds.append(self._record(K.bendfit_setup, (n, sets), [theta, self._fd_h, held, self._frame, base, plane]))
+        chunk = max(1, int(self.samples_per_thread))
+        cmds.append(self._record(K.bendfit_tangents, (n, 10 if sets > 1 else 1, (self.n_samples + chunk - 1) // chunk),
+                                 [theta, self._fd_h, held, base, plane, self._s, self.n_samples, chunk,
+                                  wp.float64(cfg.reference_m), T]))
         cmds.append(self._record(K.bendfit_prefix, (n, sets), [
-            theta, self._fd_h, T, self._s, self.n_samples, self._anchors, self._energy_s, self._energy_n,
+            theta, self._fd_h, T, held, self._s, self.n_samples, self._anchors, self._energy_s, self._energy_n,
             wp.float64(self._energy_w), self._sign, wp.float64(np.sqrt(cfg.sign_weight)),
             wp.float64(np.sqrt(cfg.gauge_weight)), wp.float64(cfg.reference_m), wp.float64(self.length_m), C, E]))
 
-    def _foot(self, cmds: list, n: int, sets: int, C, T, r0, mag, sj) -> None:
+    def _foot(self, cmds: list, n: int, sets: int, C, T, r0, mag, sj, held: int = 0) -> None:
         cmds.append(self._record(self.K.bendfit_foot, (n, self.n_bins), [
-            C, T, sets, self._s, self.n_samples, wp.float64(self.length_m), self._x, self._fd_h, r0, mag, sj,
-            self._J]))
+            C, T, sets, self._s, self.n_samples, wp.float64(self.length_m), self._x, self._valid, self._fd_h, held,
+            r0, mag, sj, self._J]))
 
     def _scale_cmd(self, cmds: list, n: int, mag) -> None:
         cmds.append(self._record(self.K.bendfit_scale, (n, self.n_bins), [
@@ -187,12 +196,13 @@ class BendFitSolver:
         """One Levenberg-Marquardt step of n candidates (the reference's ``_step``)."""
         K, cfg, P = self.K, self.config, M.N_PARAMS
         c = wp.float64(cfg.tukey_c)
-        self._tables(cmds, theta, n, _SETS, self._base, self._plane, self._T, self._C, self._E, True)
-        self._foot(cmds, n, _SETS, self._C, self._T, self._r0, self._mag, self._sj)
+        # the Jacobian columns of held unknowns are never read: their tables are skipped
+        self._tables(cmds, theta, n, _SETS, self._base, self._plane, self._T, self._C, self._E, True, held)
+        self._foot(cmds, n, _SETS, self._C, self._T, self._r0, self._mag, self._sj, held)
         self._scale_cmd(cmds, n, self._mag)
         cmds.append(self._record(K.bendfit_normal, (n, P, P + 1), [
             self._J, self._r0, self._mag, self._E, self.n_rows, self._energy_n, self._scale, self._valid, self.n_bins,
-            int(ls), c, self._fd_h, theta, self._prior_w, self._prior_mean, self._lam, self._A, self._g]))
+            int(ls), c, self._fd_h, theta, self._prior_w, self._prior_mean, self._lam, held, self._A, self._g]))
         lo = wp.vec2d(cfg.top_knot_m[1], cfg.bottom_knot_m[1])
         hi = wp.vec2d(cfg.top_knot_m[2], cfg.bottom_knot_m[2])
         cmds.append(self._record(K.bendfit_solve, n, [
@@ -260,11 +270,25 @@ class BendFitSolver:
         cmds = self._schedules.get(key)
         if cmds is None:
             cmds = self._schedules[key] = self._schedule(warm, bins)
-        if self.use_graph and self.wp_device.is_cuda:
+        if not self.wp_device.is_cuda:
+            for cmd in cmds:
+                cmd.launch()
+            return
+        # torch's current stream and Warp's: the staging copies and the readers of the outputs
+        # (torch ops) are ordered with the launches without a host sync
+        ts = torch.cuda.current_stream(torch.device(self.device))
+        wts = self._torch_streams.get(ts.cuda_stream)
+        if wts is None:
+            wts = self._torch_streams[ts.cuda_stream] = wp.stream_from_torch(ts)
+        ws = wp.get_stream(self.wp_device)
+        same = wts.cuda_stream == ws.cuda_stream
+        if not same:
+            ws.wait_stream(wts)
+        if self.use_graph:
             graph = self._graphs.get(key)
             if graph is None:
-                for cmd in cmds:  # loads the module; the capture then records launches only
-                    cmd.launch()
+                # recording the launches loaded the module; no warm-up run (it would move the warm
+                # start's state on by a frame)
                 with wp.ScopedCapture(device=self.wp_device, force_module_load=False) as capture:
                     for cmd in cmds:
                         cmd.launch()
@@ -273,6 +297,8 @@ class BendFitSolver:
         else:
             for cmd in cmds:
                 cmd.launch()
+        if not same:
+            wts.wait_stream(ws)
 
     def step_points(self, warm: bool) -> None:
         """Fits to the staging buffers :attr:`points`, :attr:`valid`, :attr:`anchors`.

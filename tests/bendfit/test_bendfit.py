@@ -151,3 +151,103 @@ def test_config_validation():
     with pytest.raises(ValueError):
         BendFitConfig(top_knot_m=(0.2, 0.0, 0.4))
     PhysicalBendFitter(16, BendFitConfig(), "cpu")
+
+
+def _noisy_bins(profile: str, shot: str, seed: int, frames, n_bins: int = 64, noise_m: float = 0.002):
+    """Skeleton-like bins of consecutive frames: the true centreline with noise, the gloves' gaps,
+    a few stray bins (what the robust weights must reject)."""
+    from stickwarp.synth import ShotModel, SynthConfig
+
+    cfg = SynthConfig(load_profile=profile, centreline_samples=1001, occlusion=False, clutter=False)
+    m = ShotModel(shot, seed, config=cfg)
+    L = m.stick.heel_s_m
+    rng = np.random.default_rng(seed)
+    peak = int(round(m.draw.peak_time_s * cfg.fps))
+    out = []
+    for f in frames:
+        st = m.state(peak + f)
+        s = np.linspace(0.0, L, len(st.centreline))
+        ss = np.linspace(0.0, L - 0.10, n_bins)
+        keep = np.all([np.abs(ss - h) > 0.075 for h in (m.draw.top_hand_s_m, m.draw.bottom_hand_s_m)], axis=0)
+        P = np.stack([np.interp(ss, s, st.centreline[:, k]) for k in range(3)], 1) + rng.normal(0.0, noise_m, (n_bins, 3))
+        strays = rng.choice(np.flatnonzero(keep), 2, replace=False)
+        P[strays] += rng.normal(0.0, 0.04, (2, 3))
+        out.append((P, keep, np.stack([st.centreline[0], st.centreline[-1]])))
+    return m, out
+
+
+def _assert_same_fit(a: PhysicalBendFitter, b: PhysicalBendFitter) -> None:
+    """The Warp fit and the torch reference agree to float64 rounding of the same algorithm (the
+    finite-difference Jacobians differ at 1e-11, the fixed iteration counts keep it there)."""
+    assert torch.allclose(a.params.cpu(), b.params.cpu(), rtol=0.0, atol=1e-7), (a.params, b.params)
+    assert torch.allclose(a.frame.cpu(), b.frame.cpu(), rtol=0.0, atol=1e-9)
+    assert (a.points_table.cpu() - b.points_table.cpu()).abs().max() < 1e-8  # metres
+    assert (a.tangents_table.cpu() - b.tangents_table.cpu()).abs().max() < 1e-8
+    assert torch.allclose(a.quality.cpu(), b.quality.cpu(), rtol=1e-5, atol=1e-7), (a.quality, b.quality)
+    assert torch.allclose(a.s_range.cpu(), b.s_range.cpu(), atol=1e-6)
+    assert torch.allclose(a.weights.cpu(), b.weights.cpu(), atol=1e-6)
+    assert torch.equal(a.polyline_valid.cpu(), b.polyline_valid.cpu())
+    assert torch.equal(a.polyline.cpu(), b.polyline.cpu())
+
+
+@pytest.mark.parametrize("profile,shot,seed", [("three_point", "slap", 0), ("cantilever", "wrist", 3)])
+def test_warp_fit_matches_torch_reference(profile, shot, seed, device):
+    """The fast path (Warp kernels, one launch schedule) against the reference (batched torch ops):
+    the same fit on noisy bins with glove gaps and strays, cold start each frame, through the
+    skeleton's bin interface; and the marker angles it gives."""
+    m, frames = _noisy_bins(profile, shot, seed, (-2, 0))
+    L = m.stick.heel_s_m
+    fast = PhysicalBendFitter(64, device=device, shaft_length_m=L, backend="warp")
+    ref = PhysicalBendFitter(64, device=device, shaft_length_m=L, backend="torch")
+    for P, keep, anchors in frames:
+        sk = _skeleton_like(P[keep], anchors[0], anchors[1], 64, device)
+        fast(sk.bin_sum, sk.bin_u, sk.bin_count, sk.anchors)
+        ref(sk.bin_sum, sk.bin_u, sk.bin_count, sk.anchors)
+        _assert_same_fit(fast, ref)
+        assert bool(fast.curve.ok)
+        st = m.state(0)
+        got = curve_bend_angles_deg(fast.curve, m.stick.markers, st.pose[:3, :3], m.pairs, length_m=L)
+        want = curve_bend_angles_deg(ref.curve, m.stick.markers, st.pose[:3, :3], m.pairs, length_m=L)
+        for k in got:
+            assert abs(got[k] - want[k]) < 1e-6, (k, got[k], want[k])
+
+
+def test_warp_fit_warm_start_and_layouts_match_reference(device):
+    """Warm-started frame to frame (the fixed-count schedule of the frame loop), from torch
+    tensors, with the CUDA layout (a thread per table sample) and the CPU one: all as the reference."""
+    cfg = BendFitConfig(warm_start=True)
+    m, frames = _noisy_bins("three_point", "slap", 1, (-3, -2, -1, 0, 1))
+    L = m.stick.heel_s_m
+    ref = PhysicalBendFitter(64, cfg, device, shaft_length_m=L, backend="torch")
+    fast = PhysicalBendFitter(64, cfg, device, shaft_length_m=L, backend="warp")
+    other = PhysicalBendFitter(64, cfg, device, shaft_length_m=L, backend="warp", use_graph=False)
+    other._solver.samples_per_thread = 1 if fast._solver.samples_per_thread > 1 else 7
+    for P, keep, anchors in frames:
+        args = (torch.as_tensor(P, device=device), torch.as_tensor(keep, device=device), torch.as_tensor(anchors, device=device))
+        for f in (ref, fast, other):
+            f.fit(*args)
+        _assert_same_fit(fast, ref)
+        _assert_same_fit(other, ref)
+    # a reset forgets the warm start in both
+    ref.reset()
+    fast.reset()
+    ref.fit(*args)
+    fast.fit(*args)
+    _assert_same_fit(fast, ref)
+
+
+def test_warp_fit_degenerate_input(device):
+    """Too few points: not ok, as the reference; the next good frame fits again."""
+    m, st = _analytic("three_point", "slap", 0)
+    L = m.stick.heel_s_m
+    P = _polyline(st.centreline, L, (m.draw.top_hand_s_m, m.draw.bottom_hand_s_m))
+    fast = PhysicalBendFitter(64, device=device, shaft_length_m=L)
+    ref = PhysicalBendFitter(64, device=device, shaft_length_m=L, backend="torch")
+    for pts in (P[:5], P):
+        sk = _skeleton_like(pts, st.centreline[0], st.centreline[-1], 64, device)
+        for f in (fast, ref):
+            f(sk.bin_sum, sk.bin_u, sk.bin_count, sk.anchors)
+        assert bool(fast.curve.ok) == bool(ref.curve.ok) == (len(pts) > 8)
+        assert float(fast.quality[4]) == float(ref.quality[4]) == len(pts)
+        if len(pts) > 8:  # (five points leave the 14 unknowns ill-posed: rounding shows)
+            _assert_same_fit(fast, ref)
