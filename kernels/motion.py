@@ -59,8 +59,9 @@ def mog2_update(
     detect_shadows: int,
     tau: float,
     shadow_value: int,
+    first_pixel: int,
 ):
-    p = wp.tid()
+    p = wp.tid() + first_pixel  # a launch may cover some streams only (first_pixel = b0 * hw)
     b = p // hw
     q = p - b * hw
     alphaT = learning_rate[0]
@@ -271,3 +272,159 @@ def farneback_average_cols_solve(V: wp.array4d(dtype=float), weights: wp.array(d
     idet = 1.0 / (g11 * g22 - g12 * g12 + 1.0e-3)
     flow[b, 0, y, x] = (g11 * h2 - g12 * h1) * idet
     flow[b, 1, y, x] = (g22 * h1 - g12 * h2) * idet
+
+
+# --- Farnebäck flow on CPU: OpenCV's row-streaming loops, one thread per image -----------------
+# Warp runs a CPU launch on one core; these kernels walk a whole image in OpenCV's order (a row
+# buffer, running sums) so the work per pixel is O(1) in the window size instead of O(window),
+# and the arithmetic (float rows, double accumulators) is OpenCV's own. The caller runs one launch
+# per camera in its own thread for parallelism. ``scratch`` is the launching thread's buffer.
+
+
+_POLY_EXP_ROWS: dict[int, object] = {}
+POLY_EXP_MAX_N = 15
+poly_taps = wp.types.vector(length=POLY_EXP_MAX_N + 1, dtype=float)  # g, xg, xxg for k = 0..n, zero-padded
+
+
+def farneback_poly_exp_rows(n: int):
+    """The FarnebackPolyExp kernel for half-width ``n`` (made once per ``n``): the tap loops have
+    constant bounds, so Warp unrolls them (2x faster than a loop over a tap array on CPU).
+
+    Launch with ``dim=B`` and inputs ``src (B, 1, h, w), g, xg, xxg (taps k = 0..n as poly_taps,
+    n <= POLY_EXP_MAX_N), ig11, ig03, ig33, ig55 (float64), row (B, w + 2n) vec3 scratch, dst (B, 5, h, w)``.
+    The vertical sums are float as in OpenCV; the horizontal ones are float too (OpenCV: double),
+    which changes the coefficients by ~1e-7 relative; the final scaling by the inverse Gram
+    matrix entries is double, as OpenCV's.
+    """
+    if n in _POLY_EXP_ROWS:
+        return _POLY_EXP_ROWS[n]
+    if not 1 <= n <= POLY_EXP_MAX_N:
+        raise ValueError(f"poly_n: expected 1..{POLY_EXP_MAX_N}, got {n}")
+    N = int(n)
+    N1 = N + 1  # a plain constant as the loop bound: Warp unrolls range(1, N1), not range(1, N + 1)
+
+    @wp.kernel(module="unique")
+    def poly_exp_rows(
+        src: wp.array4d(dtype=float),
+        g: poly_taps,
+        xg: poly_taps,
+        xxg: poly_taps,
+        ig11: wp.float64,
+        ig03: wp.float64,
+        ig33: wp.float64,
+        ig55: wp.float64,
+        row: wp.array2d(dtype=wp.vec3),
+        dst: wp.array4d(dtype=float),
+    ):
+        b = wp.tid()
+        height = src.shape[2]
+        width = src.shape[3]
+        for y in range(height):
+            # vertical part: [g, xg, xxg] * src along y, replicated border
+            for x in range(width):
+                v0 = src[b, 0, y, x] * g[0]
+                v1 = float(0.0)
+                v2 = float(0.0)
+                for k in range(1, N1):
+                    s0 = src[b, 0, wp.max(y - k, 0), x]
+                    s1 = src[b, 0, wp.min(y + k, height - 1), x]
+                    p = s0 + s1
+                    v0 = v0 + g[k] * p
+                    v1 = v1 + xg[k] * (s1 - s0)
+                    v2 = v2 + xxg[k] * p
+                row[b, x + N] = wp.vec3(v0, v1, v2)
+            for x in range(N):
+                row[b, N - 1 - x] = row[b, N]
+                row[b, width + N + x] = row[b, width + N - 1]
+            # horizontal part: r1 ~ 1, r2 ~ x, r3 ~ y, r4 ~ x^2, r5 ~ y^2, r6 ~ xy
+            for x in range(width):
+                c = row[b, x + N]
+                b1 = c[0] * g[0]
+                b2 = float(0.0)
+                b3 = c[1] * g[0]
+                b4 = float(0.0)
+                b5 = c[2] * g[0]
+                b6 = float(0.0)
+                for k in range(1, N1):
+                    r = row[b, x + N + k]
+                    l = row[b, x + N - k]
+                    t = r + l
+                    d = r - l
+                    b1 = b1 + t[0] * g[k]
+                    b4 = b4 + t[0] * xxg[k]
+                    b2 = b2 + d[0] * xg[k]
+                    b3 = b3 + t[1] * g[k]
+                    b6 = b6 + d[1] * xg[k]
+                    b5 = b5 + t[2] * g[k]
+                dst[b, 0, y, x] = float(wp.float64(b3) * ig11)
+                dst[b, 1, y, x] = float(wp.float64(b2) * ig11)
+                dst[b, 2, y, x] = float(wp.float64(b1) * ig03 + wp.float64(b5) * ig33)
+                dst[b, 3, y, x] = float(wp.float64(b1) * ig03 + wp.float64(b4) * ig33)
+                dst[b, 4, y, x] = float(wp.float64(b6) * ig55)
+
+    _POLY_EXP_ROWS[n] = poly_exp_rows
+    return poly_exp_rows
+
+
+@wp.kernel
+def farneback_box_solve_rows(
+    M: wp.array4d(dtype=float),
+    m: int,
+    scale: wp.float64,
+    vsum: wp.array2d(dtype=wp.float64),
+    flow: wp.array4d(dtype=float),
+):
+    """FarnebackUpdateFlow_Blur's averaging and solve: a (2m+1)^2 box (replicated border) of the
+    five channels of M (B, 5, h, w) by running double sums, then the 2x2 solve into flow (B, 2, h, w).
+    vsum: (B, 5 (w + 2m + 2)) scratch; column x of the running column sums is at 5 (x + m + 1)."""
+    b = wp.tid()
+    height = M.shape[2]
+    width = M.shape[3]
+    base = (m + 1) * 5
+    mp2 = wp.float64(float(m + 2))
+    for x in range(width):
+        for c in range(5):
+            vsum[b, base + x * 5 + c] = wp.float64(M[b, c, 0, x]) * mp2
+    for y in range(1, m):
+        yy = wp.min(y, height - 1)
+        for x in range(width):
+            for c in range(5):
+                vsum[b, base + x * 5 + c] = vsum[b, base + x * 5 + c] + wp.float64(M[b, c, yy, x])
+    for y in range(height):
+        r0 = wp.max(y - m - 1, 0)
+        r1 = wp.min(y + m, height - 1)
+        for x in range(width):
+            for c in range(5):
+                d = M[b, c, r1, x] - M[b, c, r0, x]  # float difference, as OpenCV
+                vsum[b, base + x * 5 + c] = vsum[b, base + x * 5 + c] + wp.float64(d)
+        for x in range((m + 1) * 5):
+            vsum[b, base - 1 - x] = vsum[b, base + 4 - x]
+            vsum[b, base + width * 5 + x] = vsum[b, base + width * 5 + x - 5]
+        g11 = vsum[b, base + 0] * mp2
+        g12 = vsum[b, base + 1] * mp2
+        g22 = vsum[b, base + 2] * mp2
+        h1 = vsum[b, base + 3] * mp2
+        h2 = vsum[b, base + 4] * mp2
+        for x in range(1, m):
+            o = base + x * 5
+            g11 += vsum[b, o]
+            g12 += vsum[b, o + 1]
+            g22 += vsum[b, o + 2]
+            h1 += vsum[b, o + 3]
+            h2 += vsum[b, o + 4]
+        for x in range(width):
+            op = base + (x + m) * 5
+            om = base + (x - m) * 5 - 5
+            g11 += vsum[b, op] - vsum[b, om]
+            g12 += vsum[b, op + 1] - vsum[b, om + 1]
+            g22 += vsum[b, op + 2] - vsum[b, om + 2]
+            h1 += vsum[b, op + 3] - vsum[b, om + 3]
+            h2 += vsum[b, op + 4] - vsum[b, om + 4]
+            g11_ = g11 * scale
+            g12_ = g12 * scale
+            g22_ = g22 * scale
+            h1_ = h1 * scale
+            h2_ = h2 * scale
+            idet = wp.float64(1.0) / (g11_ * g22_ - g12_ * g12_ + wp.float64(1.0e-3))
+            flow[b, 0, y, x] = float((g11_ * h2_ - g12_ * h1_) * idet)
+            flow[b, 1, y, x] = float((g22_ * h1_ - g12_ * h2_) * idet)

@@ -199,18 +199,41 @@ class MOG2:
         return mask
 
     def _call_warp(self, x: torch.Tensor) -> torch.Tensor:
+        self.prepare(x)
+        self.update_streams(0, self.batch)
+        return self.mask
+
+    def prepare(self, frame: torch.Tensor) -> None:
+        """Warp backend, in two steps: take the frame and advance the learning rate (once per frame).
+
+        :meth:`update_streams` then updates any subset of the streams (e.g. each camera in its own
+        CPU thread); ``prepare`` + ``update_streams(0, batch)`` is the same as a call.
+        """
+        if self._warp is None:
+            raise RuntimeError("prepare/update_streams need the warp backend")
+        self._frame.copy_(self._check(frame))
+        self._lr.copy_(self._learning_rate().reshape(1))
+
+    def update_streams(self, start: int, stop: int) -> torch.Tensor:
+        """Warp backend: update streams ``start..stop-1`` with the prepared frame; returns the mask
+        (B, H, W) uint8 buffer, whose rows ``start..stop-1`` are then this frame's.
+
+        On CPU the launch runs on the calling thread without the GIL; on CUDA on torch's current
+        stream, ordered with the torch ops around it (MotionStage keeps this launch out of its CUDA
+        graph: it runs it eagerly before the replay).
+        """
         cfg, w = self.config, self._warp
         wp = w["wp"]
-        self._frame.copy_(x)
-        self._lr.copy_(self._learning_rate().reshape(1))
-        # On torch's current stream: ordered with the torch ops around it. (MotionStage keeps this
-        # launch out of its CUDA graph: it runs it eagerly before the replay.)
+        if not 0 <= start < stop <= self.batch:
+            raise ValueError(f"streams {start}..{stop - 1}: expected within 0..{self.batch - 1}")
+        hw = self.height * self.width
         stream = wp.stream_from_torch(torch.cuda.current_stream(self.device)) if self.device.type == "cuda" else None
-        wp.launch(w["kernel"], dim=self.batch * self.height * self.width, device=w["device"], stream=stream,
-                  inputs=[*w["arrays"], self.height * self.width, self.channels, cfg.n_mixtures,
+        wp.launch(w["kernel"], dim=(stop - start) * hw, device=w["device"], stream=stream,
+                  inputs=[*w["arrays"], hw, self.channels, cfg.n_mixtures,
                           float(cfg.var_threshold), float(cfg.var_threshold_gen), float(cfg.background_ratio),
                           float(cfg.var_init), float(self._var_min), float(self._var_max),
-                          float(cfg.complexity_reduction), int(cfg.detect_shadows), float(cfg.shadow_threshold), SHADOW])
+                          float(cfg.complexity_reduction), int(cfg.detect_shadows), float(cfg.shadow_threshold), SHADOW,
+                          start * hw])
         return self.mask
 
     def _shadow(self, x: torch.Tensor) -> torch.Tensor:

@@ -182,10 +182,13 @@ class Farneback:
         device: torch device.
         dtype: computation dtype (float32; float64 for reference checks, torch backend only).
         backend: ``"torch"`` (tensor ops throughout), ``"warp"`` (the matrix update and the
-            window average + solve as three Warp kernels per iteration, ``kernels/motion.py``, on
-            the same tensors; the pyramid and the expansion stay torch convolutions) or ``"auto"``:
-            Warp on CUDA, where the tensor-op form is ~10x the memory traffic and ~25 launches per
-            iteration, torch on CPU, where Warp's single thread loses to vectorised tensor ops.
+            window average + solve as Warp kernels, ``kernels/motion.py``, on the same tensors;
+            the pyramid and the expansion stay torch ops) or ``"auto"`` (Warp). On CUDA the
+            average is a vertical and a horizontal pass, a thread per pixel (the tensor-op form is
+            ~10x the memory traffic and ~25 launches per iteration); on CPU, for the box window, it
+            is OpenCV's own row-streaming loop with running double sums, one thread per image
+            (O(1) per pixel instead of O(window): 5.5 ms instead of torch's 18 ms at 672x608), so a
+            caller that wants both cores runs one image per Python thread (Warp releases the GIL).
 
     Call it with ``(prev (B, H, W), next (B, H, W))`` grey images (any real or uint8 dtype, grey
     levels 0-255) to get the flow ``(B, 2, H, W)`` pixels. For a stream, :meth:`expand` an image
@@ -230,7 +233,7 @@ class Farneback:
         self.use_conv = self.device.type == "cuda"
         if backend not in ("auto", "torch", "warp"):
             raise ValueError(f"backend: expected 'auto', 'torch' or 'warp', got {backend!r}")
-        self.backend = ("warp" if self.device.type == "cuda" else "torch") if backend == "auto" else backend
+        self.backend = "warp" if backend == "auto" else backend
         if self.backend == "warp" and dtype != torch.float32:
             raise ValueError("the warp backend computes in float32")
 
@@ -264,6 +267,17 @@ class Farneback:
         self._wp, self._km = wp, km
         self._wp_device = wp.device_from_torch(self.device)
         self._wp_streams: dict[int, object] = {}
+        # CPU, box window: OpenCV's row-streaming average + solve (farneback_box_solve_rows); its
+        # running-sum buffer is per launching thread and batch size, made on first use.
+        self._wp_rows = self.device.type == "cpu" and not self.config.gaussian_window
+        self._wp_scratch: dict[tuple, object] = {}
+        # CPU: the polynomial expansion as OpenCV's row loop too (unrolled taps; ~2x torch's shifted adds)
+        n = self._poly_n
+        self._wp_poly = None
+        if self.device.type == "cpu" and n <= km.POLY_EXP_MAX_N and self.dtype == torch.float32:
+            pad = [0.0] * (km.POLY_EXP_MAX_N - n)
+            g, xg, xxg = (km.poly_taps(*(list(t) + pad)) for t in (self._g, self._xg, self._xxg))
+            self._wp_poly = (km.farneback_poly_exp_rows(n), g, xg, xxg, *(float(v) for v in self._ig))
         m = self._win_half
         if self.config.gaussian_window:
             k = self._win_h.view(-1)[: 2 * m + 1].contiguous()
@@ -287,6 +301,21 @@ class Farneback:
             self._wp_streams[key] = self._wp.stream_from_torch(ts)
         return self._wp_streams[key]
 
+    def _row_scratch(self, batch: int, kind: str = "vsum"):
+        """The calling thread's row buffer for ``batch`` images (the widest level's size), made on
+        first use: ``"vsum"`` the running sums of the box average, ``"poly"`` the expansion's row."""
+        import threading
+
+        key = (threading.get_ident(), batch, kind)
+        if key not in self._wp_scratch:
+            wp, width = self._wp, self.levels[0].width
+            if kind == "vsum":
+                shape, dtype = (batch, 5 * (width + 2 * self._win_half + 2)), wp.float64
+            else:
+                shape, dtype = (batch, width + 2 * self._poly_n), wp.vec3
+            self._wp_scratch[key] = wp.zeros(shape, dtype=dtype, device=self._wp_device)
+        return self._wp_scratch[key]
+
     def _flow_warp(self, R0s: list[torch.Tensor], R1s: list[torch.Tensor]) -> torch.Tensor:
         wp, km = self._wp, self._km
         dev, stream = self._wp_device, self.wp_stream()
@@ -307,9 +336,14 @@ class Farneback:
             r0, r1, fl, m_, v_ = (wp.from_torch(t) for t in (R0, R1, flow, M, V))
             bx, by = level.wp_border
             wp.launch(km.farneback_update_matrices, dim=(B, h, w), inputs=[r0, r1, fl, bx, by, m_], device=dev, stream=stream)
+            vsum = self._row_scratch(B) if self._wp_rows else None
             for i in range(iterations):
-                wp.launch(km.farneback_average_rows, dim=(B, 5, h, w), inputs=[m_, wv, v_], device=dev, stream=stream)
-                wp.launch(km.farneback_average_cols_solve, dim=(B, h, w), inputs=[v_, wh, fl], device=dev, stream=stream)
+                if vsum is not None:
+                    wp.launch(km.farneback_box_solve_rows, dim=B, inputs=[m_, self._win_half, self._box_scale, vsum, fl],
+                              device=dev)
+                else:
+                    wp.launch(km.farneback_average_rows, dim=(B, 5, h, w), inputs=[m_, wv, v_], device=dev, stream=stream)
+                    wp.launch(km.farneback_average_cols_solve, dim=(B, h, w), inputs=[v_, wh, fl], device=dev, stream=stream)
                 if i < iterations - 1:
                     wp.launch(km.farneback_update_matrices, dim=(B, h, w), inputs=[r0, r1, fl, bx, by, m_],
                               device=dev, stream=stream)
@@ -338,7 +372,20 @@ class Farneback:
 
     def _poly_exp(self, x: torch.Tensor) -> torch.Tensor:
         """FarnebackPolyExp of (B, 1, h, w) images: coefficients (B, 5, h, w)."""
+        if self.backend == "warp" and self._wp_poly is not None:
+            return self._poly_exp_rows(x)
         return self._poly_exp_conv(x) if self.use_conv else self._poly_exp_shift(x)
+
+    def _poly_exp_rows(self, x: torch.Tensor) -> torch.Tensor:
+        """CPU: OpenCV's FarnebackPolyExp row loop as one Warp launch (one core per call)."""
+        wp = self._wp
+        x = x.contiguous()
+        B, _, h, w = x.shape
+        out = x.new_empty((B, 5, h, w))
+        kernel, *consts = self._wp_poly
+        wp.launch(kernel, dim=B, inputs=[wp.from_torch(x), *consts, self._row_scratch(B, "poly"), wp.from_torch(out)],
+                  device=self._wp_device)
+        return out
 
     def _poly_exp_conv(self, x: torch.Tensor) -> torch.Tensor:
         n = self._poly_n

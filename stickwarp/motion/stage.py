@@ -101,7 +101,7 @@ class MotionStage:
         if config.cpu_camera_threads and self.device.type == "cpu":
             from concurrent.futures import ThreadPoolExecutor
 
-            self._pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="stickwarp-motion")
+            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="stickwarp-motion")
         self._use_graph = bool(config.cuda_graph) and self.device.type == "cuda"
         self._graph = None
         self.graph_error: str | None = None
@@ -137,17 +137,31 @@ class MotionStage:
             if tuple(img.shape[:2]) != (self.height, self.width):
                 raise ValueError(f"{name}: expected ({self.height}, {self.width}[, 3]), got {tuple(img.shape)}")
 
-        # Everything the step reads goes into the stage's own buffers first (eager copies).
         key_t = self._key(left_t, right_t)
         cached = cfg.reuse_expansion and self._key_t1 is not None and key_t == self._key_t1
-        self._frames_t[0].copy_(to_grey(left_t, self.device))
-        self._frames_t[1].copy_(to_grey(right_t, self.device))
-        self._frames_t1[0].copy_(to_grey(left_t1, self.device))
-        self._frames_t1[1].copy_(to_grey(right_t1, self.device))
+        use_background = cfg.use_background and self._calls >= cfg.background_warmup_frames
+        if self._pool is not None and not self._use_graph:
+            # CPU: one thread per camera, every op single-threaded (intra-op OpenMP off, restored
+            # after). OpenMP's barriers are what made the stage 3-10x slower on the busy 2-core box
+            # (a team waits for its descheduled thread at every op; see _step_threads).
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                self._copy_inputs(left_t, left_t1, right_t, right_t1)
+                self._points[:n].copy_(points.to(self.device, torch.float32))
+                self._step_threads(n, use_background, expand_t=not cached)
+            finally:
+                torch.set_num_threads(threads)
+            self._calls += 1
+            if cfg.reuse_expansion:
+                self._key_t1 = self._key(left_t1, right_t1)
+            return MotionResult(self.keep[:n], self.masks[0], self.masks[1])
+
+        # Everything the step reads goes into the stage's own buffers first (eager copies).
+        self._copy_inputs(left_t, left_t1, right_t, right_t1)
         if not cached:
             for buf, r in zip(self._expansion_t, self.farneback.expand(self._frames_t)):
                 buf.copy_(r)
-        use_background = cfg.use_background and self._calls >= cfg.background_warmup_frames
         if self._use_graph and use_background:
             self._points[:n].copy_(points.to(self.device, torch.float32))
             self._points[n:].fill_(float("nan"))  # not seen by any camera: never kept
@@ -168,23 +182,29 @@ class MotionStage:
             self._key_t1 = self._key(left_t1, right_t1)
         return MotionResult(self.keep[:n], self.masks[0], self.masks[1])
 
+    def _copy_inputs(self, left_t: torch.Tensor, left_t1: torch.Tensor, right_t: torch.Tensor,
+                     right_t1: torch.Tensor) -> None:
+        for buf, img in ((self._frames_t[0], left_t), (self._frames_t[1], right_t),
+                         (self._frames_t1[0], left_t1), (self._frames_t1[1], right_t1)):
+            if img.dim() == 2:
+                buf.copy_(img)  # the conversion to float32 and the device copy in one op
+            else:
+                buf.copy_(to_grey(img, self.device))
+
     def _step(self, n: int | None, use_background: bool, update_background: bool = True) -> None:
         """The frame's work on the stage's buffers only (capturable): n points, or all with None.
         With ``update_background=False`` the background model was updated for this frame already."""
         cfg, fb = self.config, self.farneback
         with_background = cfg.use_background and use_background
-        if self._pool is not None:
-            R1 = self._masks_in_threads(with_background, update_background)
-        else:
-            R1 = fb.expand(self._frames_t1)
-            self.flow.copy_(fb.flow_from_expansions(self._expansion_t, R1))
-            foreground = None
-            if cfg.use_background:
-                bg_mask = self.background(self._frames_t) if update_background else self.background.mask
-                foreground = bg_mask == FOREGROUND  # the model is updated in every frame
-            self.masks.copy_(motion_mask(self.flow, foreground if with_background else None,
-                                         threshold=cfg.flow_threshold, cap_px=cfg.flow_threshold_cap_px,
-                                         dilate_px=cfg.dilate_px))
+        R1 = fb.expand(self._frames_t1)
+        self.flow.copy_(fb.flow_from_expansions(self._expansion_t, R1))
+        foreground = None
+        if cfg.use_background:
+            bg_mask = self.background(self._frames_t) if update_background else self.background.mask
+            foreground = bg_mask == FOREGROUND  # the model is updated in every frame
+        self.masks.copy_(motion_mask(self.flow, foreground if with_background else None,
+                                     threshold=cfg.flow_threshold, cap_px=cfg.flow_threshold_cap_px,
+                                     dilate_px=cfg.dilate_px))
         rule = cfg.camera_rule if with_background else cfg.flow_only_camera_rule
         points = self._points if n is None else self._points[:n]
         keep = self.keep if n is None else self.keep[:n]
@@ -192,39 +212,54 @@ class MotionStage:
         for buf, r in zip(self._expansion_t, R1):  # frame t+1 is the next call's frame t
             buf.copy_(r)
 
-    def _masks_in_threads(self, with_background: bool, update_background: bool) -> list[torch.Tensor]:
-        """CPU: the background update and each camera's expansion, flow and mask in their own
-        threads, torch single-threaded meanwhile (restored after). Fills ``flow`` and ``masks``.
+    def _step_threads(self, n: int, use_background: bool, expand_t: bool) -> None:
+        """CPU: the frame's work with each camera in its own thread (torch single-threaded).
 
-        Per-op OpenMP parallelism over two cores spends much of a busy machine's time in barriers;
-        whole cameras in parallel measured 2.2x faster for the flow on the shared 2-core box. The
-        Warp MOG2 kernel runs without the GIL beside them.
+        Per camera: the expansion of frame t+1 (and of t after a cache miss), the flow, that
+        camera's MOG2 update (one Warp launch, no GIL) and its mask; then each thread prunes half
+        of the cloud against both masks. Every op runs on one core with no OpenMP team, so a
+        thread that the busy machine deschedules delays only its own camera; with two OpenMP
+        threads per op, as before, each of the few hundred ops per frame waited at a barrier for
+        the slower thread: on the shared 2-core box under load that measured 1.3 s per frame
+        (6.6 s batched) against 0.5 s single-threaded, for the same work.
         """
         cfg, fb = self.config, self.farneback
-        background = None
+        with_background = cfg.use_background and use_background
+        background = self.background
+        split = cfg.use_background and background._warp is not None
+        bg_mask = None
         if cfg.use_background:
-            background = self._pool.submit(
-                lambda: self.background(self._frames_t) if update_background else self.background.mask)
+            if split:
+                background.prepare(self._frames_t)  # the frame counter advances once per frame
+            else:
+                bg_mask = background(self._frames_t)
 
-        def one(i: int) -> list[torch.Tensor]:
+        def camera(i: int) -> None:
+            if expand_t:
+                for buf, r in zip(self._expansion_t, fb.expand(self._frames_t[i:i + 1])):
+                    buf[i:i + 1].copy_(r)
             R1 = fb.expand(self._frames_t1[i:i + 1])
             flow = self.flow[i:i + 1]
             flow.copy_(fb.flow_from_expansions([r[i:i + 1] for r in self._expansion_t], R1))
-            bg_mask = background.result() if background is not None else None
-            fg = bg_mask[i:i + 1] == FOREGROUND if with_background else None
-            self.masks[i:i + 1].copy_(motion_mask(flow, fg, threshold=cfg.flow_threshold,
+            fg = None
+            if cfg.use_background:
+                mask = background.update_streams(i, i + 1) if split else bg_mask
+                fg = mask[i:i + 1] == FOREGROUND  # the model is updated in every frame
+            self.masks[i:i + 1].copy_(motion_mask(flow, fg if with_background else None, threshold=cfg.flow_threshold,
                                                   cap_px=cfg.flow_threshold_cap_px, dilate_px=cfg.dilate_px))
-            return R1
+            for buf, r in zip(self._expansion_t, R1):  # frame t+1 is the next call's frame t
+                buf[i:i + 1].copy_(r)
 
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            parts = list(self._pool.map(one, range(2)))
-            if background is not None:
-                background.result()
-        finally:
-            torch.set_num_threads(threads)
-        return [torch.cat([a, b]) for a, b in zip(*parts)]
+        list(self._pool.map(camera, range(2)))
+        rule = cfg.camera_rule if with_background else cfg.flow_only_camera_rule
+        half = (n + 1) // 2
+
+        def prune(part: int) -> None:
+            a, b = (0, half) if part == 0 else (half, n)
+            if b > a:
+                self.keep[a:b].copy_(points_on_masks(self._points[a:b], self.cameras, self.masks, rule=rule))
+
+        list(self._pool.map(prune, range(2)))
 
     def _capture(self) -> None:
         """Record the steady-state step in a CUDA graph (the eager frames before it warmed it up).
