@@ -18,6 +18,7 @@ import os
 import platform
 import pkgutil
 import sys
+import traceback
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -84,27 +85,44 @@ def main(argv: list[str] | None = None) -> int:
 
     device = resolve_device(args.device)
     ctx = Context(device=device, runs=args.runs, warmup=args.warmup, quick=args.quick)
-    results = []
-    for name in wanted:
-        produced = REGISTRY[name](ctx)
-        cases = produced if isinstance(produced, list) else [(name, produced)]
-        for case_name, case in cases:
-            row = run_case(case_name, case, ctx)
-            results.append(row)
-            print(json.dumps(row), flush=True)
-
     long_name, short = device_name(device)
     today = datetime.date.today().isoformat()
+    out = args.out or HERE / "results" / f"{today}-{short}.json"
+    command = "python perf/run.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    results = []
+    failed = []
+    for name in wanted:
+        try:  # one broken benchmark must not cost the others' figures (device time is scarce)
+            produced = REGISTRY[name](ctx)
+            cases = produced if isinstance(produced, list) else [(name, produced)]
+            for case_name, case in cases:
+                row = run_case(case_name, case, ctx)
+                results.append(row)
+                print(json.dumps(row), flush=True)
+                # written after every row: a run cut short (a device time limit) keeps what it measured
+                write_results(out, results, long_name=long_name, today=today, command=command)
+        except Exception:  # noqa: BLE001 - reported, and the run goes on
+            failed.append(name)
+            print(f"benchmark {name} failed:\n{traceback.format_exc()}", file=sys.stderr, flush=True)
+    if results:
+        print(f"wrote {out}")
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def write_results(out: Path, results: list[dict], *, long_name: str, today: str, command: str) -> None:
+    """Writes (atomically) the results document; rows already in ``out`` of other (name, size) stay."""
     doc = {
         "format": "stickwarp-perf/1",
         "date": today,
         "device": long_name,
         "cpu": f"{os.cpu_count()} cores",
         "versions": versions(),
-        "command": "python perf/run.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": command,
         "results": results,
     }
-    out = args.out or HERE / "results" / f"{today}-{short}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():  # one file per day and device: merge, newest row of a (name, size) wins
         old = json.loads(out.read_text())
@@ -113,8 +131,6 @@ def main(argv: list[str] | None = None) -> int:
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")
     tmp.replace(out)
-    print(f"wrote {out}")
-    return 0
 
 
 if __name__ == "__main__":

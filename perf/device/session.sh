@@ -2,6 +2,9 @@
 # One GPU session on the lent machine, after perf/device/pack's install has been sourced:
 #   bash perf/device/session.sh tests [PYTEST PATHS ...]   the test suite on CUDA
 #   bash perf/device/session.sh perf [BENCHMARK NAMES ...] the benchmarks on CUDA (default: all)
+#   TESTS="tests/fem tests/motion" bash perf/device/session.sh both [BENCHMARK NAMES ...]
+#                                                          tests, then benchmarks, in one call
+# Time limits (seconds): TESTS_TIMEOUT (default 540, both: 200), PERF_TIMEOUT (560, both: 360).
 # Logs and the perf JSON are left in $OUT.
 set -uo pipefail
 what=${1:-tests}; [ $# -gt 0 ] && shift
@@ -22,14 +25,20 @@ fi
 [ -e stickwarp/kernels ] || ln -s ../kernels stickwarp/kernels
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$out/gpu.txt"
 python3 -c "import torch, warp, kornia, cv2, open3d; print('torch', torch.__version__, 'warp', warp.__version__, 'cv2', cv2.__version__, 'open3d', open3d.__version__)" 2>&1 | tail -1
+run_tests() {
+  timeout "$1" python3 -m pytest $2 -q --device cuda -p no:cacheprovider -o addopts="-ra" > "$out/tests-cuda.log" 2>&1
+  grep -E "^(FAILED|ERROR)|passed|failed" "$out/tests-cuda.log" | tail -40
+}
+run_perf() {
+  # the JSON is rewritten after every row, so a run cut short keeps what it measured
+  timeout "$1" python3 perf/run.py --device cuda --runs 20 $2 --out "$out/perf-cuda.json" > "$out/perf-cuda.log" 2>&1
+  grep -v '^Module ' "$out/perf-cuda.log" | grep -v '^ *$' | tail -60
+}
 case "$what" in
-  tests)
-    paths=${*:-tests}
-    timeout 540 python3 -m pytest $paths -q --device cuda -p no:cacheprovider -o addopts="-ra" > "$out/tests-cuda.log" 2>&1
-    grep -E "^(FAILED|ERROR)|passed|failed" "$out/tests-cuda.log" | tail -40 ;;
-  perf)
-    names=${*:-all}
-    timeout 560 python3 perf/run.py --device cuda --runs 20 $names --out "$out/perf-cuda.json" > "$out/perf-cuda.log" 2>&1
-    grep -v '^Module ' "$out/perf-cuda.log" | tail -60 ;;
-  *) echo "usage: session.sh tests|perf [...]"; exit 2 ;;
+  tests) run_tests "${TESTS_TIMEOUT:-540}" "${*:-tests}" ;;
+  perf) run_perf "${PERF_TIMEOUT:-560}" "${*:-all}" ;;
+  both)
+    run_tests "${TESTS_TIMEOUT:-200}" "${TESTS:-tests}"
+    run_perf "${PERF_TIMEOUT:-360}" "${*:-all}" ;;
+  *) echo "usage: session.sh tests|perf|both [...]"; exit 2 ;;
 esac
