@@ -181,17 +181,21 @@ def mog2_update(
 # output element. The polynomial expansion and the pyramid stay torch convolutions.
 
 
-@wp.kernel
-def farneback_update_matrices(
+vec5 = wp.types.vector(length=5, dtype=float)
+
+
+@wp.func
+def farneback_matrices(
     R0: wp.array4d(dtype=float),
     R1: wp.array4d(dtype=float),
     flow: wp.array4d(dtype=float),
     border_x: wp.array(dtype=float),
     border_y: wp.array(dtype=float),
-    M: wp.array4d(dtype=float),
+    b: int,
+    y: int,
+    x: int,
 ):
-    """FarnebackUpdateMatrices: per-pixel normal equations (5 channels) for the current flow."""
-    b, y, x = wp.tid()
+    """FarnebackUpdateMatrices at one pixel: (G11, G12, G22, h1, h2) for the current flow there."""
     width = R0.shape[3]
     height = R0.shape[2]
     dx = flow[b, 0, y, x]
@@ -230,11 +234,23 @@ def farneback_update_matrices(
     r4 *= s
     r5 *= s
     r6 *= s
-    M[b, 0, y, x] = r4 * r4 + r6 * r6
-    M[b, 1, y, x] = (r4 + r5) * r6
-    M[b, 2, y, x] = r5 * r5 + r6 * r6
-    M[b, 3, y, x] = r4 * r2 + r6 * r3
-    M[b, 4, y, x] = r6 * r2 + r5 * r3
+    return vec5(r4 * r4 + r6 * r6, (r4 + r5) * r6, r5 * r5 + r6 * r6, r4 * r2 + r6 * r3, r6 * r2 + r5 * r3)
+
+
+@wp.kernel
+def farneback_update_matrices(
+    R0: wp.array4d(dtype=float),
+    R1: wp.array4d(dtype=float),
+    flow: wp.array4d(dtype=float),
+    border_x: wp.array(dtype=float),
+    border_y: wp.array(dtype=float),
+    M: wp.array4d(dtype=float),
+):
+    """FarnebackUpdateMatrices: per-pixel normal equations (5 channels) for the current flow."""
+    b, y, x = wp.tid()
+    v = farneback_matrices(R0, R1, flow, border_x, border_y, b, y, x)
+    for c in range(5):
+        M[b, c, y, x] = v[c]
 
 
 @wp.kernel
@@ -397,6 +413,104 @@ def farneback_box_solve_rows(
             for c in range(5):
                 d = M[b, c, r1, x] - M[b, c, r0, x]  # float difference, as OpenCV
                 vsum[b, base + x * 5 + c] = vsum[b, base + x * 5 + c] + wp.float64(d)
+        for x in range((m + 1) * 5):
+            vsum[b, base - 1 - x] = vsum[b, base + 4 - x]
+            vsum[b, base + width * 5 + x] = vsum[b, base + width * 5 + x - 5]
+        g11 = vsum[b, base + 0] * mp2
+        g12 = vsum[b, base + 1] * mp2
+        g22 = vsum[b, base + 2] * mp2
+        h1 = vsum[b, base + 3] * mp2
+        h2 = vsum[b, base + 4] * mp2
+        for x in range(1, m):
+            o = base + x * 5
+            g11 += vsum[b, o]
+            g12 += vsum[b, o + 1]
+            g22 += vsum[b, o + 2]
+            h1 += vsum[b, o + 3]
+            h2 += vsum[b, o + 4]
+        for x in range(width):
+            op = base + (x + m) * 5
+            om = base + (x - m) * 5 - 5
+            g11 += vsum[b, op] - vsum[b, om]
+            g12 += vsum[b, op + 1] - vsum[b, om + 1]
+            g22 += vsum[b, op + 2] - vsum[b, om + 2]
+            h1 += vsum[b, op + 3] - vsum[b, om + 3]
+            h2 += vsum[b, op + 4] - vsum[b, om + 4]
+            g11_ = g11 * scale
+            g12_ = g12 * scale
+            g22_ = g22 * scale
+            h1_ = h1 * scale
+            h2_ = h2 * scale
+            idet = wp.float64(1.0) / (g11_ * g22_ - g12_ * g12_ + wp.float64(1.0e-3))
+            flow[b, 0, y, x] = float((g11_ * h2_ - g12_ * h1_) * idet)
+            flow[b, 1, y, x] = float((g22_ * h1_ - g12_ * h2_) * idet)
+
+
+@wp.func
+def _farneback_ring_row(
+    R0: wp.array4d(dtype=float),
+    R1: wp.array4d(dtype=float),
+    flow: wp.array4d(dtype=float),
+    border_x: wp.array(dtype=float),
+    border_y: wp.array(dtype=float),
+    ring: wp.array2d(dtype=vec5),
+    b: int,
+    r: int,
+    slots: int,
+):
+    width = R0.shape[3]
+    o = (r % slots) * width
+    for x in range(width):
+        ring[b, o + x] = farneback_matrices(R0, R1, flow, border_x, border_y, b, r, x)
+
+
+@wp.kernel
+def farneback_update_box_solve_rows(
+    R0: wp.array4d(dtype=float),
+    R1: wp.array4d(dtype=float),
+    flow: wp.array4d(dtype=float),
+    border_x: wp.array(dtype=float),
+    border_y: wp.array(dtype=float),
+    m: int,
+    scale: wp.float64,
+    ring: wp.array2d(dtype=vec5),
+    vsum: wp.array2d(dtype=wp.float64),
+):
+    """One Farnebäck iteration of an image on CPU, as OpenCV's FarnebackUpdateFlow_Blur with
+    FarnebackUpdateMatrices folded in: the normal equations of row ``y + m`` are computed from the
+    current flow when the window reaches it (into a ring of ``2m + 2`` rows), summed by running
+    double sums over the (2m+1)^2 box (replicated border) and solved into row ``y`` of ``flow``
+    in place. Row ``y + m`` of the flow is still the previous iteration's when it is read, so this
+    is the same Jacobi update as the matrices-then-average form. ``ring``: (B, (2m+2) w) scratch,
+    ``vsum``: (B, 5 (w + 2m + 2)) scratch."""
+    b = wp.tid()
+    height = R0.shape[2]
+    width = R0.shape[3]
+    slots = 2 * m + 2
+    base = (m + 1) * 5
+    mp2 = wp.float64(float(m + 2))
+    for r in range(wp.min(m, height)):
+        _farneback_ring_row(R0, R1, flow, border_x, border_y, ring, b, r, slots)
+    for x in range(width):
+        v = ring[b, x]
+        for c in range(5):
+            vsum[b, base + x * 5 + c] = wp.float64(v[c]) * mp2
+    for y in range(1, m):
+        o = (wp.min(y, height - 1) % slots) * width
+        for x in range(width):
+            v = ring[b, o + x]
+            for c in range(5):
+                vsum[b, base + x * 5 + c] = vsum[b, base + x * 5 + c] + wp.float64(v[c])
+    for y in range(height):
+        r1 = y + m
+        if r1 < height and r1 >= m:
+            _farneback_ring_row(R0, R1, flow, border_x, border_y, ring, b, r1, slots)
+        o1 = (wp.min(r1, height - 1) % slots) * width
+        o0 = (wp.max(y - m - 1, 0) % slots) * width
+        for x in range(width):
+            d = ring[b, o1 + x] - ring[b, o0 + x]  # float difference, as OpenCV
+            for c in range(5):
+                vsum[b, base + x * 5 + c] = vsum[b, base + x * 5 + c] + wp.float64(d[c])
         for x in range((m + 1) * 5):
             vsum[b, base - 1 - x] = vsum[b, base + 4 - x]
             vsum[b, base + width * 5 + x] = vsum[b, base + width * 5 + x - 5]

@@ -303,7 +303,8 @@ class Farneback:
 
     def _row_scratch(self, batch: int, kind: str = "vsum"):
         """The calling thread's row buffer for ``batch`` images (the widest level's size), made on
-        first use: ``"vsum"`` the running sums of the box average, ``"poly"`` the expansion's row."""
+        first use: ``"vsum"`` the running sums of the box average, ``"ring"`` the last ``2m + 2`` rows
+        of normal equations, ``"poly"`` the expansion's row."""
         import threading
 
         key = (threading.get_ident(), batch, kind)
@@ -311,6 +312,8 @@ class Farneback:
             wp, width = self._wp, self.levels[0].width
             if kind == "vsum":
                 shape, dtype = (batch, 5 * (width + 2 * self._win_half + 2)), wp.float64
+            elif kind == "ring":
+                shape, dtype = (batch, (2 * self._win_half + 2) * width), self._km.vec5
             else:
                 shape, dtype = (batch, width + 2 * self._poly_n), wp.vec3
             self._wp_scratch[key] = wp.zeros(shape, dtype=dtype, device=self._wp_device)
@@ -331,19 +334,21 @@ class Farneback:
             else:
                 flow = F.interpolate(flow, size=(h, w), mode="bilinear", align_corners=False) * (1.0 / self.config.pyr_scale)
                 flow = flow.contiguous()
+            bx, by = level.wp_border
+            if self._wp_rows:  # CPU: the matrices, box average and solve in one row-streaming pass
+                r0, r1, fl = (wp.from_torch(t) for t in (R0, R1, flow))
+                ring, vsum = self._row_scratch(B, "ring"), self._row_scratch(B)
+                for i in range(iterations):
+                    wp.launch(km.farneback_update_box_solve_rows, dim=B, device=dev,
+                              inputs=[r0, r1, fl, bx, by, self._win_half, self._box_scale, ring, vsum])
+                continue
             M = R0.new_empty((B, 5, h, w))
             V = torch.empty_like(M)
             r0, r1, fl, m_, v_ = (wp.from_torch(t) for t in (R0, R1, flow, M, V))
-            bx, by = level.wp_border
             wp.launch(km.farneback_update_matrices, dim=(B, h, w), inputs=[r0, r1, fl, bx, by, m_], device=dev, stream=stream)
-            vsum = self._row_scratch(B) if self._wp_rows else None
             for i in range(iterations):
-                if vsum is not None:
-                    wp.launch(km.farneback_box_solve_rows, dim=B, inputs=[m_, self._win_half, self._box_scale, vsum, fl],
-                              device=dev)
-                else:
-                    wp.launch(km.farneback_average_rows, dim=(B, 5, h, w), inputs=[m_, wv, v_], device=dev, stream=stream)
-                    wp.launch(km.farneback_average_cols_solve, dim=(B, h, w), inputs=[v_, wh, fl], device=dev, stream=stream)
+                wp.launch(km.farneback_average_rows, dim=(B, 5, h, w), inputs=[m_, wv, v_], device=dev, stream=stream)
+                wp.launch(km.farneback_average_cols_solve, dim=(B, h, w), inputs=[v_, wh, fl], device=dev, stream=stream)
                 if i < iterations - 1:
                     wp.launch(km.farneback_update_matrices, dim=(B, h, w), inputs=[r0, r1, fl, bx, by, m_],
                               device=dev, stream=stream)
