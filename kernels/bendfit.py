@@ -506,9 +506,7 @@ def extra_factor(row: int, n_energy: int, scale: wp.float64):
 
 
 @wp.kernel
-def bendfit_normal(
-    jac: wp.array3d(dtype=wp.vec3d),
-    r0: wp.array2d(dtype=wp.vec3d),
+def bendfit_weights(
     mag: wp.array2d(dtype=wp.float64),
     extra: wp.array3d(dtype=wp.float64),
     n_rows: int,
@@ -519,34 +517,58 @@ def bendfit_normal(
     ls: int,
     tukey_c: wp.float64,
     fd_h: wp.array(dtype=wp.float64),
+    held: int,
+    weights: wp.array2d(dtype=wp.float64),
+    extra_jac: wp.array3d(dtype=wp.float64),
+):
+    """Thread (k, p < 14): the finite-difference Jacobian row p of the extra rows (energy rows at
+    the robust scale); thread (k, 14): the robust weights of the points (0 for invalid ones)."""
+    k, p = wp.tid()
+    sc = scale[k]
+    if p == N_PARAMS:
+        for j in range(n_points):
+            w = F64_0
+            if valid[j] != 0:
+                w = robust_weight(mag[k, j], sc, ls, tukey_c)
+            weights[k, j] = w
+        return
+    if is_held(held, p + 1):
+        return
+    for rr in range(n_rows):
+        f = extra_factor(rr, n_energy, sc)
+        extra_jac[k, p, rr] = (extra[k, p + 1, rr] * f - extra[k, 0, rr] * f) / fd_h[p]
+
+
+@wp.func
+def normal_entry(
+    jac: wp.array3d(dtype=wp.vec3d),
+    r0: wp.array2d(dtype=wp.vec3d),
+    weights: wp.array2d(dtype=wp.float64),
+    extra: wp.array3d(dtype=wp.float64),
+    extra_jac: wp.array3d(dtype=wp.float64),
+    n_rows: int,
+    n_energy: int,
+    sc: wp.float64,
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
     theta: wp.array2d(dtype=wp.float64),
     prior_w: wp.array(dtype=wp.float64),
     prior_mean: wp.array(dtype=wp.float64),
     lam: wp.array(dtype=wp.float64),
-    held: int,
+    k: int,
+    p: int,
+    q: int,
     A: wp.array3d(dtype=wp.float64),
     g: wp.array2d(dtype=wp.float64),
 ):
-    """Entry (p, q) of the damped normal matrix (q = 14: the gradient's entry p) of candidate k:
-    robustly weighted point rows, the extra rows (energy rows at the robust scale), the knots'
-    prior, Levenberg-Marquardt damping of the diagonal."""
-    k, p, q = wp.tid()
-    if q < p or is_held(held, p + 1) or is_held(held, q + 1):  # held rows: not read by the solve
-        return
-    sc = scale[k]
     acc = F64_0
     if q < N_PARAMS:
         for j in range(n_points):
             if valid[j] != 0:
-                w = robust_weight(mag[k, j], sc, ls, tukey_c)
-                acc += w * wp.dot(jac[k, p, j], jac[k, q, j])
+                acc += weights[k, j] * wp.dot(jac[k, p, j], jac[k, q, j])
         ext = F64_0
         for rr in range(n_rows):
-            f = extra_factor(rr, n_energy, sc)
-            e0 = extra[k, 0, rr] * f
-            jp = (extra[k, p + 1, rr] * f - e0) / fd_h[p]
-            jq = (extra[k, q + 1, rr] * f - e0) / fd_h[q]
-            ext += jp * jq
+            ext += extra_jac[k, p, rr] * extra_jac[k, q, rr]
         a = acc + ext
         if p == q:
             a = a + prior_w[p]
@@ -556,15 +578,48 @@ def bendfit_normal(
     else:
         for j in range(n_points):
             if valid[j] != 0:
-                w = robust_weight(mag[k, j], sc, ls, tukey_c)
-                acc += w * wp.dot(jac[k, p, j], r0[k, j])
+                acc += weights[k, j] * wp.dot(jac[k, p, j], r0[k, j])
         ext = F64_0
         for rr in range(n_rows):
-            f = extra_factor(rr, n_energy, sc)
-            e0 = extra[k, 0, rr] * f
-            jp = (extra[k, p + 1, rr] * f - e0) / fd_h[p]
-            ext += jp * e0
+            ext += extra_jac[k, p, rr] * (extra[k, 0, rr] * extra_factor(rr, n_energy, sc))
         g[k, p] = acc + ext + prior_w[p] * (theta[k, p] - prior_mean[p])
+
+
+@wp.kernel
+def bendfit_normal(
+    jac: wp.array3d(dtype=wp.vec3d),
+    r0: wp.array2d(dtype=wp.vec3d),
+    weights: wp.array2d(dtype=wp.float64),
+    extra: wp.array3d(dtype=wp.float64),
+    extra_jac: wp.array3d(dtype=wp.float64),
+    n_rows: int,
+    n_energy: int,
+    scale: wp.array(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    theta: wp.array2d(dtype=wp.float64),
+    prior_w: wp.array(dtype=wp.float64),
+    prior_mean: wp.array(dtype=wp.float64),
+    lam: wp.array(dtype=wp.float64),
+    held: int,
+    chunk: int,
+    A: wp.array3d(dtype=wp.float64),
+    g: wp.array2d(dtype=wp.float64),
+):
+    """Entries (p, q) of the damped normal matrix (q = 14: the gradient's entry p) of candidate k,
+    q from ``c chunk`` to ``(c + 1) chunk`` (1 on CUDA, the whole row on CPU): robustly weighted
+    point rows, the extra rows, the knots' prior, Levenberg-Marquardt damping of the diagonal.
+    Held rows are not written (the solve replaces them)."""
+    k, p, c = wp.tid()
+    if is_held(held, p + 1):
+        return
+    sc = scale[k]
+    q0 = wp.max(c * chunk, p)
+    q1 = wp.min(c * chunk + chunk, N_PARAMS + 1)
+    for q in range(q0, q1):
+        if q == N_PARAMS or not is_held(held, q + 1):
+            normal_entry(jac, r0, weights, extra, extra_jac, n_rows, n_energy, sc, valid, n_points, theta, prior_w,
+                         prior_mean, lam, k, p, q, A, g)
 
 
 @wp.func

@@ -1,17 +1,28 @@
 """Benchmarks of issue 8: the physical bend fit alone, and fit + FEM bend per frame.
 
     python perf/run.py --device cuda bendfit
-    python perf/run.py --device cpu --quick bendfit
+    python perf/run.py --device cpu --runs 20 --warmup 3 bendfit.fit bendfit.fit_warm
 
 Input: the skeleton bins of two consecutive frames at the bend peak of the generator's three-point
 slap shot (seed 0), built from its analytic centreline with 2 mm of noise and the gloves' gaps (no
-rendering, no skeleton), alternating frame to frame. ``bendfit.fit``: one physical fit (11 knot
-candidates x 8 iterations, then 8 refining iterations; on CUDA replayed as one torch CUDA graph when
-capture succeeds); peer: the thesis's quadratic (:class:`stickwarp.curve.CurveFitter`, Warp) on the
-same bins. ``bendfit.fit_fem``: the fit, the curve sampled at 129 arc lengths and
-:class:`stickwarp.fem.fit.TemplateBender` bending the template to it, moved rigidly frame to frame
-(steady state of the pipeline's curve + fem stages); peer: the quadratic + the same FEM.
-The issue's budget: 1.5 ms for fit + FEM per frame on one H100.
+rendering, no skeleton), alternating frame to frame, through the pipeline's call
+(``fitter(bin_sum, bin_u, bin_count, anchors)``: Warp arrays in, the curve's device buffers out).
+
+- ``bendfit.fit``: one physical fit with the default configuration (cold start each frame: 11 knot
+  candidates x 8 iterations, then 8 refining iterations) on the Warp backend
+  (:class:`stickwarp.bendfit.solver.BendFitSolver`: one launch schedule, replayed as one CUDA graph
+  on CUDA); peer: the same fit with the torch reference backend (the implementation before, same
+  results to 1e-9), same device, same run.
+- ``bendfit.fit_warm``: the same with ``warm_start=True`` (the previous frame's fit as the start,
+  4 iterations per candidate: the frame loop's steady state); peer: the torch reference, warm.
+- ``bendfit.fit_fem``: the fit, the curve sampled at 129 arc lengths and
+  :class:`stickwarp.fem.fit.TemplateBender` bending the template to it, moved rigidly frame to frame
+  (steady state of the pipeline's curve + fem stages); peer: the torch reference fit + the same FEM.
+  The issue's budget: 1.5 ms for fit + FEM per frame on one H100.
+- ``bendfit.thesis``: the thesis's quadratic (:class:`stickwarp.curve.CurveFitter`, Warp) on the
+  same bins, for scale.
+
+The peers are timed by the harness without a device sync: on CUDA they synchronise themselves.
 """
 
 from __future__ import annotations
@@ -42,6 +53,7 @@ def _frames(n_bins: int = 64, seed: int = 0):
 
 
 def _bins(frames, device):
+    """Per frame (bin_sum, bin_u, bin_count, anchors) Warp arrays, as the skeleton stage fills them."""
     import warp as wp
 
     return [(wp.array(f["sum"], dtype=wp.vec3, device=device), wp.zeros(len(f["count"]), dtype=float, device=device),
@@ -49,72 +61,104 @@ def _bins(frames, device):
             for f in frames]
 
 
-class _Graphed:
-    """A fitter replayed as a torch CUDA graph (static input buffers), else called directly."""
+class _Feed:
+    """The skeleton stage's fixed bin buffers, refilled with the next frame's bins (a device copy)
+    before each fit, as in the frame loop."""
 
-    def __init__(self, fitter, bins, device: str) -> None:
+    def __init__(self, frames_bins, device: str) -> None:
+        import warp as wp
+
+        self.frames = frames_bins
+        self.static = tuple(wp.clone(b) for b in frames_bins[0])
+        self.k = 0
+
+    def next(self) -> tuple:
+        import warp as wp
+
+        self.k ^= 1
+        for dst, src in zip(self.static, self.frames[self.k]):
+            wp.copy(dst, src)
+        return self.static
+
+
+def _synced(fn, device: str):
+    if not device.startswith("cuda"):
+        return fn
+    import torch
+    import warp as wp
+
+    def run() -> None:
+        fn()
+        torch.cuda.synchronize(device)
+        wp.synchronize_device(device)
+
+    return run
+
+
+def _fit_case(ctx: Context, warm: bool) -> Case:
+    from stickwarp.bendfit import BendFitConfig, PhysicalBendFitter
+
+    model, frames = _frames()
+    bins = _bins(frames, ctx.device)
+    cfg = BendFitConfig(warm_start=warm)
+    L = model.stick.heel_s_m
+    fast = PhysicalBendFitter(64, cfg, ctx.device, shaft_length_m=L, backend="warp")
+    ref = PhysicalBendFitter(64, cfg, ctx.device, shaft_length_m=L, backend="torch")
+    feed_fast, feed_ref = _Feed(bins, ctx.device), _Feed(bins, ctx.device)
+
+    def run() -> None:
+        fast(*feed_fast.next())
+
+    def peer() -> None:
+        ref(*feed_ref.next())
+
+    def extra() -> dict:
         import torch
-        import warp as wp
 
-        self.fitter, self.graph = fitter, None
-        self.static = [wp.clone(b) for b in bins[0]]
-        self._t = [wp.to_torch(b) for b in self.static]
-        if device.startswith("cuda"):
-            try:
-                fitter(*self.static)  # warm-up
-                torch.cuda.synchronize()
-                g = torch.cuda.CUDAGraph()
-                with torch.cuda.graph(g):
-                    fitter(*self.static)
-                self.graph = g
-            except Exception:  # noqa: BLE001 - capture not possible: time the eager path
-                self.graph = None
+        # the same frame through both once more: how far apart the two backends' results are
+        b = feed_fast.next()
+        fast.reset(), ref.reset()
+        fast(*b), ref(*b)
+        return {"cuda_graph": bool(ctx.device.startswith("cuda") and fast._solver.use_graph),
+                "curve_ok": bool(fast.curve.ok), "launches_per_fit": len(next(iter(fast._solver._schedules.values()))),
+                "max_param_diff_vs_reference": float((fast.params - ref.params).abs().max()),
+                "max_table_diff_vs_reference_m": float((fast.points_table - ref.points_table).abs().max()),
+                "torch_threads": torch.get_num_threads()}
 
-    def __call__(self, bins) -> None:
-        import warp as wp
-
-        if self.graph is None:
-            self.fitter(*bins)
-            return
-        for dst, src in zip(self._t, bins):
-            dst.copy_(wp.to_torch(src))
-        self.graph.replay()
+    iters = f"{cfg.warm_iterations if warm else cfg.iterations}"
+    return Case(fn=run, size=f"64 skeleton bins (50 filled), 14 unknowns, {cfg.knot_candidates} knot candidates x {iters} "
+                             f"+ {cfg.refine_iterations} iterations{' (warm start)' if warm else ''}",
+                peer_fn=_synced(peer, ctx.device), peer="stickwarp.bendfit torch reference backend (same fit, same device)",
+                peer_runs=max(3, min(ctx.runs, 10)), extra_fn=extra)
 
 
 @benchmark("bendfit.fit")
 def bench_fit(ctx: Context) -> Case:
-    from stickwarp.bendfit import PhysicalBendFitter
+    return _fit_case(ctx, warm=False)
+
+
+@benchmark("bendfit.fit_warm")
+def bench_fit_warm(ctx: Context) -> Case:
+    return _fit_case(ctx, warm=True)
+
+
+@benchmark("bendfit.thesis")
+def bench_thesis(ctx: Context) -> Case:
     from stickwarp.curve import CurveFitter
 
-    model, frames = _frames()
+    _, frames = _frames()
     bins = _bins(frames, ctx.device)
-    fitter = PhysicalBendFitter(64, device=ctx.device, shaft_length_m=model.stick.heel_s_m)
-    run_fit = _Graphed(fitter, bins, ctx.device)
     quad = CurveFitter(64, device=ctx.device)
-    k = [0]
-
-    def run() -> None:
-        k[0] ^= 1
-        run_fit(bins[k[0]])
-
-    def peer() -> None:
-        k[0] ^= 1
-        quad(*bins[k[0]])
-
-    return Case(fn=run, size="64 skeleton bins (50 filled), 14 unknowns, 11 knot candidates", peer_fn=peer,
-                peer="stickwarp.curve robust quadratic (thesis mode, Warp)",
-                extra_fn=lambda: {"cuda_graph": run_fit.graph is not None, "curve_ok": bool(fitter.curve.ok)})
+    feed = _Feed(bins, ctx.device)
+    return Case(fn=lambda: quad(*feed.next()), size="64 skeleton bins (50 filled), robust quadratic (thesis mode, Warp)")
 
 
 @benchmark("bendfit.fit_fem")
 def bench_fit_fem(ctx: Context) -> Case:
     import torch
 
-    from stickwarp.bendfit import PhysicalBendFitter
-    from stickwarp.curve import CurveFitter
+    from stickwarp.bendfit import BendFitConfig, PhysicalBendFitter
     from stickwarp.fem.fit import TemplateBender
-    from stickwarp.synth.scene import stick_geometry
-    from stickwarp.synth.shot import ShotModel
     from stickwarp.template import make_stick
 
     tpl = make_stick()
@@ -122,31 +166,28 @@ def bench_fit_fem(ctx: Context) -> Case:
     bins = _bins(frames, ctx.device)
     L = model.stick.heel_s_m
     s = torch.linspace(0.0, L, 129, device=ctx.device)
-    fitter = PhysicalBendFitter(64, device=ctx.device, shaft_length_m=L)
-    run_fit = _Graphed(fitter, bins, ctx.device)
-    quad = CurveFitter(64, device=ctx.device)
+    cfg = BendFitConfig(warm_start=True)
+    fast = PhysicalBendFitter(64, cfg, ctx.device, shaft_length_m=L, backend="warp")
+    ref = PhysicalBendFitter(64, cfg, ctx.device, shaft_length_m=L, backend="torch")
     poses = [f["pose"] for f in frames]
     delta = [poses[1] @ np.linalg.inv(poses[0]), poses[0] @ np.linalg.inv(poses[1])]
 
-    def make(fit, curve):
+    def make(fitter):
+        feed = _Feed(bins, ctx.device)
         bender = TemplateBender(tpl, device=ctx.device)
         bender.reset(poses[0][:3, :3], poses[0][:3, 3])
         for _ in range(2):
-            fit(bins[0])
-            bender.bend(curve().points(s))
-        k = [0]
+            fitter(*feed.next())
+            bender.bend(fitter.curve.points(s))
 
         def step() -> None:
-            i = k[0] = k[0] ^ 1
+            i = feed.k ^ 1
             bender.move_rigidly(delta[1 - i][:3, :3], delta[1 - i][:3, 3])
-            fit(bins[i])
-            bender.bend(curve().points(s))
+            fitter(*feed.next())
+            bender.bend(fitter.curve.points(s))
 
         return step
 
-    run = make(run_fit, lambda: fitter.curve)
-    peer = make(lambda b: quad(*b), lambda: quad.curve)
-    del ShotModel, stick_geometry
-    return Case(fn=run, size=f"fit + FEM bend, stick template {len(tpl.tets)} tets", peer_fn=peer,
-                peer="thesis quadratic + the same FEM", extra={"tets": len(tpl.tets)},
-                extra_fn=lambda: {"cuda_graph_fit": run_fit.graph is not None})
+    return Case(fn=make(fast), size=f"fit (warm start) + FEM bend, stick template {len(tpl.tets)} tets",
+                peer_fn=_synced(make(ref), ctx.device), peer="torch reference fit + the same FEM",
+                extra={"tets": len(tpl.tets)}, extra_fn=lambda: {"cuda_graph_fit": ctx.device.startswith("cuda")})
