@@ -151,7 +151,8 @@ class PhysicalBendFitter:
             (:class:`stickwarp.bendfit.solver.BendFitSolver`; a CUDA graph on CUDA, no host sync);
             ``"torch"``: the reference implementation in batched torch ops (this class's methods),
             the same algorithm step for step (the tests compare the two).
-        use_graph: with the ``warp`` backend on CUDA, replay the frame as one captured CUDA graph.
+        use_graph: with the ``warp`` backend, replay the frame as one captured graph (CUDA graph on
+            CUDA, Warp's CPU graph on CPU).
 
     ``fitter(bin_sum, bin_u, bin_count, anchors)``: warp arrays as the skeleton stage fills them
     (bin sums of positions (B, vec3), of chord parameters (B,), sample counts (B,) int32, anchors

@@ -50,8 +50,8 @@ class BendFitSolver:
             (9,), ``polyline`` (B, 3), ``weights`` (B,); int32 ``polyline_valid`` (B,)); written in
             place (shared memory, no copies).
         s_table: (S,) float64 the table's arc lengths (the reference's ``linspace``).
-        use_graph: replay one captured graph per frame (CUDA graph on CUDA devices; on CPU the
-            recorded launches are replayed either way).
+        use_graph: replay one captured graph per frame (a CUDA graph on CUDA devices, Warp's CPU
+            graph on CPU); else the recorded launches one by one.
 
     :meth:`step_bins` fits from the skeleton's bins (Warp arrays), :meth:`step_points` from the
     staging buffers :attr:`points` (B, 3) float64, :attr:`valid` (B,) int32 and :attr:`anchors`
@@ -276,25 +276,24 @@ class BendFitSolver:
         cmds = self._schedules.get(key)
         if cmds is None:
             cmds = self._schedules[key] = self._schedule(warm, bins)
-        if not self.wp_device.is_cuda:
-            for cmd in cmds:
-                cmd.launch()
-            return
-        # torch's current stream and Warp's: the staging copies and the readers of the outputs
-        # (torch ops) are ordered with the launches without a host sync
-        ts = torch.cuda.current_stream(torch.device(self.device))
-        wts = self._torch_streams.get(ts.cuda_stream)
-        if wts is None:
-            wts = self._torch_streams[ts.cuda_stream] = wp.stream_from_torch(ts)
-        ws = wp.get_stream(self.wp_device)
-        same = wts.cuda_stream == ws.cuda_stream
-        if not same:
-            ws.wait_stream(wts)
+        cuda = self.wp_device.is_cuda
+        if cuda:
+            # torch's current stream and Warp's: the staging copies and the readers of the outputs
+            # (torch ops) are ordered with the launches without a host sync
+            ts = torch.cuda.current_stream(torch.device(self.device))
+            wts = self._torch_streams.get(ts.cuda_stream)
+            if wts is None:
+                wts = self._torch_streams[ts.cuda_stream] = wp.stream_from_torch(ts)
+            ws = wp.get_stream(self.wp_device)
+            same = wts.cuda_stream == ws.cuda_stream
+            if not same:
+                ws.wait_stream(wts)
         if self.use_graph:
             graph = self._graphs.get(key)
             if graph is None:
                 # recording the launches loaded the module; no warm-up run (it would move the warm
-                # start's state on by a frame)
+                # start's state on by a frame). On CPU Warp replays the captured launches without
+                # their Python dispatch (~200 launches a frame).
                 with wp.ScopedCapture(device=self.wp_device, force_module_load=False) as capture:
                     for cmd in cmds:
                         cmd.launch()
@@ -303,7 +302,7 @@ class BendFitSolver:
         else:
             for cmd in cmds:
                 cmd.launch()
-        if not same:
+        if cuda and not same:
             wts.wait_stream(ws)
 
     def step_points(self, warm: bool) -> None:
