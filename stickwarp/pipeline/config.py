@@ -37,6 +37,15 @@ class RunConfig:
         time_stages: synchronise after every stage to time it (costs a little on CUDA).
         write_stage_data: also save each frame's motion masks (bit-packed) and motion-pruned
             points in ``frames/`` (for the viewer's recording; ~0.2 MB per frame).
+        refine_visible: after the alignment, correct the pose template-to-cloud on the camera-facing
+            vertices only, point-to-plane with Tukey weights, leaving out pairs whose cloud point
+            lies in front of the vertex (an occluding glove or arm):
+            :func:`stickwarp.pipeline.refine.refine_visible`. The align stage's ICP pairs every
+            template vertex, the back and the glove-hidden ones included, with its nearest cloud
+            point: from the true pose on generated slap frames it converges 16-21 mm off (12-18 mm
+            toward the camera, 1.3-1.8 deg turned); with this refinement 4-6 mm.
+        refine_visible_radii_m: its pairing distances and Tukey cut-offs per pass, metres.
+        refine_occluder_m: a cloud point this far in front of its vertex along the ray is an occluder, m.
         refine_pose: after the alignment, refine the pose with the cloud's points onto the
             camera-facing template surface (``stickwarp.pipeline.refine``). Off: on the generated
             slap shot it does not beat the alignment while the motion-pruned cloud holds the gloves'
@@ -65,6 +74,10 @@ class RunConfig:
         bend_passes: after the bend fit, this many more passes of skeleton and fit, each with the
             template bent along the last fit (plane sections, no FEM) as the skeleton's gate and
             re-centring surface (0: the thesis's single pass around the last frame's bent template).
+        first_gate_m: on tracked frames with bend passes, the first skeleton's gate and re-centring
+            distance (``skeleton.prune.recentre_radius_m`` of a second skeleton stage), metres: wide
+            enough to catch a blade the growing bend has moved away from the last frame's template;
+            the passes after it use the skeleton's own. ``None``: the skeleton's own throughout.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -76,6 +89,9 @@ class RunConfig:
     write_meshes: bool = True
     time_stages: bool = True
     write_stage_data: bool = True
+    refine_visible: bool = True
+    refine_visible_radii_m: tuple[float, ...] = (0.03, 0.02, 0.015, 0.012)
+    refine_occluder_m: float = 0.008
     refine_pose: bool = False
     refine_radii_m: tuple[float, ...] = (0.03, 0.02, 0.012, 0.008)
     jump_window_frames: int = 10
@@ -88,6 +104,7 @@ class RunConfig:
     predict_motion: bool = True
     predict_bend: bool = False
     bend_passes: int = 0
+    first_gate_m: float | None = 0.03
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

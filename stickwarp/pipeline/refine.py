@@ -113,3 +113,82 @@ def refine_pose(
             t = dR @ (t - c) + c + x[3:]
             inliers = (w > 0).sum().to(torch.float64)
     return R, t, inliers
+
+
+def refine_visible(
+    points: torch.Tensor,
+    vertices: torch.Tensor,
+    normals: torch.Tensor,
+    viewpoint: torch.Tensor,
+    *,
+    radii_m: tuple[float, ...] = (0.02, 0.015, 0.012, 0.01),
+    iterations_per_radius: int = 3,
+    occluder_m: float = 0.008,
+    damping: float = 1e-3,
+    crop_m: float = 0.06,
+    chunk: int = 4096,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rigid correction of an aligned template against a one-sided, cluttered cloud: template to cloud.
+
+    Each camera-facing template vertex pairs with its nearest cloud point within ``radius``; the
+    point-to-plane residual ``n . (R v + t - p)`` along the *template's* normal enters with a
+    Tukey weight (cut-off ``radius``). A pair whose cloud point lies more than ``occluder_m`` in
+    front of the vertex along the camera ray is left out: a glove or arm between the camera and
+    the shaft, not the shaft (the template->cloud ICP pairs the hidden shaft with the glove in
+    front and lands 5-10 mm toward the camera, 1-1.5 deg turned; measured on generated slap shots).
+    Back-facing vertices take no part (the cloud sees one side). Damped Gauss-Newton on the six
+    pose parameters about the template's centroid.
+
+    Args:
+        points: (N, 3) cloud, world metres. vertices: (V, 3) aligned template vertices, world metres;
+        normals: (V, 3) their outward unit normals. viewpoint: (3,) camera centre, world metres.
+        radii_m: per pass, the pairing distance and Tukey cut-off, metres.
+        occluder_m: a cloud point this far or further in front of its vertex (along the ray) is an
+            occluder, metres.
+        crop_m: only cloud points within this of some template vertex take part (once, at the start).
+
+    Returns:
+        ``(R (3, 3), t (3,), inliers ())`` float64: the correction ``x -> R x + t`` and the number of
+        vertices with positive weight in the last step.
+    """
+    if points.ndim != 2 or points.shape[-1] != 3 or vertices.ndim != 2 or vertices.shape[-1] != 3:
+        raise ValueError(f"refine_visible: expected (N, 3) points and (V, 3) vertices, got {tuple(points.shape)}, {tuple(vertices.shape)}")
+    dev = vertices.device
+    p = points.to(dev, torch.float64)
+    v0 = vertices.to(torch.float64)
+    n0 = normals.to(dev, torch.float64)
+    eye = viewpoint.to(dev, torch.float64).reshape(3)
+    if p.shape[0]:
+        near = torch.cat([torch.cdist(p[k:k + chunk], v0).min(dim=1).values for k in range(0, p.shape[0], chunk)])
+        p = p[near < crop_m]
+    R = torch.eye(3, dtype=torch.float64, device=dev)
+    t = torch.zeros(3, dtype=torch.float64, device=dev)
+    inliers = torch.zeros((), dtype=torch.float64, device=dev)
+    if p.shape[0] < 10:
+        return R, t, inliers
+    c = v0.mean(0)
+    for radius in radii_m:
+        for _ in range(iterations_per_radius):
+            v = v0 @ R.T + t
+            n = n0 @ R.T
+            facing = camera_facing(v, n, eye)
+            d2 = torch.cdist(v, p)
+            dist, j = d2.min(dim=1)
+            q = p[j]
+            ray = v - eye
+            ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            front = ((q - v) * ray).sum(-1) < -occluder_m
+            r = ((v - q) * n).sum(-1)
+            u = r / radius
+            ok = facing & ~front & (dist < radius) & (u.abs() < 1)
+            w = torch.where(ok, (1 - u * u) ** 2, torch.zeros_like(u))
+            J = torch.cat([torch.cross(v - c, n, dim=-1), n], dim=-1)
+            A = (J * w[:, None]).T @ J
+            b = -(J * (w * r)[:, None]).sum(0)
+            lam = damping * torch.diagonal(A).sum().clamp_min(1e-12) / 6 + 1e-12
+            x = torch.linalg.solve(A + lam * torch.eye(6, dtype=A.dtype, device=dev), b)
+            dR = _exp_so3(x[:3])
+            R = dR @ R
+            t = dR @ (t - c) + c + x[3:]
+            inliers = (w > 0).sum().to(torch.float64)
+    return R, t, inliers

@@ -72,6 +72,15 @@ class Pipeline:
         self.align = AlignStage(surface, vertex_normals(surface, template.surface_faces), viewpoint, config.align, device)
         self.skeleton = SkeletonStage(template, config.skeleton, device, capacity=config.motion.max_points,
                                       view_origin=viewpoint)
+        self.skeleton_wide = None
+        if config.run.bend_passes > 0 and config.run.first_gate_m is not None:
+            import dataclasses
+
+            prune = config.skeleton.prune
+            wide = dataclasses.replace(prune, recentre_radius_m=config.run.first_gate_m,
+                                       radius_m=max(prune.radius_m, 2.0 * config.run.first_gate_m))
+            self.skeleton_wide = SkeletonStage(template, dataclasses.replace(config.skeleton, prune=wide), device,
+                                               capacity=config.motion.max_points, view_origin=viewpoint)
         # the bend curve: the physical fit (default) or the thesis's quadratic (bendfit.mode = "thesis")
         self.curve = BendFitStage(config.skeleton.polyline.n_bins, config.bendfit, device, template=template,
                                   curve_config=config.curve)
@@ -96,6 +105,7 @@ class Pipeline:
         self.last_ok: tuple[int, np.ndarray] | None = None  # (frame, pose) of the last measured frame
         self.rest_centroid = surface.mean(axis=0)
         self._skin_samples = 257
+        self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
 
@@ -161,6 +171,17 @@ class Pipeline:
         aligned = src @ R.T + t
         if D is not None and result.mode == "track":
             pose = pose @ D  # the ICP pose takes the moved source to the world
+        if self.config.run.refine_visible:
+            from stickwarp.pipeline.refine import refine_visible
+
+            run = self.config.run
+            Rc, tc, inliers = refine_visible(frame.data["motion_points"], aligned, self._normals(aligned), self.viewpoint,
+                                             radii_m=run.refine_visible_radii_m, occluder_m=run.refine_occluder_m)
+            correction = np.eye(4)
+            correction[:3, :3], correction[:3, 3] = Rc.cpu().numpy(), tc.cpu().numpy()
+            pose = correction @ pose
+            aligned = (aligned.double() @ Rc.T + tc).float().contiguous()
+            frame.quality["refine_inliers"] = float(inliers)
         if self.config.run.refine_pose:
             from stickwarp.pipeline.refine import refine_pose
 
@@ -177,11 +198,12 @@ class Pipeline:
         frame.data["align_mode"] = result.mode
 
     def _skeleton(self, frame: Frame) -> None:
-        skeleton = self.skeleton.run(frame.data["motion_points"], frame.data["aligned_vertices"])
+        first = self.skeleton_wide if self.skeleton_wide is not None and frame.data.get("align_mode") == "track" else self.skeleton
+        skeleton = first.run(frame.data["motion_points"], frame.data["aligned_vertices"])
         frame.data["skeleton"] = skeleton
         n = frame.data["motion_points"].shape[0]  # views of the stage's buffers (diagnostics)
-        frame.data["prune_keep"] = self.skeleton.pruned.keep[:n]
-        frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
+        frame.data["prune_keep"] = first.pruned.keep[:n]
+        frame.data["skeleton_input"] = wp.to_torch(first.pruner.skeleton_input)[:n]
 
     def _curve(self, frame: Frame) -> None:
         curve = self.curve.run(frame.data["skeleton"])
@@ -193,6 +215,9 @@ class Pipeline:
             bent = self.skin(curve, R)
             frame.data["aligned_vertices"] = bent
             frame.data["skeleton"] = self.skeleton.run(frame.data["motion_points"], bent)
+            n = frame.data["motion_points"].shape[0]
+            frame.data["prune_keep"] = self.skeleton.pruned.keep[:n]
+            frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
             curve = self.curve.run(frame.data["skeleton"])
         quality = {**self.skeleton.quality(), **self.curve.quality()}
         values = torch.stack([v.float().reshape(()) for v in quality.values()]).cpu().numpy()
@@ -289,6 +314,16 @@ class Pipeline:
                                          f"frame {last[0]}'s pose, {gap} frame(s) earlier")
             return True
         return False
+
+    def _normals(self, vertices: torch.Tensor) -> torch.Tensor:
+        """Area-weighted unit vertex normals (V, 3) float64 of a posed surface, on its device."""
+        v = vertices.to(torch.float64)
+        f = self._faces_t
+        fn = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=-1)
+        n = torch.zeros_like(v)
+        for k in range(3):
+            n.index_add_(0, f[:, k], fn)
+        return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)
 
     def skin(self, curve: Any, rotation: torch.Tensor) -> torch.Tensor:
         """The rest template's surface bent along ``curve`` by plane-section kinematics, (V, 3) float32
