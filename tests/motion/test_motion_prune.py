@@ -101,7 +101,7 @@ def test_motion_mask_and_dilation_match_kornia():
     kornia = pytest.importorskip("kornia")
     rng = np.random.default_rng(2)
     mask = torch.from_numpy(rng.random((2, 40, 50)) < 0.02)
-    for r in (1, 2):
+    for r in (1, 2, 3, 5):  # 3: the stage's default
         ref = kornia.morphology.dilation(mask[:, None].float(), torch.ones(2 * r + 1, 2 * r + 1), border_type="constant",
                                          border_value=0.0)[:, 0] > 0
         assert torch.equal(dilate(mask, r), ref)
