@@ -474,6 +474,54 @@ def bendfit_scale(
         scale[k] = wp.max(wp.float64(1.4826) * mj, min_scale_m)
 
 
+@wp.kernel
+def bendfit_scale_select(
+    mag: wp.array2d(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    state_i: wp.array(dtype=wp.int32),
+    min_scale_m: wp.float64,
+    work: wp.array2d(dtype=wp.float64),
+    scale: wp.array(dtype=wp.float64),
+):
+    """The robust scale of :func:`bendfit_scale` by selection (Hoare's quickselect in ``work[k]``),
+    one thread per candidate: the same value in O(B) instead of O(B^2) (the CPU's layout)."""
+    k = wp.tid()
+    n = int(0)
+    for j in range(n_points):
+        if valid[j] != 0:
+            work[k, n] = mag[k, j]
+            n += 1
+    if n == 0:
+        scale[k] = wp.float64(wp.inf)
+        return
+    target = (n - 1) // 2
+    lo = int(0)
+    hi = n - 1
+    while lo < hi:
+        pivot = work[k, (lo + hi) // 2]
+        i = lo
+        j = hi
+        while i <= j:
+            while work[k, i] < pivot:
+                i += 1
+            while work[k, j] > pivot:
+                j -= 1
+            if i <= j:
+                t = work[k, i]
+                work[k, i] = work[k, j]
+                work[k, j] = t
+                i += 1
+                j -= 1
+        if target <= j:
+            hi = j
+        elif target >= i:
+            lo = i
+        else:
+            break
+    scale[k] = wp.max(wp.float64(1.4826) * work[k, target], min_scale_m)
+
+
 @wp.func
 def robust_weight(m: wp.float64, scale: wp.float64, ls: int, c: wp.float64):
     if ls != 0:
@@ -753,6 +801,31 @@ def robust_cost(
 
 
 @wp.kernel
+def bendfit_candidate_cost(
+    theta: wp.array2d(dtype=wp.float64),
+    n_candidates: int,
+    r0: wp.array2d(dtype=wp.vec3d),
+    extra: wp.array3d(dtype=wp.float64),
+    scale: wp.array(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    n_rows: int,
+    n_energy: int,
+    tukey_c: wp.float64,
+    prior_w: wp.array(dtype=wp.float64),
+    prior_mean: wp.array(dtype=wp.float64),
+    cost: wp.array(dtype=wp.float64),
+):
+    """Robust cost of candidate k at the candidates' smallest scale (Tukey)."""
+    k = wp.tid()
+    common = scale[0]
+    for m in range(1, n_candidates):
+        common = wp.min(common, scale[m])
+    cost[k] = robust_cost(r0, extra, theta, k, valid, n_points, n_rows, n_energy, common, 0, tukey_c, prior_w,
+                          prior_mean)
+
+
+@wp.kernel
 def bendfit_accept(
     r0: wp.array2d(dtype=wp.vec3d),
     extra: wp.array3d(dtype=wp.float64),
@@ -808,16 +881,6 @@ def bendfit_to_plane(theta: wp.array2d(dtype=wp.float64)):
 def bendfit_select(
     theta: wp.array2d(dtype=wp.float64),
     n_candidates: int,
-    r0: wp.array2d(dtype=wp.vec3d),
-    extra: wp.array3d(dtype=wp.float64),
-    scale: wp.array(dtype=wp.float64),
-    valid: wp.array(dtype=wp.int32),
-    n_points: int,
-    n_rows: int,
-    n_energy: int,
-    tukey_c: wp.float64,
-    prior_w: wp.array(dtype=wp.float64),
-    prior_mean: wp.array(dtype=wp.float64),
     grid: wp.array(dtype=wp.float64),
     damping: wp.float64,
     cost: wp.array(dtype=wp.float64),
@@ -825,16 +888,11 @@ def bendfit_select(
     lam: wp.array(dtype=wp.float64),
     taken: wp.array(dtype=wp.float64),
 ):
-    """The best candidate by robust cost at their smallest scale, its knot refined by a parabola
-    through its neighbours' costs; the start of the refinement (one thread)."""
+    """The best candidate by robust cost (:func:`bendfit_candidate_cost`), its knot refined by a
+    parabola through its neighbours' costs; the start of the refinement (one thread)."""
     K = n_candidates
-    common = scale[0]
-    for k in range(1, K):
-        common = wp.min(common, scale[k])
     best = int(0)
-    for k in range(K):
-        cost[k] = robust_cost(r0, extra, theta, k, valid, n_points, n_rows, n_energy, common, 0, tukey_c, prior_w,
-                              prior_mean)
+    for k in range(1, K):
         if cost[k] < cost[best]:
             best = k
     i = wp.clamp(best, 1, K - 2)

@@ -126,6 +126,7 @@ class BendFitSolver:
         self._J = z((Kc, P, B), wp.vec3d)
         self._scale = z(Kc, wp.float64)
         self._w = z((Kc, B), wp.float64)
+        self._sel = z((Kc, B), wp.float64)
         self._Jg = z((Kc, P, R), wp.float64)
         self._A = z((Kc, P, P), wp.float64)
         self._g = z((Kc, P), wp.float64)
@@ -191,8 +192,12 @@ class BendFitSolver:
             r0, mag, sj, self._J]))
 
     def _scale_cmd(self, cmds: list, n: int, mag) -> None:
-        cmds.append(self._record(self.K.bendfit_scale, (n, self.n_bins), [
-            mag, self._valid, self.n_bins, self._state, wp.float64(self.config.min_scale_m), self._scale]))
+        if self.samples_per_thread > 1:  # CPU: a selection per candidate
+            cmds.append(self._record(self.K.bendfit_scale_select, n, [
+                mag, self._valid, self.n_bins, self._state, wp.float64(self.config.min_scale_m), self._sel, self._scale]))
+        else:  # CUDA: a thread per point counts its rank
+            cmds.append(self._record(self.K.bendfit_scale, (n, self.n_bins), [
+                mag, self._valid, self.n_bins, self._state, wp.float64(self.config.min_scale_m), self._scale]))
 
     def _step(self, cmds: list, theta: wp.array, n: int, ls: bool, held: int) -> None:
         """One Levenberg-Marquardt step of n candidates (the reference's ``_step``)."""
@@ -249,10 +254,11 @@ class BendFitSolver:
         self._tables(cmds, self._theta, Kc, 1, self._base, self._plane, self._T, self._C, self._E, True)
         self._foot(cmds, Kc, 1, self._C, self._T, self._r0, self._mag, self._sj)
         self._scale_cmd(cmds, Kc, self._mag)
-        cmds.append(self._record(K.bendfit_select, 1, [
+        cmds.append(self._record(K.bendfit_candidate_cost, Kc, [
             self._theta, Kc, self._r0, self._E, self._scale, self._valid, B, self.n_rows, self._energy_n, c,
-            self._prior_w, self._prior_mean, self._grid, wp.float64(cfg.damping), self._cost, self._theta2, self._lam,
-            self._taken]))
+            self._prior_w, self._prior_mean, self._cost]))
+        cmds.append(self._record(K.bendfit_select, 1, [
+            self._theta, Kc, self._grid, wp.float64(cfg.damping), self._cost, self._theta2, self._lam, self._taken]))
         # phase 2: the best candidate, every unknown free
         free = _bits([8, 9, 10]) if cfg.planar else _bits([13])
         for _ in range(cfg.refine_iterations):
