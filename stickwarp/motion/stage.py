@@ -283,5 +283,15 @@ class MotionStage:
         self._graph = graph
 
     def kept_points(self, points: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-        """``points[keep]``: the pruned cloud (M, 3). Synchronises (its size is data-dependent)."""
-        return points.to(self.device)[keep]
+        """``points[keep]``: the pruned cloud (M, 3). Synchronises (its size is data-dependent).
+
+        On CPU single-threaded like the rest of the stage: the boolean index with two OpenMP
+        threads took 40-50 ms on the loaded 2-core box (about 1 ms alone)."""
+        if self.device.type != "cpu":
+            return points.to(self.device)[keep]
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return points.to(self.device)[keep]
+        finally:
+            torch.set_num_threads(threads)

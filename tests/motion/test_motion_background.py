@@ -84,6 +84,31 @@ def test_mog2_fixed_learning_rate_and_reset(backend, device):
     assert (ours(torch.from_numpy(frames[0])[None].to(device)) == 255).all()  # first frame: all new
 
 
+@pytest.mark.parametrize("colour,shadows", [(False, False), (True, True)], ids=["grey", "colour-shadows"])
+def test_mog2_warp_device_is_bitwise_the_cpu_kernel(colour, shadows, device):
+    """The Warp kernel on ``device`` makes the CPU build's decisions bit for bit: with contraction off
+    both run the same IEEE single-precision operations in the same order (correctly rounded
+    division, no FTZ, no fast math). On CPU: the per-stream split launches against one launch."""
+    cfg = MOG2Config(detect_shadows=shadows, backend="warp")
+    c = 3 if colour else 1
+    other = "cpu" if device != "cpu" else None
+    a = MOG2((W, H), batch=2, channels=c, config=cfg, device=device)
+    b = MOG2((W, H), batch=2, channels=c, config=cfg, device=other or "cpu")
+    for f, g in zip(_sequence(colour, frames=50), _sequence(colour, frames=50, seed=5)):
+        x = torch.from_numpy(np.stack([f, g]))
+        x = x.permute(0, 3, 1, 2) if colour else x
+        ma = a(x.to(device)).cpu()
+        if other is None:  # CPU: one stream at a time, as the stage's camera threads do
+            b.prepare(x)
+            b.update_streams(1, 2)
+            mb = b.update_streams(0, 1).clone()
+        else:
+            mb = b(x).clone()
+        assert torch.equal(ma, mb)
+    for name in ("weight", "variance", "mean", "nmodes"):
+        assert torch.equal(getattr(a, name).cpu(), getattr(b, name)), name
+
+
 def test_mog2_rejects_bad_input():
     with pytest.raises(ValueError, match="frame: expected"):
         MOG2((W, H))(torch.zeros(1, H, W + 1))
