@@ -591,3 +591,358 @@ def fem_matvec_finish_reset_kernel(
         v = v + beta * y[i]
     Ap[i] = wp.vec3(0.0)
     z[i] = v
+
+
+# ---------------------------------------------------------------------------------------------
+# Two-level preconditioner: block Jacobi (3x3 node blocks) plus a coarse correction on the rigid
+# modes of node aggregates (slices along the shaft and the blade), additive:
+#     M^-1 r = D^-1 r + P Ac^-1 P^T r,   Ac = P^T A P,
+# P's six columns per aggregate ``j`` are the translations and the infinitesimal rotations about
+# its centroid ``c_j`` at the current positions: ``(P c)_i = t_j + w_j x (x_i - c_j)``. Aggregates
+# are numbered so that every element (and every constraint tet) touches slices ``j`` and ``j + 1`` at
+# most: ``Ac`` is block tridiagonal with 6x6 blocks ``D[j]`` (diagonal) and ``O[j]`` (block ``(j+1, j)``).
+# The coarse problem is float64 (it carries the beam's ill-conditioned bending modes).
+
+mat66d = wp.types.matrix(shape=(6, 6), dtype=wp.float64)
+mat36d = wp.types.matrix(shape=(3, 6), dtype=wp.float64)
+vec6d = wp.types.vector(length=6, dtype=wp.float64)
+
+
+@wp.func
+def rigid_basis(rho: wp.vec3d):
+    """``Phi = [I | -[rho]x]`` (3x6): ``Phi (t, w) = t + w x rho``."""
+    Phi = mat36d()
+    one = wp.float64(1.0)
+    Phi[0, 0] = one
+    Phi[1, 1] = one
+    Phi[2, 2] = one
+    Phi[0, 4] = rho[2]
+    Phi[0, 5] = -rho[1]
+    Phi[1, 3] = -rho[2]
+    Phi[1, 5] = rho[0]
+    Phi[2, 3] = rho[1]
+    Phi[2, 4] = -rho[0]
+    return Phi
+
+
+@wp.func
+def strain_voigt(G: wp.mat33d):
+    """``sym(G)`` as ``(e00, e11, e22, e01, e02, e12)``."""
+    h = wp.float64(0.5)
+    return vec6d(G[0, 0], G[1, 1], G[2, 2], h * (G[0, 1] + G[1, 0]), h * (G[0, 2] + G[2, 0]), h * (G[1, 2] + G[2, 1]))
+
+
+@wp.func
+def rigid_strains(Rt: wp.mat33d, s: wp.vec3d, M: wp.mat33d):
+    """Rows: the rotated element strains of the six rigid modes of one aggregate, from
+    ``s = sum_a g_a`` and ``M = sum_a rho_a g_a^T`` over the element's nodes in that aggregate
+    (translation ``e_m``: ``G = e_m s^T``; rotation about ``e_m``: ``G = [e_m]x M``)."""
+    e0 = wp.vec3d(wp.float64(1.0), wp.float64(0.0), wp.float64(0.0))
+    e1 = wp.vec3d(wp.float64(0.0), wp.float64(1.0), wp.float64(0.0))
+    e2 = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+    return wp.matrix_from_rows(
+        strain_voigt(Rt * wp.outer(e0, s)), strain_voigt(Rt * wp.outer(e1, s)), strain_voigt(Rt * wp.outer(e2, s)),
+        strain_voigt(Rt * (wp.skew(e0) * M)), strain_voigt(Rt * (wp.skew(e1) * M)), strain_voigt(Rt * (wp.skew(e2) * M)))
+
+
+@wp.func
+def elastic_voigt_weights(mu: wp.float64, lam: wp.float64):
+    """``W`` with ``eps_a^T W eps_b = 2 mu eps_a : eps_b + lam tr(eps_a) tr(eps_b)`` (Voigt rows)."""
+    W = mat66d()
+    for i in range(3):
+        W[i, i] = wp.float64(2.0) * mu
+        W[i + 3, i + 3] = wp.float64(4.0) * mu
+        for j in range(3):
+            W[i, j] = W[i, j] + lam
+    return W
+
+
+@wp.kernel
+def fem_coarse_centroid_kernel(
+    x: wp.array(dtype=wp.vec3d),
+    agg_offsets: wp.array(dtype=int),
+    agg_nodes: wp.array(dtype=int),
+    centroid: wp.array(dtype=wp.vec3d),
+):
+    j = wp.tid()
+    c = wp.vec3d()
+    start = agg_offsets[j]
+    stop = agg_offsets[j + 1]
+    for k in range(start, stop):
+        c += x[agg_nodes[k]]
+    centroid[j] = c / wp.float64(wp.max(stop - start, 1))
+
+
+@wp.kernel
+def fem_coarse_offset_kernel(
+    x: wp.array(dtype=wp.vec3d),
+    aggregate: wp.array(dtype=int),
+    centroid: wp.array(dtype=wp.vec3d),
+    offset: wp.array(dtype=wp.vec3d),
+):
+    i = wp.tid()
+    offset[i] = x[i] - centroid[aggregate[i]]
+
+
+@wp.kernel
+def fem_coarse_element_kernel(
+    tets: wp.array(dtype=wp.vec4i),
+    Dm_inv: wp.array(dtype=wp.mat33),
+    volume: wp.array(dtype=float),
+    material: wp.array(dtype=float),
+    rotation: wp.array(dtype=wp.mat33),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    coarse_diag: wp.array(dtype=mat66d),
+    coarse_off: wp.array(dtype=mat66d),
+):
+    """Element ``e``'s part of ``P^T (R K_e R^T) P``: with ``eps_m`` the rotated strain of coarse mode
+    ``m``, the bilinear form is ``V eps_m^T W eps_n`` (the same as ``fem_element_matvec_kernel``)."""
+    e = wp.tid()
+    t = tets[e]
+    Di = Dm_inv[e]
+    j0 = wp.min(wp.min(aggregate[t[0]], aggregate[t[1]]), wp.min(aggregate[t[2]], aggregate[t[3]]))
+    s0 = wp.vec3d()
+    s1 = wp.vec3d()
+    M0 = wp.mat33d()
+    M1 = wp.mat33d()
+    spans = int(0)
+    for a in range(4):
+        n = t[a]
+        ga = wp.vec3d(shape_gradient(Di, a))
+        G = wp.outer(offset[n], ga)
+        if aggregate[n] == j0:
+            s0 += ga
+            M0 += G
+        else:
+            s1 += ga
+            M1 += G
+            spans = 1
+    lm = lame_parameters(material[0], material[1])
+    W = wp.float64(volume[e]) * elastic_voigt_weights(wp.float64(lm[0]), wp.float64(lm[1]))
+    Rt = wp.transpose(wp.mat33d(rotation[e]))
+    E0 = rigid_strains(Rt, s0, M0)
+    WE0 = W * wp.transpose(E0)
+    wp.atomic_add(coarse_diag, j0, E0 * WE0)
+    if spans == 1:
+        E1 = rigid_strains(Rt, s1, M1)
+        wp.atomic_add(coarse_diag, j0 + 1, E1 * (W * wp.transpose(E1)))
+        wp.atomic_add(coarse_off, j0, E1 * WE0)
+
+
+@wp.kernel
+def fem_coarse_constraint_kernel(
+    con_nodes: wp.array(dtype=wp.vec4i),
+    con_bary: wp.array(dtype=wp.vec4),
+    con_stiffness: wp.array(dtype=float),
+    con_proj: wp.array(dtype=wp.mat33),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    coarse_diag: wp.array(dtype=mat66d),
+    coarse_off: wp.array(dtype=mat66d),
+):
+    """Penalty part ``k psi_J^T P psi_J'`` with ``psi_J = sum_{a in J} w_a Phi_a``."""
+    s = wp.tid()
+    n = con_nodes[s]
+    w = con_bary[s]
+    j0 = wp.min(wp.min(aggregate[n[0]], aggregate[n[1]]), wp.min(aggregate[n[2]], aggregate[n[3]]))
+    psi0 = mat36d()
+    psi1 = mat36d()
+    spans = int(0)
+    for a in range(4):
+        Phi = wp.float64(w[a]) * rigid_basis(offset[n[a]])
+        if aggregate[n[a]] == j0:
+            psi0 += Phi
+        else:
+            psi1 += Phi
+            spans = 1
+    P = wp.float64(con_stiffness[s]) * wp.mat33d(con_proj[s])
+    Ppsi0 = P * psi0
+    wp.atomic_add(coarse_diag, j0, wp.transpose(psi0) * Ppsi0)
+    if spans == 1:
+        wp.atomic_add(coarse_diag, j0 + 1, wp.transpose(psi1) * (P * psi1))
+        wp.atomic_add(coarse_off, j0, wp.transpose(psi1) * Ppsi0)
+
+
+@wp.kernel
+def fem_coarse_node_kernel(
+    proximal: wp.array(dtype=float),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    coarse_diag: wp.array(dtype=mat66d),
+):
+    """Proximal part ``alpha_i Phi_i^T Phi_i``."""
+    i = wp.tid()
+    a = proximal[i]
+    if a != 0.0:
+        Phi = rigid_basis(offset[i])
+        wp.atomic_add(coarse_diag, aggregate[i], wp.float64(a) * (wp.transpose(Phi) * Phi))
+
+
+@wp.func
+def cholesky66(M: mat66d):
+    """Lower Cholesky factor of a symmetric 6x6 matrix; a non-positive pivot (a rigid mode that
+    the aggregate's nodes do not span, e.g. collinear nodes) is replaced by a tiny one."""
+    L = mat66d()
+    scale = wp.float64(1.0e-300)
+    for i in range(6):
+        scale = wp.max(scale, wp.abs(M[i, i]))
+    for j in range(6):
+        s = M[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        d = wp.sqrt(wp.max(s, wp.float64(1.0e-14) * scale))
+        L[j, j] = d
+        for i in range(j + 1, 6):
+            v = M[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / d
+    return L
+
+
+@wp.func
+def forward66(L: mat66d, b: vec6d):
+    """``L^-1 b`` for lower-triangular ``L``."""
+    y = vec6d()
+    for i in range(6):
+        v = b[i]
+        for k in range(i):
+            v -= L[i, k] * y[k]
+        y[i] = v / L[i, i]
+    return y
+
+
+@wp.func
+def backward66(L: mat66d, b: vec6d):
+    """``L^-T b`` for lower-triangular ``L``."""
+    y = vec6d()
+    for ii in range(6):
+        i = 5 - ii
+        v = b[i]
+        for k in range(i + 1, 6):
+            v -= L[k, i] * y[k]
+        y[i] = v / L[i, i]
+    return y
+
+
+@wp.kernel
+def fem_coarse_factor_kernel(
+    coarse_diag: wp.array(dtype=mat66d),
+    coarse_off: wp.array(dtype=mat66d),
+    count: int,
+    factor_diag: wp.array(dtype=mat66d),
+    factor_off: wp.array(dtype=mat66d),
+):
+    """One thread: block Cholesky of the block-tridiagonal coarse matrix, ``Ac = L L^T`` with
+    ``L`` block lower bidiagonal: ``B_j = O_{j-1} L_{j-1}^-T`` (``factor_off[j]``, block ``(j, j-1)``)
+    and ``L_j L_j^T = D_j - B_j B_j^T`` (``factor_diag[j]``)."""
+    for j in range(count):
+        S = coarse_diag[j]
+        if j > 0:
+            O = coarse_off[j - 1]
+            Lp = factor_diag[j - 1]
+            B = wp.matrix_from_rows(forward66(Lp, O[0]), forward66(Lp, O[1]), forward66(Lp, O[2]),
+                                    forward66(Lp, O[3]), forward66(Lp, O[4]), forward66(Lp, O[5]))
+            factor_off[j] = B
+            S = S - B * wp.transpose(B)
+        factor_diag[j] = cholesky66(S)
+
+
+@wp.func
+def coarse_sweeps(factor_diag: wp.array(dtype=mat66d), factor_off: wp.array(dtype=mat66d), count: int,
+                  y: wp.array(dtype=wp.float64), stride: int, offset: int):
+    """In place ``y <- Ac^-1 y`` for the factor, ``y``'s block ``j`` at ``(6 j + m) * stride + offset``."""
+    prev = vec6d()
+    for j in range(count):
+        r = vec6d()
+        for m in range(6):
+            r[m] = y[(6 * j + m) * stride + offset]
+        if j > 0:
+            r = r - factor_off[j] * prev
+        prev = forward66(factor_diag[j], r)
+        for m in range(6):
+            y[(6 * j + m) * stride + offset] = prev[m]
+    nxt = vec6d()
+    for jj in range(count):
+        j = count - 1 - jj
+        r = vec6d()
+        for m in range(6):
+            r[m] = y[(6 * j + m) * stride + offset]
+        if jj > 0:
+            r = r - wp.transpose(factor_off[j + 1]) * nxt
+        nxt = backward66(factor_diag[j], r)
+        for m in range(6):
+            y[(6 * j + m) * stride + offset] = nxt[m]
+
+
+@wp.kernel
+def fem_coarse_solve_kernel(factor_diag: wp.array(dtype=mat66d), factor_off: wp.array(dtype=mat66d), count: int,
+                            y: wp.array(dtype=wp.float64)):
+    """One thread: ``y <- Ac^-1 y`` by the block forward and backward sweeps (CPU path)."""
+    coarse_sweeps(factor_diag, factor_off, count, y, 1, 0)
+
+
+@wp.kernel
+def fem_coarse_inverse_kernel(factor_diag: wp.array(dtype=mat66d), factor_off: wp.array(dtype=mat66d), count: int,
+                              inverse: wp.array(dtype=wp.float64)):
+    """Thread ``c``: column ``c`` of ``Ac^-1`` into ``inverse`` (n x n, row-major), by the sweeps on
+    the unit vector (consecutive threads touch consecutive addresses). CUDA path: the coarse solve
+    in the CG loop is then one parallel matrix-vector product."""
+    c = wp.tid()
+    n = 6 * count
+    for i in range(n):
+        inverse[i * n + c] = wp.float64(0.0)
+    inverse[c * n + c] = wp.float64(1.0)
+    coarse_sweeps(factor_diag, factor_off, count, inverse, n, c)
+
+
+@wp.kernel
+def fem_coarse_dense_mv_kernel(inverse: wp.array(dtype=wp.float64), rhs: wp.array(dtype=wp.float64),
+                               n: int, out: wp.array(dtype=wp.float64)):
+    """``out = Ac^-1 rhs`` with the explicit (symmetric) inverse: thread ``i`` reads column ``i``."""
+    i = wp.tid()
+    v = wp.float64(0.0)
+    for k in range(n):
+        v += inverse[k * n + i] * rhs[k]
+    out[i] = v
+
+
+@wp.kernel
+def fem_coarse_restrict_kernel(
+    r: wp.array(dtype=wp.vec3),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    out: wp.array(dtype=wp.float64),
+):
+    """``out += P^T r``: per aggregate the force ``sum r_i`` and moment ``sum rho_i x r_i``."""
+    i = wp.tid()
+    j = 6 * aggregate[i]
+    f = wp.vec3d(r[i])
+    q = wp.cross(offset[i], f)
+    for m in range(3):
+        wp.atomic_add(out, j + m, f[m])
+        wp.atomic_add(out, j + 3 + m, q[m])
+
+
+@wp.kernel
+def fem_two_level_apply_kernel(
+    inv_diag: wp.array(dtype=wp.mat33),
+    x: wp.array(dtype=wp.vec3),
+    y: wp.array(dtype=wp.vec3),
+    z: wp.array(dtype=wp.vec3),
+    alpha: float,
+    beta: float,
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    coarse: wp.array(dtype=wp.float64),
+):
+    """``z = alpha (D^-1 x + P yc) + beta y`` with the coarse solution ``yc``."""
+    i = wp.tid()
+    j = 6 * aggregate[i]
+    t = wp.vec3d(coarse[j], coarse[j + 1], coarse[j + 2])
+    w = wp.vec3d(coarse[j + 3], coarse[j + 4], coarse[j + 5])
+    v = alpha * (inv_diag[i] * x[i] + wp.vec3(t + wp.cross(w, offset[i])))
+    if beta != 0.0:
+        v = v + beta * y[i]
+    z[i] = v

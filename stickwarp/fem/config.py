@@ -9,10 +9,44 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["FemConfig", "FLEX85_BENDING_STIFFNESS_NM2"]
+__all__ = ["FemConfig", "FLEX85_BENDING_STIFFNESS_NM2", "RECOMMENDED_STICK_RESOLUTION"]
 
 #: Bending stiffness EI of a flex-85 shaft (N m^2).
 FLEX85_BENDING_STIFFNESS_NM2 = 310.0
+
+#: The coarsest parametric-stick resolution (``stickwarp.template.StickResolution`` fields) that
+#: passes the fit check with margin: ~7.1k tets. Bending the template to the generator's true
+#: centrelines (tests/fem/test_fit.py: slap shot, frames 0, 4, 6, 8, 9, up to 28 deg between the
+#: A and C frames; converged solves) gives the worst vertex RMS and the worst marker-angle error
+#: against the truth (limits 2 mm, 0.3 deg):
+#:
+#: ==========================================  =====  ===========================  ==============
+#: width, depth cells; shaft, blade stations   tets   slap seed 0                  slap seed 1
+#: ==========================================  =====  ===========================  ==============
+#: 4, 3; 40 mm, 15 mm ("coarse" preset)        4.8k   8.9 mm, 0.09 deg (fails)
+#: 4, 3; 40 mm, 8 mm                           7.1k   9.3 mm, 0.08 deg (fails)
+#: 4, 3; 25 mm, 10 mm                          7.3k   3.7 mm, 0.12 deg (fails)
+#: 4, 3; 20 mm, 15 mm                          6.9k   2.1 mm, 0.18 deg (fails)
+#: **4, 3; 15 mm, 30 mm** (this)               7.1k   0.97 mm, 0.10 deg            1.01 mm, 0.10 deg
+#: 4, 3; 15 mm, 20 mm                          7.7k   0.93 mm, 0.12 deg            0.98 mm, 0.11 deg
+#: 4, 3; 15 mm, 15 mm                          8.4k   0.93 mm, 0.12 deg            0.99 mm, 0.11 deg
+#: 4, 3; 12 mm, 8 mm                           12.1k  0.48 mm, 0.10 deg
+#: 6, 3; 15 mm, 8 mm ("medium" preset)         16.0k  0.55 mm, 0.10 deg
+#: TetGen of the shot's surface, quality 2.0   17.2k  0.30 mm, 0.05 deg
+#: TetGen of the shot's surface, quality 1.5   25.9k  0.27 mm, 0.01 deg  (the pipeline's template)
+#: ==========================================  =====  ===========================  ==============
+#:
+#: (The wrist shot's frames 0-9 bend less: 0.10 mm, 0.05 deg at 7.7k and 8.4k.) The station spacing
+#: along the shaft decides it: the error is the blade's (a heel section turned by a fraction of a
+#: degree moves the toe by millimetres); 15 mm passes with a 2x margin on the vertices and 3x on the
+#: angles, 20 mm does not pass; the blade's spacing and the section's cells hardly matter. The
+#: pipeline's template is TetGen's mesh of the shot's surface, whose size is set by TetGen's quality
+#: bound (radius-edge 1.5: ~26k tets whatever ``template_resolution``; the presets' edge lengths do
+#: not bind); a bound of 2.0 gives 17k tets at the same accuracy. (Before the two-level
+#: preconditioner the "coarse" preset appeared to pass: the solves stopped early and the proximal
+#: term held the blade near the kinematic warm start; converged, its equilibrium is 9 mm off.)
+RECOMMENDED_STICK_RESOLUTION = dict(width_cells=4, depth_cells=3, corner_segments=2, shaft_segment_m=0.015,
+                                    blade_segment_m=0.03)
 
 
 @dataclasses.dataclass
@@ -38,8 +72,10 @@ class FemConfig:
             cost Jacobi-CG hundreds of iterations per solve and drift from frame to frame.
         twist_constraint_stiffness_n_per_m: penalty stiffness (N/m) of one twist constraint.
         proximal_relative: weight of the proximal term ``alpha/2 |x - x_k|^2`` relative to each node's
-            stiffness diagonal. It vanishes at the solution (no bias) and pins the one rigid mode the
-            centreline cannot (twist about the shaft axis) at the warm start.
+            stiffness diagonal. It vanishes at the solution (no bias) but drags the soft modes: with
+            the twist constraints the system is definite without it, and on the generator's slap
+            shot (pipeline template, 30 frames) 1e-4 or even 1e-6 left the blade lagging 1-7 mm
+            behind the equilibrium from frame to frame; 0 (default) reaches it in 2 outer iterations.
         rigid_prealign: at the start of each step, move the warm start rigidly (weighted Kabsch of the
             constrained points onto their targets) before the FEM iterations. The equilibrium is
             rotation invariant, so this changes only the starting point; without it a frame-to-frame
@@ -48,17 +84,27 @@ class FemConfig:
             depend on its starting point).
         rigid_prealign_regularisation: weight of the identity in the Kabsch fit (fixes the twist of a
             straight shaft at the warm start's).
-        outer_iterations: co-rotational outer iterations per frame (rotations re-extracted each).
+        outer_iterations: co-rotational outer iterations per frame (rotations re-extracted each). On
+            the slap shot at 275 fps, 1 iteration ends 4 um RMS from the equilibrium, 2 (default)
+            0.6 um; 2 keep a margin for larger frame-to-frame changes (a frame after a lost one).
         cg_max_iterations: CG iterations per outer iteration at most (CG stops earlier at the
-            tolerance, on CUDA inside the graph). The defaults (3 x 300) are the per-frame budget that
-            reproduces the generator's slap shot (default template, 16k tets, 30 consecutive frames)
-            within 0.95 mm RMS and 0.22 deg (3 x 150: 1.75 mm, 0.32 deg); during the bend CG uses
-            the whole budget. The blade (unconstrained, the softest part of the system) is where
-            Jacobi-CG is slowest: a better preconditioner is the way to a smaller budget.
+            tolerance, on CUDA inside the graph). With the two-level preconditioner the generator's
+            slap shot (pipeline template, 25.9k tets, 30 consecutive frames, warm start) takes
+            61 CG iterations per frame on average (2 outer iterations; 115 at most) and ends
+            within 1 um RMS of the converged equilibrium, 0.27 mm / 0.008 deg of the truth; block
+            Jacobi used the whole 3 x 300 and stayed 1.2 mm from the equilibrium.
+        preconditioner: ``"two_level"`` (block Jacobi plus a coarse correction on the rigid motions
+            of slices across the shaft and the blade, :mod:`stickwarp.fem.precond`) or
+            ``"jacobi"`` (3x3 block Jacobi alone).
+        coarse_slice_m: thickness (m) of the two-level preconditioner's slices (at least the
+            longest element edge, so that the coarse matrix stays block tridiagonal).
+        coarse_refresh: ``"outer"``: rebuild the coarse matrix every outer iteration; ``"step"``:
+            at the first outer iteration of each step only (the later ones reuse it).
         cg_tolerance: CG stops when ``|r| <= max(cg_tolerance * |b|, cg_absolute_tolerance_n)``.
         cg_absolute_tolerance_n: force residual norm (N) below which CG stops in any case. The
             float32 forces of the default template carry ~10 N of rounding noise in this norm (~1 N
-            at a node); 1 N of residual moves a node by well under 0.1 mm.
+            at a node); on the slap shot 10 N (default) ends 0.6 um RMS from the equilibrium,
+            1 N 0.3 um at twice the iterations, 30 N 1.4 um.
         cg_check_every: on CPU, test the residual every this many iterations (host sync); on CUDA
             the test runs on the device (conditional graph node) and never syncs.
         use_cuda_graph: capture ``step`` in one CUDA graph on CUDA devices.
@@ -71,13 +117,16 @@ class FemConfig:
     constraint_spacing_m: float = 0.02
     twist_constraint_spacing_m: float = 0.1
     twist_constraint_stiffness_n_per_m: float = 3.0e6
-    proximal_relative: float = 1.0e-4
+    proximal_relative: float = 0.0
     rigid_prealign: bool = True
     rigid_prealign_regularisation: float = 1.0e-3
-    outer_iterations: int = 3
+    outer_iterations: int = 2
     cg_max_iterations: int = 300
+    preconditioner: str = "two_level"
+    coarse_slice_m: float = 0.02
+    coarse_refresh: str = "outer"
     cg_tolerance: float = 1.0e-5
-    cg_absolute_tolerance_n: float = 1.0
+    cg_absolute_tolerance_n: float = 10.0
     cg_check_every: int = 10
     use_cuda_graph: bool = True
 
@@ -86,5 +135,11 @@ class FemConfig:
             raise ValueError(f"youngs_modulus_pa must be positive, got {self.youngs_modulus_pa}")
         if not -1.0 < self.poisson_ratio < 0.5:
             raise ValueError(f"poisson_ratio must be in (-1, 0.5), got {self.poisson_ratio}")
+        if self.preconditioner not in ("two_level", "jacobi"):
+            raise ValueError(f"preconditioner: expected 'two_level' or 'jacobi', got {self.preconditioner!r}")
+        if self.coarse_refresh not in ("outer", "step"):
+            raise ValueError(f"coarse_refresh: expected 'outer' or 'step', got {self.coarse_refresh!r}")
+        if not self.coarse_slice_m > 0:
+            raise ValueError(f"coarse_slice_m must be positive, got {self.coarse_slice_m}")
         if self.outer_iterations < 0 or self.cg_max_iterations < 1:
             raise ValueError("outer_iterations must be >= 0 and cg_max_iterations >= 1")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["box_beam", "locate_points", "section_second_moment", "youngs_modulus_for_bending_stiffness",
-           "beam_cells_for_tets"]
+           "beam_cells_for_tets", "slice_aggregates"]
 
 # Six tetrahedra per cube along the main diagonal (Freudenthal / Kuhn split): conforming between
 # neighbouring cubes because every cube is split the same way.
@@ -144,3 +144,64 @@ def youngs_modulus_for_bending_stiffness(vertices: np.ndarray, tets: np.ndarray,
     """Young's modulus (Pa) that gives the shaft of this mesh the bending stiffness ``EI`` (N m^2)
     for bending in the y-z plane."""
     return float(bending_stiffness_nm2 / section_second_moment(vertices, tets, axis=0, z_range=z_range))
+
+
+def slice_aggregates(vertices: np.ndarray, tets: np.ndarray, slice_m: float, *, min_nodes: int = 8
+                     ) -> tuple[np.ndarray, int]:
+    """Node aggregates for the two-level preconditioner: slices across a slender body.
+
+    Each node's geodesic distance (Dijkstra along the mesh edges) from the end of the mesh with the
+    lowest coordinate along its principal axis (for the stick: the butt) is binned into slices of
+    ``max(slice_m, 1.01 * longest edge)``: the slices follow the shaft and then the blade around the
+    heel. A node's distance differs from its edge neighbours' by at most the edge length, so every
+    element touches two consecutive slices at most, and the coarse matrix is block tridiagonal.
+    Parts of the mesh not connected to that end continue the numbering from their own lowest node.
+    Slices with fewer than ``min_nodes`` nodes are merged into a neighbour.
+
+    Args:
+        vertices: (V, 3) rest positions (m).
+        tets: (T, 4) node indices.
+        slice_m: slice thickness (m).
+
+    Returns:
+        ``(aggregate (V,) int32 slice index of each node, number of slices)``.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.csgraph as csg
+
+    X = np.asarray(vertices, dtype=np.float64)
+    tets = np.asarray(tets, dtype=np.int64)
+    V = len(X)
+    edges = np.concatenate([tets[:, [a, b]] for a in range(4) for b in range(a + 1, 4)])
+    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    length = np.linalg.norm(X[edges[:, 0]] - X[edges[:, 1]], axis=1)
+    graph = sp.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(V, V)).tocsr()
+    graph = graph + graph.T
+    h = max(float(slice_m), 1.01 * float(length.max()) if len(length) else float(slice_m))
+    axis = np.linalg.svd(X - X.mean(axis=0), full_matrices=False)[2][0] if V > 1 else np.array([0.0, 0.0, 1.0])
+    proj = X @ axis
+    bins = np.full(V, -1, dtype=np.int64)
+    base = 0
+    while np.any(bins < 0):
+        free = np.nonzero(bins < 0)[0]
+        low = proj[free].min()
+        sources = free[proj[free] <= low + 0.5 * h]
+        d = csg.dijkstra(graph, indices=sources, min_only=True)
+        reached = np.isfinite(d) & (bins < 0)
+        bins[reached] = base + np.floor(d[reached] / h).astype(np.int64)
+        base = int(bins.max()) + 2  # a gap: the next part never shares an element with this one
+    _, agg = np.unique(bins, return_inverse=True)
+    # merge small slices into the previous one (or the next, for the first): keeps bandwidth 1
+    while True:
+        counts = np.bincount(agg)
+        small = np.nonzero(counts < min_nodes)[0]
+        if len(small) == 0 or len(counts) == 1:
+            break
+        j = int(small[0])
+        agg[agg == j] = j - 1 if j > 0 else 1
+        _, agg = np.unique(agg, return_inverse=True)
+    agg = agg.astype(np.int32)
+    spread = agg[tets].max(axis=1) - agg[tets].min(axis=1)
+    if len(spread) and spread.max() > 1:
+        raise RuntimeError(f"slice_aggregates: an element spans {int(spread.max()) + 1} slices (expected 2 at most)")
+    return agg, int(agg.max()) + 1

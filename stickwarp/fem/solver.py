@@ -42,6 +42,7 @@ import warp.optim.linear as wpl
 from stickwarp import kernels  # noqa: F401  (makes stickwarp.kernels importable)
 from stickwarp.fem.config import FemConfig
 from stickwarp.fem.mesh import locate_points, youngs_modulus_for_bending_stiffness
+from stickwarp.fem.precond import TwoLevelPreconditioner
 from stickwarp.kernels import fem as K
 
 __all__ = ["FemSolver", "fem_bend_torch"]
@@ -161,6 +162,10 @@ class FemSolver:
             D = self.diag.numpy()
             self.proximal.assign(cfg.proximal_relative * np.trace(D, axis1=1, axis2=2) / 3.0)
 
+        # two-level preconditioner (block Jacobi + rigid slices); None: block Jacobi alone
+        self._two_level = (TwoLevelPreconditioner(self, cfg.coarse_slice_m) if cfg.preconditioner == "two_level"
+                           else None)
+
         # --- CG functors, allocated once; the operator is matrix-free
         n = 3 * V
         self.operator = wpl.LinearOperator((n, n), wp.float32, dev, self._matvec)
@@ -250,6 +255,9 @@ class FemSolver:
         return it, rr**0.5, tol_sq**0.5
 
     def _precond_mv(self, x, y, z, alpha, beta):
+        if self._two_level is not None:
+            self._two_level.apply(x, y, z, alpha, beta)
+            return
         wp.launch(K.fem_block_diag_mv_kernel, dim=self.num_nodes, device=self.device,
                   inputs=[self.inv_diag, x, y, z, float(alpha), float(beta)], record_tape=False)
 
@@ -321,9 +329,14 @@ class FemSolver:
         wp.launch(K.fem_node_terms_kernel, dim=self.num_nodes, device=dev,
                   inputs=[self.proximal, self.external_forces], outputs=[rhs, self.diag])
 
-    def _solve(self, k: int, rot: wp.array, rhs: wp.array, dx: wp.array) -> None:
+    def _update_preconditioner(self, k: int, x_in: wp.array, rot: wp.array) -> None:
         wp.launch(K.fem_block_jacobi_kernel, dim=self.num_nodes, device=self.device,
                   inputs=[self.diag], outputs=[self.inv_diag], record_tape=False)
+        if self._two_level is not None and (k == 0 or self.config.coarse_refresh == "outer"):
+            self._two_level.update(x_in, rot)
+
+    def _solve(self, k: int, x_in: wp.array, rot: wp.array, rhs: wp.array, dx: wp.array) -> None:
+        self._update_preconditioner(k, x_in, rot)
         self._op_rot = rot
         dx.zero_()
         result = self._cg(b=rhs, x=dx)
@@ -349,7 +362,7 @@ class FemSolver:
         self._prealign(self.x)
         for k in range(self.config.outer_iterations):
             self._assemble(self.x, rhs, rot)
-            self._solve(k, rot, rhs, dx)
+            self._solve(k, self.x, rot, rhs, dx)
             wp.launch(K.fem_add_kernel, dim=self.num_nodes, device=self.device, inputs=[self.x, dx], outputs=[self.x])
 
     def step(self, targets: wp.array | np.ndarray | torch.Tensor | None = None) -> wp.array:
@@ -407,7 +420,7 @@ class FemSolver:
             x_in, x_out = self._xs[k], self._xs[k + 1]
             with tape:
                 self._assemble(x_in, rhs, rot)
-            self._solve(k, rot, rhs, dx)
+            self._solve(k, x_in, rot, rhs, dx)
             tape.record_func(self._make_adjoint(x_in, rot, rhs, dx), arrays=[rhs, rot, dx])
             with tape:
                 wp.launch(K.fem_add_kernel, dim=self.num_nodes, device=self.device, inputs=[x_in, dx], outputs=[x_out])
@@ -466,8 +479,7 @@ class FemSolver:
                       outputs=[scratch_rhs, self.diag], record_tape=False)
         wp.launch(K.fem_node_terms_kernel, dim=self.num_nodes, device=self.device,
                   inputs=[self.proximal, self.external_forces], outputs=[scratch_rhs, self.diag], record_tape=False)
-        wp.launch(K.fem_block_jacobi_kernel, dim=self.num_nodes, device=self.device,
-                  inputs=[self.diag], outputs=[self.inv_diag], record_tape=False)
+        self._update_preconditioner(0, x_in, rot)
 
     def _rot_scratch(self) -> wp.array:
         return self._rot_tmp

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from stickwarp.fem import FemConfig, locate_points
+from stickwarp.fem import RECOMMENDED_STICK_RESOLUTION, FemConfig, locate_points
 from stickwarp.fem.fit import TemplateBender, planar_bend_curve, resample_curve
 
 template_mod = pytest.importorskip("stickwarp.template")
@@ -17,7 +17,9 @@ measure = pytest.importorskip("stickwarp.measure")
 
 @pytest.fixture(scope="module")
 def stick():
-    return template_mod.make_stick(resolution="coarse")
+    # the coarsest resolution that passes with margin (~7.1k tets: 0.97 mm, 0.10 deg); the "coarse"
+    # preset (40 mm shaft stations) is 9 mm off at the toe once the solves converge
+    return template_mod.make_stick(resolution=template_mod.StickResolution(**RECOMMENDED_STICK_RESOLUTION))
 
 
 def _angle_deg(mk, rest, p, q):
@@ -46,6 +48,7 @@ def test_bend_to_generator_truth(stick, device):
             worst_angle = max(worst_angle, abs(_angle_deg(mk, stick.markers, *key.split("_")) - true_deg))
         worst_rms = max(worst_rms, rms)
     assert max(state.angles_deg.values()) > 20.0  # the check covers a large bend
+    assert max(bender.solver.last_cg_iterations()) < bender.config.cg_max_iterations  # converged
     assert worst_rms < 2e-3
     assert worst_angle < 0.3
 

@@ -1,0 +1,146 @@
+"""The two-level preconditioner of the FEM's CG: block Jacobi plus a rigid-slice coarse correction.
+
+A slender beam's stiffness matrix has its small eigenvalues in the smooth bending and twisting modes
+of the whole shaft; block-Jacobi CG needs hundreds of iterations to resolve them. The coarse space
+holds exactly those modes: the six rigid motions (three translations, three infinitesimal rotations
+about the centroid at the current positions) of each slice across the mesh (``slice_aggregates``:
+slices along the shaft and, around the heel, along the blade). The preconditioner is additive,
+
+    M^-1 r = D^-1 r + P Ac^-1 P^T r,    Ac = P^T A P  (Galerkin, with the penalties and the proximal term),
+
+symmetric positive definite, so plain CG applies (forward and adjoint alike). ``Ac`` is block
+tridiagonal (6x6 blocks, a few hundred unknowns), assembled in float64 from the rotated element
+stiffnesses and the penalties by three kernels, factorised by one thread (block Cholesky) after
+each update. The coarse solve in the CG loop is, on CPU, the block forward and backward sweeps (one
+thread), and on CUDA a parallel product with the explicit inverse (its columns computed in parallel
+after the factorisation). Everything is allocated here; ``update`` and ``apply`` only launch kernels
+and are capturable in a CUDA graph.
+
+Measured (pipeline template, 25.9k tets, the slap shot's peak frame, first outer iteration, same
+tolerance): block Jacobi 580 CG iterations, two-level 91 (2 cm slices); exact per-slice solves would
+give 43, a symmetric multiplicative variant 86 at two products per iteration. Thinner slices or
+twelve (affine) modes per slice gave no fewer iterations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from stickwarp.fem.mesh import slice_aggregates
+from stickwarp.kernels import fem as K
+
+__all__ = ["TwoLevelPreconditioner"]
+
+
+class TwoLevelPreconditioner:
+    """Block-Jacobi + rigid-slice coarse correction for :class:`stickwarp.fem.FemSolver`'s system.
+
+    Args:
+        solver: the solver whose arrays (tets, rest matrices, material, constraints, proximal
+            weights, block-Jacobi inverse) it reads.
+        slice_m: slice thickness (m) of the aggregates.
+        explicit_inverse: apply ``Ac^-1`` as a dense product with the explicit inverse (default on
+            CUDA) instead of the sweeps of one thread (default on CPU).
+
+    Attributes:
+        aggregate: (V,) int slice of each node; ``num_slices``.
+    """
+
+    def __init__(self, solver, slice_m: float, *, explicit_inverse: bool | None = None) -> None:
+        self.solver = s = solver
+        dev = s.device
+        self.device = dev
+        agg, n = slice_aggregates(s.rest.numpy(), s.tets.numpy(), slice_m)
+        self.aggregate_np, self.num_slices = agg, n
+        order = np.argsort(agg, kind="stable").astype(np.int32)
+        offsets = np.concatenate([[0], np.cumsum(np.bincount(agg, minlength=n))]).astype(np.int32)
+        self.aggregate = wp.array(agg, dtype=int, device=dev)
+        self.agg_nodes = wp.array(order, dtype=int, device=dev)
+        self.agg_offsets = wp.array(offsets, dtype=int, device=dev)
+        self.centroid = wp.zeros(n, dtype=wp.vec3d, device=dev)
+        self.offset = wp.zeros(s.num_nodes, dtype=wp.vec3d, device=dev)
+        self.coarse_diag = wp.zeros(n, dtype=K.mat66d, device=dev)
+        self.coarse_off = wp.zeros(n, dtype=K.mat66d, device=dev)
+        self.factor_diag = wp.zeros(n, dtype=K.mat66d, device=dev)
+        self.factor_off = wp.zeros(n, dtype=K.mat66d, device=dev)
+        self.coarse_rhs = wp.zeros(6 * n, dtype=wp.float64, device=dev)
+        self.coarse_sol = wp.zeros(6 * n, dtype=wp.float64, device=dev)
+        self.explicit_inverse = dev.is_cuda if explicit_inverse is None else bool(explicit_inverse)
+        self.inverse = wp.zeros(36 * n * n if self.explicit_inverse else 1, dtype=wp.float64, device=dev)
+
+    def update(self, x: wp.array, rotation: wp.array) -> None:
+        """Rebuilds the coarse matrix and its factor at positions ``x`` (V,) vec3d with the element
+        rotations ``rotation`` (T,) (the block-Jacobi inverse is the solver's ``inv_diag``)."""
+        s, dev, n = self.solver, self.device, self.num_slices
+        wp.launch(K.fem_coarse_centroid_kernel, dim=n, device=dev,
+                  inputs=[x, self.agg_offsets, self.agg_nodes], outputs=[self.centroid], record_tape=False)
+        wp.launch(K.fem_coarse_offset_kernel, dim=s.num_nodes, device=dev,
+                  inputs=[x, self.aggregate, self.centroid], outputs=[self.offset], record_tape=False)
+        self.coarse_diag.zero_()
+        self.coarse_off.zero_()
+        wp.launch(K.fem_coarse_element_kernel, dim=s.num_tets, device=dev,
+                  inputs=[s.tets, s.Dm_inv, s.volume, s.material, rotation, self.aggregate, self.offset],
+                  outputs=[self.coarse_diag, self.coarse_off], record_tape=False)
+        if s.num_constraints:
+            wp.launch(K.fem_coarse_constraint_kernel, dim=s.num_constraints, device=dev,
+                      inputs=[s.con_nodes, s.con_bary, s.constraint_stiffness, s.constraint_projection, self.aggregate,
+                              self.offset], outputs=[self.coarse_diag, self.coarse_off], record_tape=False)
+        wp.launch(K.fem_coarse_node_kernel, dim=s.num_nodes, device=dev,
+                  inputs=[s.proximal, self.aggregate, self.offset], outputs=[self.coarse_diag], record_tape=False)
+        wp.launch(K.fem_coarse_factor_kernel, dim=1, device=dev, inputs=[self.coarse_diag, self.coarse_off, n],
+                  outputs=[self.factor_diag, self.factor_off], record_tape=False)
+        if self.explicit_inverse:
+            wp.launch(K.fem_coarse_inverse_kernel, dim=6 * n, device=dev, inputs=[self.factor_diag, self.factor_off, n],
+                      outputs=[self.inverse], record_tape=False)
+
+    def coarse_solve(self, rhs: wp.array, out: wp.array) -> None:
+        """``out = Ac^-1 rhs`` (both (6 n,) float64; ``out`` may be ``rhs`` on the sweep path only)."""
+        n, dev = self.num_slices, self.device
+        if self.explicit_inverse:
+            wp.launch(K.fem_coarse_dense_mv_kernel, dim=6 * n, device=dev, inputs=[self.inverse, rhs, 6 * n],
+                      outputs=[out], record_tape=False)
+        else:
+            if out.ptr != rhs.ptr:
+                wp.copy(out, rhs)
+            wp.launch(K.fem_coarse_solve_kernel, dim=1, device=dev, inputs=[self.factor_diag, self.factor_off, n],
+                      outputs=[out], record_tape=False)
+
+    def apply(self, x: wp.array, y: wp.array, z: wp.array, alpha: float, beta: float) -> None:
+        """``z = alpha M^-1 x + beta y`` ((V,) vec3; ``z`` may be ``y``)."""
+        s, dev = self.solver, self.device
+        self.coarse_rhs.zero_()
+        wp.launch(K.fem_coarse_restrict_kernel, dim=s.num_nodes, device=dev,
+                  inputs=[x, self.aggregate, self.offset], outputs=[self.coarse_rhs], record_tape=False)
+        if self.explicit_inverse:
+            self.coarse_solve(self.coarse_rhs, self.coarse_sol)
+            sol = self.coarse_sol
+        else:
+            self.coarse_solve(self.coarse_rhs, self.coarse_rhs)
+            sol = self.coarse_rhs
+        wp.launch(K.fem_two_level_apply_kernel, dim=s.num_nodes, device=dev,
+                  inputs=[s.inv_diag, x, y, z, float(alpha), float(beta), self.aggregate, self.offset, sol],
+                  record_tape=False)
+
+    def coarse_matrix(self) -> np.ndarray:
+        """The assembled coarse matrix ``Ac`` (6n, 6n) float64, dense (for checks)."""
+        n = self.num_slices
+        D, O = self.coarse_diag.numpy(), self.coarse_off.numpy()
+        A = np.zeros((6 * n, 6 * n))
+        for j in range(n):
+            A[6 * j:6 * j + 6, 6 * j:6 * j + 6] = D[j]
+            if j + 1 < n:
+                A[6 * j + 6:6 * j + 12, 6 * j:6 * j + 6] = O[j]
+                A[6 * j:6 * j + 6, 6 * j + 6:6 * j + 12] = O[j].T
+        return A
+
+    def prolongation(self) -> np.ndarray:
+        """``P`` (3V, 6n) float64, dense, at the offsets of the last update (for checks; small meshes)."""
+        V, n = self.solver.num_nodes, self.num_slices
+        rho = self.offset.numpy()
+        P = np.zeros((3 * V, 6 * n))
+        for i, j in enumerate(self.aggregate_np):
+            r = rho[i]
+            P[3 * i:3 * i + 3, 6 * j:6 * j + 3] = np.eye(3)
+            P[3 * i:3 * i + 3, 6 * j + 3:6 * j + 6] = -np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+        return P
