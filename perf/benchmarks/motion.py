@@ -10,15 +10,55 @@ previous frame, as in the streaming loop), MOG2 update of both, the mask and the
 cameras' same frames, same parameters (OpenCV's CPU threads, as it comes).
 ``motion.flow``: the flow of a stereo pair alone vs two ``cv2.calcOpticalFlowFarneback`` calls.
 ``motion.mog2``: the background update of a stereo pair alone vs two MOG2 ``apply`` calls.
+
+On CPU the runs are interleaved (ours, OpenCV's, ours, ...) so that both see the same load on the
+shared machine and the ratio holds; the rows carry the usual ``median_ms``/``peer_median_ms``/
+``speedup`` fields (plus ``value``/``unit``, the harness's form for a self-timed row) and the
+thread counts: the stage runs each camera in its own thread with torch's intra-op threads at 1,
+OpenCV uses ``cv2.getNumThreads()`` threads. On CUDA the harness times ours and the peer apart.
 """
 
 from __future__ import annotations
 
+import statistics
+import time
+
 import numpy as np
 
-from harness import Case, Context, benchmark
+from harness import Case, Context, Value, benchmark
 
 N_FRAMES = 6
+
+
+def _interleaved(case: Case, ctx: Context) -> Value:
+    """Times ``case.fn`` and ``case.peer_fn`` alternately (``ctx.runs`` each, after ``ctx.warmup``
+    calls of each), the device synchronised around ours; a perf-format row as a Value."""
+    for _ in range(ctx.warmup):
+        case.fn()
+        case.peer_fn()
+    ours, peer = [], []
+    for _ in range(ctx.runs):
+        ctx.synchronize()
+        t0 = time.perf_counter()
+        case.fn()
+        ctx.synchronize()
+        t1 = time.perf_counter()
+        case.peer_fn()
+        t2 = time.perf_counter()
+        ours.append((t1 - t0) * 1e3)
+        peer.append((t2 - t1) * 1e3)
+    med, peer_med = statistics.median(ours), statistics.median(peer)
+    extra = {"median_ms": round(med, 4), "min_ms": round(min(ours), 4), "max_ms": round(max(ours), 4),
+             "runs": len(ours), "peer": case.peer, "peer_median_ms": round(peer_med, 4),
+             "peer_min_ms": round(min(peer), 4), "peer_runs": len(peer), "speedup": round(peer_med / med, 2),
+             "timing": "interleaved with the peer", **case.extra}
+    if case.extra_fn is not None:
+        extra.update(case.extra_fn())
+    return Value(value=round(med, 4), unit="ms", size=case.size, extra=extra)
+
+
+def _finish(case: Case, ctx: Context) -> Case | Value:
+    return case if ctx.device.startswith("cuda") else _interleaved(case, ctx)
 
 
 def _frames(size: tuple[int, int], seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -109,12 +149,14 @@ def bench_stage(ctx: Context) -> Case | list[tuple[str, Case]]:
         # N_FRAMES - 1 calls; the timed figure includes it (a real stream never wraps)
         return Case(fn=run, size=f"{size[0]}x{size[1]} stereo pair, {n_points // 1000}k points",
                     peer_fn=peer, peer=peer_name,
-                    extra={"torch_threads": torch.get_num_threads(), "cuda_graph": stage._graph is not None},
+                    extra={"torch_threads": torch.get_num_threads(), "cuda_graph": stage._graph is not None,
+                           **({"camera_threads": 2, "torch_threads_in_stage": 1} if stage._pool is not None else {}),
+                           "opencv_threads": cv2.getNumThreads()},
                     extra_fn=lambda: {"graph_error": stage.graph_error} if stage.graph_error else {})
 
     if ctx.device.startswith("cuda"):
         return [("motion.stage", case(True)), ("motion.stage_eager", case(False))]
-    return case(False)
+    return _finish(case(False), ctx)
 
 
 @benchmark("motion.flow")
@@ -129,8 +171,10 @@ def bench_flow(ctx: Context) -> Case:
     fb = Farneback(size, device=ctx.device)
     prev = torch.from_numpy(np.stack([left[0], right[0]])).to(ctx.device)
     nxt = torch.from_numpy(np.stack([left[1], right[1]])).to(ctx.device)
-    return Case(fn=lambda: fb(prev, nxt), size=f"{size[0]}x{size[1]} stereo pair (both expansions)",
-                peer_fn=_cv_peer(left, right, mog=False), peer=f"opencv farneback x2 (cpu, {cv2.getNumThreads()} threads)")
+    return _finish(Case(fn=lambda: fb(prev, nxt), size=f"{size[0]}x{size[1]} stereo pair (both expansions)",
+                        peer_fn=_cv_peer(left, right, mog=False), peer=f"opencv farneback x2 (cpu, {cv2.getNumThreads()} threads)",
+                        extra={"backend": fb.backend, "torch_threads": torch.get_num_threads(),
+                               "opencv_threads": cv2.getNumThreads()}), ctx)
 
 
 @benchmark("motion.mog2")
@@ -152,5 +196,7 @@ def bench_mog2(ctx: Context) -> Case:
         state["t"] = (state["t"] + 1) % N_FRAMES
         return mog(frames[state["t"]])
 
-    return Case(fn=run, size=f"{size[0]}x{size[1]} stereo pair", peer_fn=_cv_peer(left, right, flow=False),
-                peer=f"opencv mog2 x2 (cpu, {cv2.getNumThreads()} threads)")
+    return _finish(Case(fn=run, size=f"{size[0]}x{size[1]} stereo pair", peer_fn=_cv_peer(left, right, flow=False),
+                        peer=f"opencv mog2 x2 (cpu, {cv2.getNumThreads()} threads)",
+                        extra={"backend": mog.config.backend, "note": "one Warp launch for both streams (one core)",
+                               "opencv_threads": cv2.getNumThreads()}), ctx)

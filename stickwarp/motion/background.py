@@ -29,6 +29,7 @@ from __future__ import annotations
 import torch
 
 from stickwarp.motion.config import MOG2Config
+from stickwarp.motion.threads import ImagePool, single_threaded
 
 __all__ = ["MOG2", "FOREGROUND", "SHADOW"]
 
@@ -85,6 +86,7 @@ class MOG2:
         self._frame = torch.zeros((self.batch, self.channels, self.height, self.width), device=self.device)
         self._lr = torch.zeros(1, device=self.device)
         flat = lambda t: wp.from_torch(t.view(-1))  # noqa: E731  (shares memory)
+        self._streams = ImagePool(self.batch, "stickwarp-mog2")
         self._warp = dict(
             kernel=km.mog2_update, wp=wp, device=wp.device_from_torch(self.device),
             arrays=[flat(self._frame), flat(self.weight), flat(self.variance), flat(self.mean), flat(self.nmodes),
@@ -199,8 +201,12 @@ class MOG2:
         return mask
 
     def _call_warp(self, x: torch.Tensor) -> torch.Tensor:
-        self.prepare(x)
-        self.update_streams(0, self.batch)
+        with single_threaded(self.device):
+            self.prepare(x)
+            if self.device.type == "cpu" and self.batch > 1:  # a stream per core (Warp's CPU launch is one core)
+                self._streams.map(lambda b: self.update_streams(b, b + 1), range(self.batch))
+            else:
+                self.update_streams(0, self.batch)
         return self.mask
 
     def prepare(self, frame: torch.Tensor) -> None:

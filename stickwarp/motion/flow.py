@@ -519,11 +519,31 @@ class Farneback:
         return flow
 
     def __call__(self, prev: torch.Tensor, next: torch.Tensor) -> torch.Tensor:
-        """Flow from ``prev`` (B, H, W) to ``next`` (B, H, W) grey images: (B, 2, H, W) pixels."""
+        """Flow from ``prev`` (B, H, W) to ``next`` (B, H, W) grey images: (B, 2, H, W) pixels.
+
+        On CPU with the Warp backend and B > 1 the images are spread over threads (one core each,
+        torch's intra-op threads set to 1 meanwhile, restored after), as MotionStage does."""
         b = 1 if prev.dim() == 2 else prev.shape[0]
-        both = torch.cat([self._check_images(prev, "prev"), self._check_images(next, "next")])[:, 0]
-        R = self.expand(both)
+        p, q = self._check_images(prev, "prev"), self._check_images(next, "next")
+        if self.device.type == "cpu" and self.backend == "warp" and b > 1:
+            return self._call_threads(p[:, 0], q[:, 0])
+        R = self.expand(torch.cat([p, q])[:, 0])
         return self.flow_from_expansions([r[:b] for r in R], [r[b:] for r in R])
+
+    def _call_threads(self, prev: torch.Tensor, next: torch.Tensor) -> torch.Tensor:
+        from stickwarp.motion.threads import ImagePool, single_threaded
+
+        b = prev.shape[0]
+        if getattr(self, "_pool", None) is None:
+            self._pool = ImagePool(2, "stickwarp-flow")
+        out = prev.new_empty((b, 2, self.height, self.width))
+
+        def one(i: int) -> None:
+            out[i:i + 1].copy_(self.flow_from_expansions(self.expand(prev[i:i + 1]), self.expand(next[i:i + 1])))
+
+        with single_threaded(self.device):
+            self._pool.map(one, range(b))
+        return out
 
 
 def farneback_flow(prev: torch.Tensor, next: torch.Tensor, config: FarnebackConfig = FarnebackConfig()) -> torch.Tensor:

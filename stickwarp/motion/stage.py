@@ -20,6 +20,7 @@ from stickwarp.motion.config import MotionConfig
 from stickwarp.motion.flow import Farneback
 from stickwarp.motion.mask import motion_mask
 from stickwarp.motion.prune import RULES, points_on_masks
+from stickwarp.motion.threads import ImagePool, single_threaded
 
 __all__ = ["MotionStage", "MotionResult", "to_grey"]
 
@@ -99,9 +100,7 @@ class MotionStage:
         self._calls = 0
         self._pool = None
         if config.cpu_camera_threads and self.device.type == "cpu":
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="stickwarp-motion")
+            self._pool = ImagePool(2, "stickwarp-motion")
         self._use_graph = bool(config.cuda_graph) and self.device.type == "cuda"
         self._graph = None
         self.graph_error: str | None = None
@@ -144,14 +143,10 @@ class MotionStage:
             # CPU: one thread per camera, every op single-threaded (intra-op OpenMP off, restored
             # after). OpenMP's barriers are what made the stage 3-10x slower on the busy 2-core box
             # (a team waits for its descheduled thread at every op; see _step_threads).
-            threads = torch.get_num_threads()
-            torch.set_num_threads(1)
-            try:
+            with single_threaded(self.device):
                 self._copy_inputs(left_t, left_t1, right_t, right_t1)
                 self._points[:n].copy_(points.to(self.device, torch.float32))
                 self._step_threads(n, use_background, expand_t=not cached)
-            finally:
-                torch.set_num_threads(threads)
             self._calls += 1
             if cfg.reuse_expansion:
                 self._key_t1 = self._key(left_t1, right_t1)
@@ -250,7 +245,7 @@ class MotionStage:
             for buf, r in zip(self._expansion_t, R1):  # frame t+1 is the next call's frame t
                 buf[i:i + 1].copy_(r)
 
-        list(self._pool.map(camera, range(2)))
+        self._pool.map(camera, range(2))
         rule = cfg.camera_rule if with_background else cfg.flow_only_camera_rule
         half = (n + 1) // 2
 
@@ -259,7 +254,7 @@ class MotionStage:
             if b > a:
                 self.keep[a:b].copy_(points_on_masks(self._points[a:b], self.cameras, self.masks, rule=rule))
 
-        list(self._pool.map(prune, range(2)))
+        self._pool.map(prune, range(2))
 
     def _capture(self) -> None:
         """Record the steady-state step in a CUDA graph (the eager frames before it warmed it up).
@@ -287,11 +282,5 @@ class MotionStage:
 
         On CPU single-threaded like the rest of the stage: the boolean index with two OpenMP
         threads took 40-50 ms on the loaded 2-core box (about 1 ms alone)."""
-        if self.device.type != "cpu":
+        with single_threaded(self.device):
             return points.to(self.device)[keep]
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            return points.to(self.device)[keep]
-        finally:
-            torch.set_num_threads(threads)
