@@ -15,7 +15,13 @@ class CurveConfig:
         degree: 2 (the thesis's quadratic) or 3. A quadratic cannot follow a cantilevered shaft near
             peak bend (curvature falling along the shaft): on the generator's beam at a 30-45 deg
             tangent turn its best fit to the *true* centreline is already 2.5-3.3 mm RMS off, and
-            the robust fit then starts to reject the shaft's ends. A cubic's is ~0.3 mm.
+            the robust fit then starts to reject the shaft's ends. A cubic's is ~0.3 mm. On the
+            exact peak bend of a slap shot, sampled where the skeleton sees the shaft, the
+            quadratic is 2.4-2.8 mm RMS off (cantilever), 1.8-2.4 mm (three-point bending): issue
+            5's 2 mm curve figure is out of this model's reach at peak bend (the generated slap
+            shots: 2.0-2.3 mm over frames 1-9, robust-weight settings move it < 0.1 mm); the
+            physical fit (:mod:`stickwarp.bendfit`, the default curve stage) gives 1.4-1.7 mm on the
+            same skeletons. A cubic is measured worse there (it wobbles with the skeleton's noise).
         iterations: reweighting iterations (Tukey biweight IRLS; the fit is re-solved once more
             with the last weights).
         newton_steps: Newton steps per iteration moving each polyline point's parameter to its foot

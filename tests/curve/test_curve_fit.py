@@ -63,3 +63,35 @@ def test_too_few_points_is_not_ok(device):
     p = arc(np.linspace(0.1, 1.3, 5))
     c = fit_bend_curve(p, arc([0.0])[0], arc([1.45])[0], device=device)
     assert not bool(c.ok)
+
+
+@pytest.mark.parametrize("profile", ["cantilever", "three_point"])
+def test_quadratic_cannot_follow_a_peak_shot_bend(profile, device):
+    """Why issue 5's 2 mm curve figure is missed in ``thesis`` mode: fitted to the generator's exact,
+    noise-free peak bend of a slap shot (points where the skeleton has them: glove gaps out, the
+    last 0.10 m before the heel out), the quadratic is already 2.4-2.8 mm RMS off the centreline at
+    the same arc lengths (its tangent angle is linear in the chord parameter; the shaft's curvature
+    is not constant). The physical fit (issue 8, piecewise-linear curvature) follows the same points
+    to a fraction of a millimetre: the pipeline's default curve stage."""
+    from stickwarp.bendfit import fit_physical_bend
+    from stickwarp.synth import ShotModel, SynthConfig
+
+    cfg = SynthConfig(load_profile=profile, centreline_samples=1001, occlusion=False, clutter=False)
+    m = ShotModel("slap", 0, config=cfg)
+    L = m.stick.heel_s_m
+    C = m.state(int(round(m.draw.peak_time_s * cfg.fps))).centreline
+    s = np.linspace(0.0, L, len(C))
+    ss = np.linspace(0.15, L - 0.10, 48)
+    keep = np.all([np.abs(ss - h) > 0.075 for h in (m.draw.top_hand_s_m, m.draw.bottom_hand_s_m)], axis=0)
+    P = np.stack([np.interp(ss[keep], s, C[:, k]) for k in range(3)], 1)
+    ev = np.linspace(0.15, L - 0.10, 60)
+    want = np.stack([np.interp(ev, s, C[:, k]) for k in range(3)], 1)
+
+    def rms(curve) -> float:
+        got = curve.points(torch.tensor(ev, device=curve.device)).double().cpu().numpy()
+        return float(np.sqrt((np.linalg.norm(got - want, axis=1) ** 2).mean()))
+
+    quad = rms(fit_bend_curve(P, C[0], C[-1], device=device))
+    physical = rms(fit_physical_bend(P, C[0], C[-1], shaft_length_m=L, device=device))
+    assert quad > 2.0e-3, quad  # the model's own error, before any noise
+    assert physical < 0.2e-3, physical

@@ -39,9 +39,32 @@ def test_accuracy_on_generated_shot(shot, stages):
     print("clean", clean["skeleton_rms_m"], clean["curve_rms_m"], "gloves", gloves["skeleton_rms_m"], gloves["curve_rms_m"])
     assert all(r["curve_ok"] == 1.0 for r in clean["frames"] + gloves["frames"])
     assert clean["skeleton_rms_m"] < 3.0e-3  # the issue's 3 mm
-    # the issue asks 2 mm: a quadratic through the *true* centreline is already 2.5-3.3 mm off at the
-    # peak bend of this shot (see CurveConfig.degree); this guards what the stage achieves
+    # the issue asks 2 mm: this is the thesis-mode quadratic, whose own error on the *true*, noise-free
+    # centreline (sampled where the polyline is) is 2.0-2.9 mm in this shot's peak frames (7-9) and
+    # 1.7 mm RMS over frames 1-9 (tests/curve: test_quadratic_cannot_follow_a_peak_shot_bend): the
+    # stage's 2.3 mm is that plus the polyline's noise; robust-weight settings move it < 0.1 mm.
+    # This guards what the quadratic achieves; the 2 mm is met by the default curve stage (below).
     assert clean["curve_rms_m"] < 3.0e-3
+    assert gloves["curve_rms_m"] < 2.0 * clean["curve_rms_m"]
+
+
+@pytest.mark.slow
+def test_default_curve_stage_meets_the_curve_figure(shot, stages):
+    """Issue 5's curve figure with the pipeline's default curve stage (the physical bend fit of
+    issue 8 on the same skeleton bins): within 2 mm RMS of the true centreline over the visible
+    shaft (arc lengths matched, as above), and with the gloves' points left in within 2x of that
+    (measured on slap seeds 0-2: 1.49-1.73 mm clean, 1.38-1.45 mm with the gloves; the quadratic
+    2.04-2.29 / 1.89-2.34 mm)."""
+    from stickwarp.bendfit import BendFitStage
+    from stickwarp.template import make_stick
+
+    sk, _ = stages
+    bend = BendFitStage(sk.config.polyline.n_bins, device="cpu", template=make_stick())
+    clean = evaluate_shot(shot, skeleton_stage=sk, curve_stage=bend, frames=range(1, 10))
+    gloves = evaluate_shot(shot, skeleton_stage=sk, curve_stage=bend, frames=range(1, 10), keep_gloves=True)
+    print("physical: clean", clean["curve_rms_m"], "gloves", gloves["curve_rms_m"])
+    assert all(r["curve_ok"] == 1.0 for r in clean["frames"] + gloves["frames"])
+    assert clean["curve_rms_m"] < 2.0e-3
     assert gloves["curve_rms_m"] < 2.0 * clean["curve_rms_m"]
 
 
