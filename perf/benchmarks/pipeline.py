@@ -155,6 +155,10 @@ def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_
                                                                       recording=False, write_stage_data=False))
     t0 = time.perf_counter()
     rows = diagnose_shot(shot_dir, truth_dir, root / f"{name}_diag", config=config, device=device)
+    import json
+
+    (root / f"{name}_diag" / "diagnosis.json").write_text(json.dumps([{"frame": r.frame, "status": r.status, **r.values}
+                                                                       for r in rows], indent=1))
     return f"## {name} ({time.perf_counter() - t0:.0f} s)\n\n" + format_diagnosis(rows)
 
 

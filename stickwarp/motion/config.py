@@ -143,7 +143,7 @@ class MotionConfig:
     use_background: bool = True
     background_warmup_frames: int = 10
     dilate_px: int = 3
-    camera_rule: str = "any"
+    camera_rule: str = "all"
     flow_only_camera_rule: str = "all"
     reuse_expansion: bool = True
     max_points: int = 200_000

@@ -71,6 +71,9 @@ class RunConfig:
             slap shot (seed 0) it brought the peak A-B angle within 0.5 deg (18.0 against 18.5),
             but A-C overshot (34.1 against 28.3) and on the wrist shot (seed 0) tracking was lost
             after the peak (17/30 frames ok against 28/30).
+        predict_twist: keep the last frame's turn about the shaft in the constant-velocity motion
+            (off: the shaft's twist is seen by the blade alone, and repeating its frame-to-frame
+            noise made tracking flip the blade over on generated slap shots).
         bend_passes: after the bend fit, this many more passes of skeleton and fit, each with the
             template bent along the last fit (plane sections, no FEM) as the skeleton's gate and
             re-centring surface (0: the thesis's single pass around the last frame's bent template).
@@ -78,6 +81,9 @@ class RunConfig:
             distance (``skeleton.prune.recentre_radius_m`` of a second skeleton stage), metres: wide
             enough to catch a blade the growing bend has moved away from the last frame's template;
             the passes after it use the skeleton's own. ``None``: the skeleton's own throughout.
+        bend_search_scales: on tracked frames, the last frame's bend is scaled by each of these and
+            the scale whose surface has the most cloud points within the skeleton's gate gates the
+            skeleton (:meth:`Pipeline._bend_search`); empty: off.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -103,8 +109,10 @@ class RunConfig:
     global_agree_m: float = 0.03
     predict_motion: bool = True
     predict_bend: bool = False
-    bend_passes: int = 0
-    first_gate_m: float | None = 0.03
+    predict_twist: bool = False
+    bend_passes: int = 2
+    first_gate_m: float | None = None
+    bend_search_scales: tuple[float, ...] = ()
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

@@ -121,6 +121,10 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
             v["align_rot_deg"] = rot
             v["align_global"] = float(d.get("align_mode") == "global")
             # the aligned template's visible-side offset: mean signed distance along the view ray
+        if "aligned_icp" in d:
+            ai = d["aligned_icp"].double().cpu().numpy()
+            v["align_icp_rms_mm"] = _rms(np.linalg.norm(ai - tv, axis=1)) * 1e3
+            v["align_icp_rot_deg"] = _kabsch_rms(ai, tv)[1]
         sk = d.get("skeleton")
         if sk is not None:
             act = sk.active.bool().cpu().numpy()
@@ -150,7 +154,7 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
             v[f"true_{key}"] = float(true[i])
             if ang is not None and key in ang:
                 v[f"err_{key}"] = float(ang[key] - true[i])
-        v.update({f"q_{k}": float(x) for k, x in frame.quality.items() if k in ("align_fitness", "align_rmse_m")})
+        v.update({f"q_{k}": float(x) for k, x in frame.quality.items() if k in ("align_fitness", "align_rmse_m", "refine_inliers", "align_global")})
         rows.append(FrameDiagnosis(i, frame.status, v))
 
     run_shot(shot_dir, out_dir, config=config, device=device, frames=frames, on_frame=on_frame)

@@ -11,6 +11,7 @@ read for the FEM's rigid warm start, and the angles and quality figures read for
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -135,6 +136,8 @@ class Pipeline:
                 # the align stage starts ICP from the last pose P1; a source moved by D = P2^-1 P1
                 # (the last frame's motion, in the template frame) starts it at P1 P2^-1 P1
                 D = np.linalg.inv(tr.prev_pose) @ tr.pose
+                if run.predict_twist is False:
+                    D = self._without_twist(D)
                 Dr = torch.as_tensor(D[:3, :3], dtype=source.dtype, device=source.device)
                 Dt = torch.as_tensor(D[:3, 3], dtype=source.dtype, device=source.device)
                 source = source @ Dr.T + Dt
@@ -193,11 +196,57 @@ class Pipeline:
             pose = correction @ pose
             aligned = (aligned.double() @ Rc.T + tc).float()
             frame.quality["refine_inliers"] = float(inliers)
+        if result.mode == "track" and tr.pose is not None:
+            # a tracked pose that turned further than the stick can in a frame is a slip (the twist
+            # about the shaft is the weakly seen direction: on generated slap shots tracking flipped
+            # the blade over, 176 deg, and went on "ok"): fail the frame, re-align the next
+            angle, move = self._pose_change(pose, tr.pose)
+            gap = max(1, frame.index - tr.index)
+            frame.quality.update(track_turn_deg=angle, track_move_m=move)
+            if angle > self.config.run.max_rotation_deg_per_frame * gap or move > self.config.run.max_motion_m_per_frame * gap:
+                frame.fail("tracking_jump", f"tracking turned the stick {angle:.0f} deg and moved it {move * 1e3:.0f} mm "
+                                            f"in {gap} frame(s)")
+                return
         frame.data["pose"] = pose
         frame.data["aligned_vertices"] = aligned
         frame.data["align_mode"] = result.mode
 
+    def _bend_search(self, frame: Frame) -> None:
+        """On a tracked frame, scales the last frame's bend (vertex displacement from the straight
+        template in the same pose, by ``run.bend_search_scales``) to the scale whose camera-facing
+        surface has the most cloud points within the skeleton's gate, and hands that surface on as
+        the aligned template. A bend growing by 5-6 deg per frame (generated slap shots at 275 fps)
+        moves the blade further than the gate around the last frame's bend reaches."""
+        run = self.config.run
+        pose = np.asarray(frame.data["pose"])
+        R = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
+        t = torch.as_tensor(pose[:3, 3], dtype=torch.float64, device=self.device)
+        bent = frame.data["aligned_vertices"].to(torch.float64)
+        straight = self.rest_surface.to(torch.float64) @ R.T + t
+        delta = bent - straight
+        p = frame.data["motion_points"].to(torch.float64)
+        gate = self.config.skeleton.prune.recentre_radius_m
+        near = torch.cdist(p, bent).min(dim=1).values < 0.15
+        p = p[near]
+        if p.shape[0] < 10:
+            return
+        best, best_count, counts = None, -1.0, []
+        for a in run.bend_search_scales:
+            v = straight + a * delta
+            n = self._normals(v)
+            facing = ((self.viewpoint - v) * n).sum(-1) > 0
+            d = torch.cdist(p, v[facing]).min(dim=1).values
+            count = float((d < gate).sum())
+            counts.append(count)
+            if count > best_count:
+                best, best_count = a, count
+        frame.quality["bend_scale"] = float(best)
+        if best != 1.0:
+            frame.data["aligned_vertices"] = (straight + best * delta).float().contiguous()
+
     def _skeleton(self, frame: Frame) -> None:
+        if self.config.run.bend_search_scales and frame.data.get("align_mode") == "track":
+            self._bend_search(frame)
         first = self.skeleton_wide if self.skeleton_wide is not None and frame.data.get("align_mode") == "track" else self.skeleton
         skeleton = first.run(frame.data["motion_points"], frame.data["aligned_vertices"])
         frame.data["skeleton"] = skeleton
@@ -210,6 +259,7 @@ class Pipeline:
         # in-frame bend passes: the template bent along this fit gates and re-centres the skeleton's
         # points again (a bend that grew since the last frame moves the blade by centimetres, further
         # than the skeleton's gate around the last frame's bent template reaches)
+        frame.data["aligned_icp"] = frame.data["aligned_vertices"]  # the alignment's, before the passes
         for _ in range(self.config.run.bend_passes):
             R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
             bent = self.skin(curve, R)
@@ -289,6 +339,23 @@ class Pipeline:
                 return None
             result = other
         return result
+
+    def _without_twist(self, D: np.ndarray) -> np.ndarray:
+        """The template-frame motion ``D`` (4, 4) without its turn about the shaft (+z), the
+        template's centroid moving as before (swing-twist split of the rotation)."""
+        from scipy.spatial.transform import Rotation
+
+        x, y, z, w = Rotation.from_matrix(D[:3, :3]).as_quat()
+        norm = math.hypot(w, z)
+        if norm < 1e-12:
+            return D
+        twist = Rotation.from_quat([0.0, 0.0, z / norm, w / norm])
+        swing = (Rotation.from_quat([x, y, z, w]) * twist.inv()).as_matrix()
+        out = np.eye(4)
+        c = self.rest_centroid
+        out[:3, :3] = swing
+        out[:3, 3] = D[:3, :3] @ c + D[:3, 3] - swing @ c
+        return out
 
     def _pose_change(self, pose: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
         """(rotation in degrees, move of the template's centroid in metres) from ``ref`` to ``pose``."""
