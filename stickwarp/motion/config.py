@@ -116,9 +116,12 @@ class MotionConfig:
             96-97% of the static points.
         camera_rule: how the two cameras' masks combine per point: ``"any"`` keeps a point that
             lies on the mask of at least one camera that sees it, ``"all"`` one that lies on the
-            mask of every camera that sees it. Default ``"any"``: the first pruning must not lose
-            stick points (the proximity pruning removes what is left), and one camera's mask often
-            misses part of the stick (occlusion by a glove, motion along its line of sight).
+            mask of every camera that sees it. Default ``"all"`` (the thesis projects the points into
+            both views): with ``"any"`` the floor and wall that leak through one camera's mask add
+            ~3,300 static points to the ~250 of the stick on generated slap frames (floor points
+            within 3 cm of the blade among them); ``"all"`` keeps ~200 of them, and 86-96% of the
+            stick points against 99-100% (a part that one camera sees still or hidden is lost; the
+            proximity pruning and skeleton need the stick's shape, not every point).
         flow_only_camera_rule: ``camera_rule`` for the frames whose mask is the flow mask alone
             (warm-up, or ``use_background`` off). ``"all"``: without the background AND, the flow
             mask also holds the smear around every moving object, and asking both cameras removes
