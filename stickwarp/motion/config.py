@@ -116,8 +116,8 @@ class MotionConfig:
             96-97% of the static points.
         camera_rule: how the two cameras' masks combine per point: ``"any"`` keeps a point that
             lies on the mask of at least one camera that sees it, ``"all"`` one that lies on the
-            mask of every camera that sees it. Default ``"all"`` (the thesis projects the points into
-            both views): with ``"any"`` the floor and wall that leak through one camera's mask add
+            mask of every camera that sees it. Default ``"all"`` (the thesis compares the projections
+            with "the masked images" and leaves the rule open): with ``"any"`` the floor and wall that leak through one camera's mask add
             ~3,300 static points to the ~250 of the stick on generated slap frames (floor points
             within 3 cm of the blade among them); ``"all"`` keeps ~200 of them, and 86-96% of the
             stick points against 99-100% (a part that one camera sees still or hidden is lost; the
