@@ -677,18 +677,23 @@ def solve_free(
     k: int,
     held: int,
     L: wp.array3d(dtype=wp.float64),
+    free_idx: wp.array2d(dtype=wp.int32),
+    y: wp.array2d(dtype=wp.float64),
     delta: wp.array2d(dtype=wp.float64),
 ):
-    """``delta = -A^-1 g`` over the free unknowns (held ones: 0), Cholesky in ``L[k]`` (scratch)."""
-    n = N_PARAMS
-    for i in range(n):
-        for j in range(n):
-            v = A[k, i, j]
-            if ((held >> i) & 1) != 0 or ((held >> j) & 1) != 0:
-                v = F64_0
-                if i == j:
-                    v = F64_1
-            L[k, i, j] = v
+    """``delta = -A^-1 g`` over the free unknowns (held ones: 0), by Cholesky of the free block
+    only (``L[k]``, ``free_idx[k]``, ``y[k]``: scratch). The held rows and columns of the
+    reference's system are diagonal-only with a zero right-hand side: they decouple exactly."""
+    n = int(0)
+    for i in range(N_PARAMS):
+        delta[k, i] = F64_0
+        if ((held >> i) & 1) == 0:
+            free_idx[k, n] = i
+            n += 1
+    for r in range(n):
+        ir = free_idx[k, r]
+        for c in range(r + 1):
+            L[k, r, c] = A[k, ir, free_idx[k, c]]
     for j in range(n):
         d = L[k, j, j]
         for m in range(j):
@@ -700,24 +705,21 @@ def solve_free(
             for m in range(j):
                 v = v - L[k, i, m] * L[k, j, m]
             L[k, i, j] = v / d
-    # forward: L y = -g (held: 0), kept in delta
+    # forward: L y = -g
     for i in range(n):
-        b = -g[k, i]
-        if ((held >> i) & 1) != 0:
-            b = F64_0
+        v = -g[k, free_idx[k, i]]
         for m in range(i):
-            b = b - L[k, i, m] * delta[k, m]
-        delta[k, i] = b / L[k, i, i]
-    # backward: L^T delta = y
+            v = v - L[k, i, m] * y[k, m]
+        y[k, i] = v / L[k, i, i]
+    # backward: L^T x = y
     for ii in range(n):
         i = n - 1 - ii
-        b = delta[k, i]
+        v = y[k, i]
         for m in range(i + 1, n):
-            b = b - L[k, m, i] * delta[k, m]
-        delta[k, i] = b / L[k, i, i]
+            v = v - L[k, m, i] * y[k, m]
+        y[k, i] = v / L[k, i, i]
     for i in range(n):
-        if ((held >> i) & 1) != 0:
-            delta[k, i] = F64_0
+        delta[k, free_idx[k, i]] = y[k, i]
 
 
 @wp.kernel
@@ -730,6 +732,8 @@ def bendfit_solve(
     knot_hi: wp.vec2d,
     frame: wp.array(dtype=wp.mat33d),
     L: wp.array3d(dtype=wp.float64),
+    free_idx: wp.array2d(dtype=wp.int32),
+    y: wp.array2d(dtype=wp.float64),
     delta: wp.array2d(dtype=wp.float64),
     cand: wp.array2d(dtype=wp.float64),
     cand_base: wp.array2d(dtype=wp.mat33d),
@@ -740,7 +744,7 @@ def bendfit_solve(
     kept from the current parameters) and its section base."""
     k = wp.tid()
     held = held_bits
-    solve_free(A, g, k, held, L, delta)
+    solve_free(A, g, k, held, L, free_idx, y, delta)
     more = held
     for c in range(2):
         kn = theta[k, 11 + c]
@@ -748,7 +752,7 @@ def bendfit_solve(
         if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
             more = more | (1 << (11 + c))
     if more != held:  # the same hold gives the same step: solve again only when it changed
-        solve_free(A, g, k, more, L, delta)
+        solve_free(A, g, k, more, L, free_idx, y, delta)
     for j in range(14):
         t = theta[k, j]
         v = t + delta[k, j]
