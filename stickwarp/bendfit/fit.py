@@ -19,6 +19,13 @@ means, blade and hosel left out). Each iteration (a fixed count, no host sync):
 
 The result is a :class:`PhysicalBendCurve` with the :class:`stickwarp.curve.BendCurve` interface
 (``points(s)``, ``tangents(s)``, ``s_range``, ``quality``, ``ok``) so the pipeline can swap it in.
+
+Two backends compute the same fit: ``warp`` (default), the kernels of ``kernels/bendfit.py`` in one
+fixed launch schedule (:class:`stickwarp.bendfit.solver.BendFitSolver`: allocated once, replayed
+as one CUDA graph on CUDA and as Warp's CPU graph on CPU), and ``torch``, this module's batched
+torch ops, kept as the reference: the tests hold the two to 1e-7 in the parameters and 1e-8 m in
+the centreline (they differ by float64 rounding: sums in another order, a finite-difference
+Jacobian at 1e-11). On the 2-core CPU the warp backend takes ~10 ms a fit against ~115 ms.
 """
 
 from __future__ import annotations
