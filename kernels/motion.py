@@ -37,8 +37,8 @@ def _swap_modes(weight: wp.array(dtype=float), variance: wp.array(dtype=float), 
         _swap(mean, mbase + (i * channels + c) * hw, mbase + (j * channels + c) * hw)
 
 
-@wp.kernel
-def mog2_update(
+@wp.func
+def _mog2_pixel(
     frame: wp.array(dtype=float),
     weight: wp.array(dtype=float),
     variance: wp.array(dtype=float),
@@ -59,9 +59,9 @@ def mog2_update(
     detect_shadows: int,
     tau: float,
     shadow_value: int,
-    first_pixel: int,
+    p: int,
 ):
-    p = wp.tid() + first_pixel  # a launch may cover some streams only (first_pixel = b0 * hw)
+    """OpenCV's MOG2Invoker body for pixel ``p`` of the batch (``p = b * hw + q``)."""
     b = p // hw
     q = p - b * hw
     alphaT = learning_rate[0]
@@ -174,6 +174,68 @@ def mog2_update(
                 break
             m += 1
     mask[p] = wp.uint8(out)
+
+
+@wp.kernel
+def mog2_update(
+    frame: wp.array(dtype=float),
+    weight: wp.array(dtype=float),
+    variance: wp.array(dtype=float),
+    mean: wp.array(dtype=float),
+    nmodes_used: wp.array(dtype=float),
+    mask: wp.array(dtype=wp.uint8),
+    learning_rate: wp.array(dtype=float),
+    hw: int,
+    channels: int,
+    nmixtures: int,
+    Tb: float,
+    Tg: float,
+    TB: float,
+    var_init: float,
+    var_min: float,
+    var_max: float,
+    ct: float,
+    detect_shadows: int,
+    tau: float,
+    shadow_value: int,
+    first_pixel: int,
+):
+    """One thread per pixel (CUDA); a launch may cover some streams only (first_pixel = b0 * hw)."""
+    _mog2_pixel(frame, weight, variance, mean, nmodes_used, mask, learning_rate, hw, channels, nmixtures, Tb, Tg, TB,
+                var_init, var_min, var_max, ct, detect_shadows, tau, shadow_value, wp.tid() + first_pixel)
+
+
+@wp.kernel
+def mog2_update_rows(
+    frame: wp.array(dtype=float),
+    weight: wp.array(dtype=float),
+    variance: wp.array(dtype=float),
+    mean: wp.array(dtype=float),
+    nmodes_used: wp.array(dtype=float),
+    mask: wp.array(dtype=wp.uint8),
+    learning_rate: wp.array(dtype=float),
+    hw: int,
+    channels: int,
+    nmixtures: int,
+    Tb: float,
+    Tg: float,
+    TB: float,
+    var_init: float,
+    var_min: float,
+    var_max: float,
+    ct: float,
+    detect_shadows: int,
+    tau: float,
+    shadow_value: int,
+    first_pixel: int,
+    row_length: int,
+):
+    """CPU: one thread per image row of ``row_length`` pixels, the same per-pixel function in order
+    (no per-pixel launch overhead, sequential memory access); row ``r`` starts at first_pixel + r * row_length."""
+    start = first_pixel + wp.tid() * row_length
+    for x in range(row_length):
+        _mog2_pixel(frame, weight, variance, mean, nmodes_used, mask, learning_rate, hw, channels, nmixtures, Tb, Tg, TB,
+                var_init, var_min, var_max, ct, detect_shadows, tau, shadow_value, start + x)
 
 
 # --- Farnebäck flow: the per-pixel steps of OpenCV's optflowgf.cpp --------------------------------

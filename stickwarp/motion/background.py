@@ -88,7 +88,7 @@ class MOG2:
         flat = lambda t: wp.from_torch(t.view(-1))  # noqa: E731  (shares memory)
         self._streams = ImagePool(self.batch, "stickwarp-mog2")
         self._warp = dict(
-            kernel=km.mog2_update, wp=wp, device=wp.device_from_torch(self.device),
+            kernel=km.mog2_update, rows_kernel=km.mog2_update_rows, wp=wp, device=wp.device_from_torch(self.device),
             arrays=[flat(self._frame), flat(self.weight), flat(self.variance), flat(self.mean), flat(self.nmodes),
                     flat(self.mask), flat(self._lr)],
         )
@@ -233,13 +233,17 @@ class MOG2:
         if not 0 <= start < stop <= self.batch:
             raise ValueError(f"streams {start}..{stop - 1}: expected within 0..{self.batch - 1}")
         hw = self.height * self.width
-        stream = wp.stream_from_torch(torch.cuda.current_stream(self.device)) if self.device.type == "cuda" else None
-        wp.launch(w["kernel"], dim=(stop - start) * hw, device=w["device"], stream=stream,
-                  inputs=[*w["arrays"], hw, self.channels, cfg.n_mixtures,
-                          float(cfg.var_threshold), float(cfg.var_threshold_gen), float(cfg.background_ratio),
-                          float(cfg.var_init), float(self._var_min), float(self._var_max),
-                          float(cfg.complexity_reduction), int(cfg.detect_shadows), float(cfg.shadow_threshold), SHADOW,
-                          start * hw])
+        inputs = [*w["arrays"], hw, self.channels, cfg.n_mixtures,
+                  float(cfg.var_threshold), float(cfg.var_threshold_gen), float(cfg.background_ratio),
+                  float(cfg.var_init), float(self._var_min), float(self._var_max),
+                  float(cfg.complexity_reduction), int(cfg.detect_shadows), float(cfg.shadow_threshold), SHADOW,
+                  start * hw]
+        if self.device.type == "cpu":  # a thread per row: the same per-pixel code without per-pixel overhead
+            wp.launch(w["rows_kernel"], dim=(stop - start) * self.height, device=w["device"],
+                      inputs=[*inputs, self.width])
+        else:
+            stream = wp.stream_from_torch(torch.cuda.current_stream(self.device))
+            wp.launch(w["kernel"], dim=(stop - start) * hw, device=w["device"], stream=stream, inputs=inputs)
         return self.mask
 
     def _shadow(self, x: torch.Tensor) -> torch.Tensor:
