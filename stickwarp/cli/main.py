@@ -15,7 +15,7 @@ import typer
 from stickwarp.device import DeviceError
 from stickwarp.io.errors import ShotFormatError
 
-COMMAND_MODULES = ["demo", "synth", "run", "view"]
+COMMAND_MODULES = ["demo", "synth", "run", "batch", "view"]
 
 app = typer.Typer(
     name="stickwarp",
@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
 
     wp.config.log_level = wp.LOG_ERROR  # Warp's start-up banner and CPU-only warning are noise here
     try:
-        app(args=argv, standalone_mode=False)
+        # non-standalone click returns a command's typer.Exit code instead of raising it
+        code = app(args=argv, standalone_mode=False)
     except (ShotFormatError, DeviceError, FileNotFoundError) as exc:
         print(f"stickwarp: error: {exc}", file=sys.stderr)
         return 2
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             exc.show()
             return exc.exit_code
         raise
-    return 0
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":

@@ -22,6 +22,19 @@ def parse_frames(text: str | None) -> tuple[int, int] | None:
     return start, stop
 
 
+def config_with_bend_mode(cfg, bend_mode: str | None):
+    """``cfg`` (a :class:`~stickwarp.pipeline.PipelineConfig`) with ``--bend-mode`` applied, if given."""
+    if bend_mode is None:
+        return cfg
+    import dataclasses
+
+    from stickwarp.bendfit.config import BEND_MODES
+
+    if bend_mode not in BEND_MODES:
+        raise typer.BadParameter(f"expected one of {', '.join(BEND_MODES)}, got {bend_mode!r}", param_hint="--bend-mode")
+    return dataclasses.replace(cfg, bendfit=dataclasses.replace(cfg.bendfit, mode=bend_mode))
+
+
 def run(
     shot: Path = typer.Argument(..., help="shot folder (acquisition format v1)"),
     out: Path = typer.Option(..., "--out", "-o", help="output folder for bend.csv, summary.json, frames/"),
@@ -36,15 +49,7 @@ def run(
     """Measure the bend of the stick in every frame of a shot."""
     from stickwarp.pipeline import load_config, run_shot
 
-    cfg = load_config(config)
-    if bend_mode is not None:
-        import dataclasses
-
-        from stickwarp.bendfit.config import BEND_MODES
-
-        if bend_mode not in BEND_MODES:
-            raise typer.BadParameter(f"expected one of {', '.join(BEND_MODES)}, got {bend_mode!r}", param_hint="--bend-mode")
-        cfg = dataclasses.replace(cfg, bendfit=dataclasses.replace(cfg.bendfit, mode=bend_mode))
+    cfg = config_with_bend_mode(load_config(config), bend_mode)
     result = run_shot(shot, out, config=cfg, device=device, frames=parse_frames(frames),
                       resume=resume, progress=not quiet)
     peaks = ", ".join(f"{k.replace('_', '-')} {v:.2f} deg" if v is not None else f"{k}: -" for k, v in result.max_angle_deg.items())
