@@ -115,12 +115,17 @@ def _fit_case(ctx: Context, warm: bool) -> Case:
     def extra() -> dict:
         import torch
 
-        # the same frame through both once more: how far apart the two backends' results are
-        b = feed_fast.next()
-        fast.reset(), ref.reset()
-        fast(*b), ref(*b)
+        # the same two frames through both once more (the second warm-started when ``warm``): how
+        # far apart the two backends' results are
+        fast.reset()
+        ref.reset()
+        for _ in range(2):
+            b = feed_fast.next()
+            fast(*b)
+            ref(*b)
+        launches = {("warm" if key[0] else "cold"): len(cmds) for key, cmds in fast._solver._schedules.items()}
         return {"cuda_graph": bool(ctx.device.startswith("cuda") and fast._solver.use_graph),
-                "curve_ok": bool(fast.curve.ok), "launches_per_fit": len(next(iter(fast._solver._schedules.values()))),
+                "curve_ok": bool(fast.curve.ok), "launches_per_fit": launches,
                 "max_param_diff_vs_reference": float((fast.params - ref.params).abs().max()),
                 "max_table_diff_vs_reference_m": float((fast.points_table - ref.points_table).abs().max()),
                 "torch_threads": torch.get_num_threads()}
