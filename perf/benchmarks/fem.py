@@ -3,19 +3,35 @@
     python perf/run.py --device cuda fem
     python perf/run.py --device cpu --quick fem
 
-``fem.step``: one frame of the FEM stage, steady state. For the stick template at the pipeline's
-resolution (``make_stick()``): ``TemplateBender.bend`` between two consecutive frames of the
-generator's slap shot near the peak bend (warm start, rigid pre-alignment, kinematic shift, outer
-iterations with CG; on CUDA one graph replay). For box beams of the stick's size (1.45 m, 30 x 20 mm,
-centreline constraints every 2 cm) from ~2k to ~200k tets (quick: up to ~16k): ``FemSolver.step``
-alternating between two bend curves 1 % apart, i.e. one frame's change at the peak of a shot.
-Rows give the tet count, CG iterations per step (all outer iterations) and ms per CG iteration.
-Peer: ``scipy.sparse.linalg.cg`` (CPU, Jacobi preconditioner, same tolerances) on the same linear
-system as one outer iteration, times the outer iterations, i.e. the linear-solve part of a step only
-(the assembly is not counted for the peer). The thesis's bending step took 87 s per frame.
+``fem.step``: one frame of the FEM stage, steady state, with the two-level preconditioner (the
+default), and in the same row the same frames with the FEM as it was before it (``jacobi_*``:
+block Jacobi with that version's defaults, ``BEFORE``; its own solver instance, timed after the
+row's runs with the same synchronisation; ``speedup_vs_jacobi`` is its median over the median of
+as many calls of this row's solver timed just before, ``stats_median_ms``).
+Rows:
+
+- the stick template as the pipeline builds it (TetGen of the generated shot's surface, ~26k tets)
+  and at ``RECOMMENDED_STICK_RESOLUTION`` (~7k tets): ``TemplateBender.bend`` on consecutive
+  frames of the generator's slap shot through the bend (frames 3 to 14 and back, so every call is
+  one frame's change at 275 fps: warm start, rigid pre-alignment, kinematic shift, outer
+  iterations with CG; on CUDA one graph replay);
+- box beams of the stick's size (1.45 m, 30 x 20 mm; centreline points and a parallel line of
+  points 7.5 mm off the axis every 2 cm, so twist is held too) from ~2k to ~200k tets (quick: up to
+  ~16k): ``FemSolver.step`` alternating between two bend curves 1 % apart, i.e. one frame's change
+  at the peak of a shot. Block Jacobi is run up to ``JACOBI_MAX_TETS_CPU`` tets on CPU (beyond,
+  each of its steps takes seconds).
+
+Each row gives the tet count, CG iterations per step (all outer iterations) and the step's time
+divided by them (``ms_per_cg_iteration``, so the assembly and the preconditioner's update are
+included), for both. (The scipy-CG peer of earlier versions solved the last outer iteration's,
+already tiny, right-hand side: a meaningless figure, dropped.) The thesis's bending step took
+87 s per frame.
 
 ``fem.matvec``: the system matrix times a vector, matrix-free (what CG uses) against Warp's
 ``bsr_mv`` on the same matrix assembled as 3x3 blocks (``fem.matvec_bsr``); same sizes.
+
+``fem.precond``: one application of the two-level preconditioner (restriction, coarse solve,
+prolongation + block Jacobi) and one update (coarse assembly + factorisation), template sizes.
 
 ``fem.beam``: convergence of a clamped box beam (L/h = 20) under an end load towards
 Euler–Bernoulli with the section's resolution (value: FEM / EB tip deflection; quick: 2 and 4 cells).
@@ -23,6 +39,7 @@ Euler–Bernoulli with the section's resolution (value: FEM / EB tip deflection;
 
 from __future__ import annotations
 
+import statistics
 import time
 
 import numpy as np
@@ -32,10 +49,15 @@ from harness import Case, Context, Value, benchmark
 THESIS_MS = 87_000.0
 BEAM_SIZES = [2_000, 8_000, 32_000, 64_000, 128_000, 200_000]
 QUICK_SIZES = [2_000, 8_000, 16_000]
+JACOBI_MAX_TETS_CPU = 40_000
+SEQUENCE = list(range(3, 15)) + list(range(13, 3, -1))  # ping-pong: consecutive frames only
+#: the FEM as it was before the two-level preconditioner (its defaults then)
+BEFORE = dict(preconditioner="jacobi", outer_iterations=3, proximal_relative=1.0e-4, cg_absolute_tolerance_n=1.0)
 
 
-def _beam_problem(target_tets: int, device: str):
+def _beam_problem(target_tets: int, device: str, config: dict | None = None):
     import torch
+    import warp as wp
 
     from stickwarp.fem import FemConfig, FemSolver, box_beam
     from stickwarp.fem.fit import planar_bend_curve, shaft_arc_lengths
@@ -47,110 +69,155 @@ def _beam_problem(target_tets: int, device: str):
     nz = max(2, round(target_tets / (6.0 * n * ny)))
     X, T = box_beam(length, width, height, (n, ny, nz))
     s = shaft_arc_lengths(length, 0.02)
-    points = np.stack([np.zeros_like(s), np.zeros_like(s), s], axis=1)
-    cfg = FemConfig(bending_stiffness_nm2=310.0)
+    off = np.array([width / 4, 0.0, 0.0])
+    centre = np.stack([np.zeros_like(s), np.zeros_like(s), s], axis=1)
+    points = np.concatenate([centre, centre + off])
+    cfg = FemConfig(bending_stiffness_nm2=310.0, **(config or {}))
     solver = FemSolver(X, T, points, config=cfg, device=device)
     st = torch.tensor(s, dtype=torch.float64)
     # curvature like a cantilever loaded at the heel, ~ 25 deg of tip rotation; the second 1 % more
+    # (bending in the y-z plane keeps the x offset of the second line)
     curves = [planar_bend_curve(torch.tensor([0.35 * f, -0.24 * f], dtype=torch.float64), st).numpy()
               for f in (1.0, 1.01)]
-    import warp as wp
-
-    targets = [wp.array(c, dtype=wp.vec3, device=device) for c in curves]
+    targets = [wp.array(np.concatenate([c, c + off]), dtype=wp.vec3, device=device) for c in curves]
     solver.reset()
     for _ in range(3):  # reach the bent state first
         solver.step(targets[0])
-    return solver, targets, (n, ny, nz)
+    state = [0]
+
+    def step():
+        state[0] = 1 - state[0]
+        solver.step(targets[state[0]])
+
+    return solver, step, (n, ny, nz)
 
 
-def _iteration_stats(step, solver, ctx: Context, calls: int = 4) -> dict:
+def _template_problem(template, device: str, config: dict | None = None):
+    import torch
+
+    from stickwarp.fem import FemConfig
+    from stickwarp.fem.fit import TemplateBender
+    from stickwarp.synth.scene import stick_geometry
+    from stickwarp.synth.shot import ShotModel
+
+    model = ShotModel("slap", seed=0, stick=stick_geometry(template))
+    bender = TemplateBender(template, FemConfig(**(config or {})), device=device)
+    states = {f: model.state(f) for f in set(SEQUENCE)}
+    curves = {f: torch.tensor(st.centreline, dtype=torch.float32, device=device) for f, st in states.items()}
+    s0 = states[SEQUENCE[0]]
+    bender.reset(s0.pose[:3, :3], s0.pose[:3, 3])
+    k = [0]
+
+    def step():
+        a = SEQUENCE[k[0] % len(SEQUENCE)]
+        k[0] += 1
+        b = SEQUENCE[k[0] % len(SEQUENCE)]
+        bender.move_rigidly(*_delta(states[a].pose, states[b].pose))  # what ICP gives the pipeline
+        bender.bend(curves[b])
+
+    bender.bend(curves[SEQUENCE[0]])
+    return bender, step
+
+
+def _iteration_stats(step, solver, ctx: Context, calls: int = 6, prefix: str = "") -> dict:
     from harness import synchronize
 
     iterations = 0
-    synchronize(ctx.device)
-    start = time.perf_counter()
+    times = []
     for _ in range(calls):
+        synchronize(ctx.device)
+        start = time.perf_counter()
         step()
         synchronize(ctx.device)
+        times.append((time.perf_counter() - start) * 1e3)
         iterations += sum(solver.last_cg_iterations())
-    ms = (time.perf_counter() - start) * 1e3
-    return {"cg_iterations_per_step": round(iterations / calls, 1),
-            "outer_iterations": solver.config.outer_iterations,
-            "ms_per_cg_iteration": round(ms / max(iterations, 1), 5)}
+    out = {f"{prefix}cg_iterations_per_step": round(iterations / calls, 1),
+           f"{prefix}ms_per_cg_iteration": round(sum(times) / max(iterations, 1), 5)}
+    out[f"{prefix}median_ms" if prefix else "stats_median_ms"] = round(statistics.median(times), 4)
+    return out
 
 
-def _scipy_peer(solver):
-    """scipy CG of one outer iteration's system (assembled once, float64), times the outer iterations."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spl
+def _stats_both(ctx: Context, step, solver, jacobi):
+    """The row's extras: its own iterations, and the block-Jacobi twin's time and iterations."""
 
-    A = solver.assembled_matrix()
-    b = solver._rhs[0].numpy().astype(np.float64).ravel()
-    if not np.any(b):
-        b = A @ np.random.default_rng(0).standard_normal(A.shape[0]) * 1e-6
-    M = sp.diags(1.0 / A.diagonal())
-    cfg = solver.config
-    atol = cfg.cg_absolute_tolerance_n
+    def extra():
+        row = _iteration_stats(step, solver, ctx)
+        row["outer_iterations"] = solver.config.outer_iterations
+        row["preconditioner"] = solver.config.preconditioner
+        if solver._two_level is not None:
+            row["coarse_slices"] = solver._two_level.num_slices
+        if jacobi is not None:
+            j_step, j_solver = jacobi
+            for _ in range(2):
+                j_step()  # warm up (and on CUDA capture) the twin
+            row.update(_iteration_stats(j_step, j_solver, ctx, calls=4, prefix="jacobi_"))
+            row["jacobi_cg_max_iterations"] = j_solver.config.cg_max_iterations * j_solver.config.outer_iterations
+            row["speedup_vs_jacobi"] = round(row["jacobi_median_ms"] / row["stats_median_ms"], 2)
+        return row
 
-    def run():
-        for _ in range(cfg.outer_iterations):
-            spl.cg(A, b, rtol=cfg.cg_tolerance, atol=atol, maxiter=cfg.cg_max_iterations, M=M)
+    return extra
 
-    return run
+
+def _templates():
+    """(label, template): the pipeline's TetGen template of the generated shot's surface, and the
+    parametric stick at the recommended resolution."""
+    from stickwarp.fem import RECOMMENDED_STICK_RESOLUTION
+    from stickwarp.synth.scene import stick_geometry
+    from stickwarp.template import StickResolution, make_stick, template_from_mesh
+
+    g = stick_geometry()
+    pipeline = template_from_mesh(g.vertices, g.faces, shaft=(g.butt, g.heel), markers=g.markers, resolution="medium")
+    small = make_stick(resolution=StickResolution(**RECOMMENDED_STICK_RESOLUTION))
+    return [("pipeline template (TetGen of the shot's surface, 'medium')", pipeline),
+            ("parametric stick, RECOMMENDED_STICK_RESOLUTION", small)]
 
 
 @benchmark("fem.step")
 def bench_step(ctx: Context) -> list[tuple[str, Case]]:
     cases = []
-    # the pipeline's template, two consecutive generator frames at the peak
     try:
-        from stickwarp.fem.fit import TemplateBender
-        from stickwarp.synth.scene import stick_geometry
-        from stickwarp.synth.shot import ShotModel
-        from stickwarp.template import make_stick
-
-        tpl = make_stick()
-        model = ShotModel("slap", seed=0, stick=stick_geometry(tpl))
-        bender = TemplateBender(tpl, device=ctx.device)
-        s0 = model.state(0)
-        bender.reset(s0.pose[:3, :3], s0.pose[:3, 3])
-        states = [model.state(f) for f in (7, 8)]
-        import torch
-
-        curves = [torch.tensor(s.centreline, dtype=torch.float32, device=ctx.device) for s in states]
-        bender.move_rigidly(*_delta(s0.pose, states[0].pose))
-        for _ in range(2):
-            bender.bend(curves[0])
-        deltas = [_delta(states[0].pose, states[1].pose), _delta(states[1].pose, states[0].pose)]
-        k = [0]
-
-        def step_template():
-            i = k[0] = (k[0] + 1) % 2
-            bender.move_rigidly(*deltas[1 - i])
-            bender.bend(curves[i])
-
-        cases.append(("fem.step", Case(
-            fn=step_template, size=f"stick template, {len(tpl.tets)} tets, {len(tpl.tet_vertices)} nodes (pipeline)",
-            peer_fn=_scipy_peer(bender.solver), peer="scipy.sparse cg, Jacobi (cpu), linear solves only",
-            peer_runs=3, extra={"tets": len(tpl.tets), "thesis_ms": THESIS_MS},
-            extra_fn=lambda: _iteration_stats(step_template, bender.solver, ctx))))
+        templates = _templates()
     except ImportError:
-        pass
+        templates = []
+    for label, tpl in templates:
+        bender, step = _template_problem(tpl, ctx.device)
+        j_bender, j_step = _template_problem(tpl, ctx.device, BEFORE)
+        cases.append(("fem.step", Case(
+            fn=step, size=f"{label}, {len(tpl.tets)} tets, {len(tpl.tet_vertices)} nodes, slap shot frames 3-14",
+            extra={"tets": len(tpl.tets), "thesis_ms": THESIS_MS, "before": BEFORE},
+            extra_fn=_stats_both(ctx, step, bender.solver, (j_step, j_bender.solver)))))
 
     for target in (QUICK_SIZES if ctx.quick else BEAM_SIZES):
-        solver, targets, cells = _beam_problem(target, ctx.device)
-        state = [0]
-
-        def step(solver=solver, targets=targets, state=state):
-            state[0] = 1 - state[0]
-            solver.step(targets[state[0]])
-
+        solver, step, cells = _beam_problem(target, ctx.device)
+        jacobi = None
+        if ctx.device != "cpu" or solver.num_tets <= JACOBI_MAX_TETS_CPU:
+            j_solver, j_step, _ = _beam_problem(target, ctx.device, BEFORE)
+            jacobi = (j_step, j_solver)
         cases.append(("fem.step", Case(
             fn=step, size=f"box beam 1.45 m, {solver.num_tets} tets ({cells[0]}x{cells[1]}x{cells[2]} cells)",
-            peer_fn=_scipy_peer(solver) if solver.num_tets <= 64_000 else None,
-            peer="scipy.sparse cg, Jacobi (cpu), linear solves only" if solver.num_tets <= 64_000 else None,
-            peer_runs=3, extra={"tets": solver.num_tets, "thesis_ms": THESIS_MS},
-            extra_fn=lambda solver=solver, step=step: _iteration_stats(step, solver, ctx))))
+            extra={"tets": solver.num_tets, "thesis_ms": THESIS_MS, "before": BEFORE if jacobi else None},
+            extra_fn=_stats_both(ctx, step, solver, jacobi))))
+    return cases
+
+
+@benchmark("fem.precond")
+def bench_precond(ctx: Context) -> list[tuple[str, Case]]:
+    import warp as wp
+
+    cases = []
+    for label, tpl in _templates():
+        bender, step = _template_problem(tpl, ctx.device)
+        s = bender.solver
+        pc = s._two_level
+        r = wp.array(np.random.default_rng(0).standard_normal((s.num_nodes, 3)), dtype=wp.vec3, device=ctx.device)
+        z = wp.zeros_like(r)
+        size = f"{label}, {len(tpl.tets)} tets, {pc.num_slices} slices"
+        cases.append(("fem.precond.apply", Case(fn=lambda pc=pc, r=r, z=z: pc.apply(r, z, z, 1.0, 0.0), size=size,
+                                                extra={"tets": len(tpl.tets), "explicit_inverse": pc.explicit_inverse})))
+        cases.append(("fem.precond.update", Case(fn=lambda pc=pc, s=s: pc.update(s.x, s._rot[0]), size=size,
+                                                 extra={"tets": len(tpl.tets)})))
+        cases.append(("fem.matvec", Case(fn=lambda s=s, r=r, z=z: s._matvec(r, z, z, 1.0, 0.0), size=size,
+                                         extra={"tets": len(tpl.tets), "kind": "matrix-free"})))
     return cases
 
 
