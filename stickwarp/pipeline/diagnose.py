@@ -78,6 +78,9 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
     from stickwarp.synth import read_truth
 
     truth = read_truth(truth_dir)
+    from stickwarp.io import open_shot
+
+    eye = np.asarray(open_shot(shot_dir).rig.left.center, np.float64)
     rest = None
     config = config or PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
                                                     write_stage_data=False))
@@ -125,6 +128,16 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
             ai = d["aligned_icp"].double().cpu().numpy()
             v["align_icp_rms_mm"] = _rms(np.linalg.norm(ai - tv, axis=1)) * 1e3
             v["align_icp_rot_deg"] = _kabsch_rms(ai, tv)[1]
+            # the mean offset of the aligned template from the truth along the shaft, along the
+            # view ray (+: away from the camera) and across both (mm)
+            e3 = centre[-1] - centre[0]
+            e3 /= np.linalg.norm(e3)
+            ray = centre.mean(0) - eye
+            e1 = ray - e3 * (ray @ e3)
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(e3, e1)
+            D = (ai - tv).mean(0)
+            v["align_axis_mm"], v["align_depth_mm"], v["align_lateral_mm"] = (float(D @ e) * 1e3 for e in (e3, e1, e2))
         sk = d.get("skeleton")
         if sk is not None:
             act = sk.active.bool().cpu().numpy()
