@@ -588,10 +588,27 @@ def bendfit_weights(
 
 
 @wp.func
+def point_weight(weights: wp.array2d(dtype=wp.float64), mag: wp.array2d(dtype=wp.float64), k: int, j: int,
+                 sc: wp.float64, ls: int, tukey_c: wp.float64, fused: int):
+    if fused != 0:
+        return robust_weight(mag[k, j], sc, ls, tukey_c)
+    return weights[k, j]
+
+
+@wp.func
+def extra_jac_at(extra_jac: wp.array3d(dtype=wp.float64), extra: wp.array3d(dtype=wp.float64), k: int, p: int,
+                 rr: int, f: wp.float64, fd_h: wp.array(dtype=wp.float64), fused: int):
+    if fused != 0:
+        return (extra[k, p + 1, rr] * f - extra[k, 0, rr] * f) / fd_h[p]
+    return extra_jac[k, p, rr]
+
+
+@wp.func
 def normal_entry(
     jac: wp.array3d(dtype=wp.vec3d),
     r0: wp.array2d(dtype=wp.vec3d),
     weights: wp.array2d(dtype=wp.float64),
+    mag: wp.array2d(dtype=wp.float64),
     extra: wp.array3d(dtype=wp.float64),
     extra_jac: wp.array3d(dtype=wp.float64),
     n_rows: int,
@@ -599,6 +616,10 @@ def normal_entry(
     sc: wp.float64,
     valid: wp.array(dtype=wp.int32),
     n_points: int,
+    ls: int,
+    tukey_c: wp.float64,
+    fd_h: wp.array(dtype=wp.float64),
+    fused: int,
     theta: wp.array2d(dtype=wp.float64),
     prior_w: wp.array(dtype=wp.float64),
     prior_mean: wp.array(dtype=wp.float64),
@@ -613,10 +634,12 @@ def normal_entry(
     if q < N_PARAMS:
         for j in range(n_points):
             if valid[j] != 0:
-                acc += weights[k, j] * wp.dot(jac[k, p, j], jac[k, q, j])
+                acc += point_weight(weights, mag, k, j, sc, ls, tukey_c, fused) * wp.dot(jac[k, p, j], jac[k, q, j])
         ext = F64_0
         for rr in range(n_rows):
-            ext += extra_jac[k, p, rr] * extra_jac[k, q, rr]
+            f = extra_factor(rr, n_energy, sc)
+            ext += extra_jac_at(extra_jac, extra, k, p, rr, f, fd_h, fused) * extra_jac_at(extra_jac, extra, k, q, rr, f,
+                                                                                             fd_h, fused)
         a = acc + ext
         if p == q:
             a = a + prior_w[p]
@@ -626,10 +649,11 @@ def normal_entry(
     else:
         for j in range(n_points):
             if valid[j] != 0:
-                acc += weights[k, j] * wp.dot(jac[k, p, j], r0[k, j])
+                acc += point_weight(weights, mag, k, j, sc, ls, tukey_c, fused) * wp.dot(jac[k, p, j], r0[k, j])
         ext = F64_0
         for rr in range(n_rows):
-            ext += extra_jac[k, p, rr] * (extra[k, 0, rr] * extra_factor(rr, n_energy, sc))
+            f = extra_factor(rr, n_energy, sc)
+            ext += extra_jac_at(extra_jac, extra, k, p, rr, f, fd_h, fused) * (extra[k, 0, rr] * f)
         g[k, p] = acc + ext + prior_w[p] * (theta[k, p] - prior_mean[p])
 
 
@@ -638,6 +662,7 @@ def bendfit_normal(
     jac: wp.array3d(dtype=wp.vec3d),
     r0: wp.array2d(dtype=wp.vec3d),
     weights: wp.array2d(dtype=wp.float64),
+    mag: wp.array2d(dtype=wp.float64),
     extra: wp.array3d(dtype=wp.float64),
     extra_jac: wp.array3d(dtype=wp.float64),
     n_rows: int,
@@ -645,6 +670,10 @@ def bendfit_normal(
     scale: wp.array(dtype=wp.float64),
     valid: wp.array(dtype=wp.int32),
     n_points: int,
+    ls: int,
+    tukey_c: wp.float64,
+    fd_h: wp.array(dtype=wp.float64),
+    fused: int,
     theta: wp.array2d(dtype=wp.float64),
     prior_w: wp.array(dtype=wp.float64),
     prior_mean: wp.array(dtype=wp.float64),
@@ -656,8 +685,10 @@ def bendfit_normal(
 ):
     """Entries (p, q) of the damped normal matrix (q = 14: the gradient's entry p) of candidate k,
     q from ``c chunk`` to ``(c + 1) chunk`` (1 on CUDA, the whole row on CPU): robustly weighted
-    point rows, the extra rows, the knots' prior, Levenberg-Marquardt damping of the diagonal.
-    Held rows are not written (the solve replaces them)."""
+    point rows, the extra rows (energy rows at the robust scale), the knots' prior,
+    Levenberg-Marquardt damping of the diagonal. The weights and the extra rows' Jacobian come
+    from :func:`bendfit_weights` (CPU), or are computed in place (``fused``, CUDA: one launch
+    less, the repetition is parallel). Held rows are not written (the solve replaces them)."""
     k, p, c = wp.tid()
     if is_held(held, p + 1):
         return
@@ -666,8 +697,8 @@ def bendfit_normal(
     q1 = wp.min(c * chunk + chunk, N_PARAMS + 1)
     for q in range(q0, q1):
         if q == N_PARAMS or not is_held(held, q + 1):
-            normal_entry(jac, r0, weights, extra, extra_jac, n_rows, n_energy, sc, valid, n_points, theta, prior_w,
-                         prior_mean, lam, k, p, q, A, g)
+            normal_entry(jac, r0, weights, mag, extra, extra_jac, n_rows, n_energy, sc, valid, n_points, ls, tukey_c,
+                         fd_h, fused, theta, prior_w, prior_mean, lam, k, p, q, A, g)
 
 
 @wp.func

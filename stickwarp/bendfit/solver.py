@@ -210,12 +210,15 @@ class BendFitSolver:
         self._foot(cmds, n, _SETS, self._C, self._T, self._r0, self._mag, self._sj, held)
         self._scale_cmd(cmds, n, self._mag)
         qc = P + 1 if self.samples_per_thread > 1 else 1  # entries per thread: a row on CPU, one on CUDA
-        cmds.append(self._record(K.bendfit_weights, (n, P + 1), [
-            self._mag, self._E, self.n_rows, self._energy_n, self._scale, self._valid, self.n_bins, int(ls), c,
-            self._fd_h, held, self._w, self._Jg]))
+        fused = 0 if qc > 1 else 1  # CUDA: weights and the extra rows' Jacobian inside the normal kernel
+        if not fused:
+            cmds.append(self._record(K.bendfit_weights, (n, P + 1), [
+                self._mag, self._E, self.n_rows, self._energy_n, self._scale, self._valid, self.n_bins, int(ls), c,
+                self._fd_h, held, self._w, self._Jg]))
         cmds.append(self._record(K.bendfit_normal, (n, P, (P + qc) // qc), [
-            self._J, self._r0, self._w, self._E, self._Jg, self.n_rows, self._energy_n, self._scale, self._valid,
-            self.n_bins, theta, self._prior_w, self._prior_mean, self._lam, held, qc, self._A, self._g]))
+            self._J, self._r0, self._w, self._mag, self._E, self._Jg, self.n_rows, self._energy_n, self._scale,
+            self._valid, self.n_bins, int(ls), c, self._fd_h, fused, theta, self._prior_w, self._prior_mean, self._lam,
+            held, qc, self._A, self._g]))
         lo = wp.vec2d(cfg.top_knot_m[1], cfg.bottom_knot_m[1])
         hi = wp.vec2d(cfg.top_knot_m[2], cfg.bottom_knot_m[2])
         cmds.append(self._record(K.bendfit_solve, n, [
