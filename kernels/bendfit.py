@@ -205,6 +205,26 @@ def bendfit_start(
 # centreline tables
 
 
+@wp.func
+def is_held(held: int, q: int):
+    """Parameter set q (> 0) moves a held unknown: its Jacobian column is never used."""
+    return q > 0 and ((held >> (q - 1)) & 1) != 0
+
+
+@wp.func
+def set_base(theta: wp.array2d(dtype=wp.float64), k: int, q: int, fd_h: wp.array(dtype=wp.float64), F: wp.mat33d):
+    """Section base ``Rot(tilt) frame`` of parameter set (k, q)."""
+    v = param(theta, k, q, 3, fd_h) * frame_col(F, 0) + param(theta, k, q, 4, fd_h) * frame_col(F, 1)
+    return rotation_vector_matrix(v) * F
+
+
+@wp.func
+def set_plane(theta: wp.array2d(dtype=wp.float64), k: int, q: int, fd_h: wp.array(dtype=wp.float64)):
+    """(cos, sin) of the bend plane's angle of parameter set (k, q)."""
+    beta = param(theta, k, q, 13, fd_h)
+    return wp.vec2d(wp.cos(beta), wp.sin(beta))
+
+
 @wp.kernel
 def bendfit_setup(
     theta: wp.array2d(dtype=wp.float64),
@@ -214,22 +234,13 @@ def bendfit_setup(
     base: wp.array2d(dtype=wp.mat33d),
     plane: wp.array2d(dtype=wp.vec2d),
 ):
-    """Per parameter set (k, q): the section base ``Rot(tilt) frame`` and (cos, sin) of the bend
-    plane's angle."""
+    """Per parameter set (k, q): the section base and the bend plane (CPU layout; on CUDA
+    :func:`bendfit_tangents` computes them in place)."""
     k, q = wp.tid()
     if is_held(held, q):
         return
-    F = frame[0]
-    v = param(theta, k, q, 3, fd_h) * frame_col(F, 0) + param(theta, k, q, 4, fd_h) * frame_col(F, 1)
-    base[k, q] = rotation_vector_matrix(v) * F
-    beta = param(theta, k, q, 13, fd_h)
-    plane[k, q] = wp.vec2d(wp.cos(beta), wp.sin(beta))
-
-
-@wp.func
-def is_held(held: int, q: int):
-    """Parameter set q (> 0) moves a held unknown: its Jacobian column is never used."""
-    return q > 0 and ((held >> (q - 1)) & 1) != 0
+    base[k, q] = set_base(theta, k, q, fd_h, frame[0])
+    plane[k, q] = set_plane(theta, k, q, fd_h)
 
 
 @wp.func
@@ -259,6 +270,8 @@ def bendfit_tangents(
     theta: wp.array2d(dtype=wp.float64),
     fd_h: wp.array(dtype=wp.float64),
     held: int,
+    frame: wp.array(dtype=wp.mat33d),
+    fused: int,
     base: wp.array2d(dtype=wp.mat33d),
     plane: wp.array2d(dtype=wp.vec2d),
     s_table: wp.array(dtype=wp.float64),
@@ -271,27 +284,46 @@ def bendfit_tangents(
     Thread (k, m, c): m = 0 the parameter set 0 and its neighbours in the butt point and the tilt
     (the same section turns, other bases), m = 1 .. 9 the neighbours in the curvature, the knots
     and the plane's angle (sets 6 .. 14); sets of held unknowns are skipped. ``chunk``: 1 on CUDA
-    (a thread per sample), the whole table on CPU (one call per set)."""
+    (a thread per sample), the whole table on CPU (one call per set). The bases and planes come
+    from :func:`bendfit_setup`, or with ``fused`` (CUDA) are computed here."""
     k, m, c = wp.tid()
     i0 = c * chunk
     i1 = wp.min(i0 + chunk, n_samples)
     r = reference_m
+    F = frame[0]
     if m == 0:
-        cs = plane[k, 0]
-        B0 = base[k, 0]
+        cs = wp.vec2d()
+        B0 = wp.mat33d()
+        if fused != 0:
+            cs = set_plane(theta, k, 0, fd_h)
+            B0 = set_base(theta, k, 0, fd_h, F)
+        else:
+            cs = plane[k, 0]
+            B0 = base[k, 0]
         for i in range(i0, i1):
             local = local_tangent(theta, k, 0, fd_h, cs, s_table[i], r)
             tangents[k, 0, i] = B0 * local
             if tangents.shape[1] > 1:
                 for q in range(1, 6):
                     if not is_held(held, q):
-                        tangents[k, q, i] = base[k, q] * local
+                        Bq = wp.mat33d()
+                        if fused != 0:
+                            Bq = set_base(theta, k, q, fd_h, F)
+                        else:
+                            Bq = base[k, q]
+                        tangents[k, q, i] = Bq * local
     else:
         q = m + 5
         if is_held(held, q):
             return
-        cs = plane[k, q]
-        Bq = base[k, q]
+        cs = wp.vec2d()
+        Bq = wp.mat33d()
+        if fused != 0:
+            cs = set_plane(theta, k, q, fd_h)
+            Bq = set_base(theta, k, q, fd_h, F)
+        else:
+            cs = plane[k, q]
+            Bq = base[k, q]
         for i in range(i0, i1):
             tangents[k, q, i] = Bq * local_tangent(theta, k, q, fd_h, cs, s_table[i], r)
 
@@ -762,6 +794,8 @@ def bendfit_solve(
     knot_lo: wp.vec2d,
     knot_hi: wp.vec2d,
     frame: wp.array(dtype=wp.mat33d),
+    fd_h: wp.array(dtype=wp.float64),
+    fused: int,
     L: wp.array3d(dtype=wp.float64),
     free_idx: wp.array2d(dtype=wp.int32),
     y: wp.array2d(dtype=wp.float64),
@@ -795,10 +829,9 @@ def bendfit_solve(
         elif not wp.isfinite(v):
             v = t
         cand[k, j] = v
-    F = frame[0]
-    v3 = cand[k, 3] * frame_col(F, 0) + cand[k, 4] * frame_col(F, 1)
-    cand_base[k, 0] = rotation_vector_matrix(v3) * F
-    cand_plane[k, 0] = wp.vec2d(wp.cos(cand[k, 13]), wp.sin(cand[k, 13]))
+    if fused == 0:  # CUDA: the trial's tangents compute them
+        cand_base[k, 0] = set_base(cand, k, 0, fd_h, frame[0])
+        cand_plane[k, 0] = set_plane(cand, k, 0, fd_h)
 
 
 @wp.func

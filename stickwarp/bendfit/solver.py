@@ -171,18 +171,25 @@ class BendFitSolver:
 
     # -- the schedule ---------------------------------------------------------------------------
 
+    @property
+    def _fused(self) -> int:
+        """1 in the CUDA layout: small per-set or per-row quantities are computed where they are used
+        (fewer launches; the repetition runs in parallel), 0 on CPU (computed once, then read)."""
+        return 0 if self.samples_per_thread > 1 else 1
+
     def _record(self, kernel, dim, inputs) -> object:
         return wp.launch(kernel, dim=dim, inputs=inputs, device=self.wp_device, record_cmd=True)
 
     def _tables(self, cmds: list, theta: wp.array, n: int, sets: int, base, plane, T, C, E, setup: bool,
                 held: int = 0) -> None:
         K, cfg = self.K, self.config
-        if setup:
-            cmds.append(self._record(K.bendfit_setup, (n, sets), [theta, self._fd_h, held, self._frame, base, plane]))
         chunk = max(1, int(self.samples_per_thread))
+        fused = self._fused
+        if setup and not fused:
+            cmds.append(self._record(K.bendfit_setup, (n, sets), [theta, self._fd_h, held, self._frame, base, plane]))
         cmds.append(self._record(K.bendfit_tangents, (n, 10 if sets > 1 else 1, (self.n_samples + chunk - 1) // chunk),
-                                 [theta, self._fd_h, held, base, plane, self._s, self.n_samples, chunk,
-                                  wp.float64(cfg.reference_m), T]))
+                                 [theta, self._fd_h, held, self._frame, fused, base, plane, self._s, self.n_samples,
+                                  chunk, wp.float64(cfg.reference_m), T]))
         cmds.append(self._record(K.bendfit_prefix, (n, sets), [
             theta, self._fd_h, T, held, self._s, self.n_samples, self._anchors, self._energy_s, self._energy_n,
             wp.float64(self._energy_w), self._sign, wp.float64(np.sqrt(cfg.sign_weight)),
@@ -209,8 +216,8 @@ class BendFitSolver:
         self._tables(cmds, theta, n, _SETS, self._base, self._plane, self._T, self._C, self._E, True, held)
         self._foot(cmds, n, _SETS, self._C, self._T, self._r0, self._mag, self._sj, held)
         self._scale_cmd(cmds, n, self._mag)
-        qc = P + 1 if self.samples_per_thread > 1 else 1  # entries per thread: a row on CPU, one on CUDA
-        fused = 0 if qc > 1 else 1  # CUDA: weights and the extra rows' Jacobian inside the normal kernel
+        qc = 1 if self._fused else P + 1  # entries per thread: a row on CPU, one on CUDA
+        fused = self._fused  # CUDA: weights and the extra rows' Jacobian inside the normal kernel
         if not fused:
             cmds.append(self._record(K.bendfit_weights, (n, P + 1), [
                 self._mag, self._E, self.n_rows, self._energy_n, self._scale, self._valid, self.n_bins, int(ls), c,
@@ -222,7 +229,7 @@ class BendFitSolver:
         lo = wp.vec2d(cfg.top_knot_m[1], cfg.bottom_knot_m[1])
         hi = wp.vec2d(cfg.top_knot_m[2], cfg.bottom_knot_m[2])
         cmds.append(self._record(K.bendfit_solve, n, [
-            self._A, self._g, theta, held, lo, hi, self._frame, self._L, self._free_idx, self._y, self._delta, self._cand,
+            self._A, self._g, theta, held, lo, hi, self._frame, self._fd_h, self._fused, self._L, self._free_idx, self._y, self._delta, self._cand,
             self._cbase,
             self._cplane]))
         self._tables(cmds, self._cand, n, 1, self._cbase, self._cplane, self._cT, self._cC, self._cE, False)
