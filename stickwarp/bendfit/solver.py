@@ -165,7 +165,8 @@ class BendFitSolver:
         # layout on CPU too)
         self.samples_per_thread = 1 if self.wp_device.is_cuda else S
         self._torch_streams: dict[int, object] = {}
-        self._bins_in = None  # the bins' arrays the bins schedule was recorded for
+        self._bins_in = None  # the bins' arrays the "bins" schedules read
+        self._bins_staged = None  # the fitter's own copies of other bins
         self._schedules: dict[tuple, list] = {}
         self._graphs: dict[tuple, object] = {}
 
@@ -290,8 +291,8 @@ class BendFitSolver:
 
     # -- one frame ------------------------------------------------------------------------------
 
-    def _run(self, warm: bool, bins: tuple | None) -> None:
-        key = (bool(warm), bins is not None)
+    def _run(self, warm: bool, source: str, bins: tuple | None) -> None:
+        key = (bool(warm), source)
         cmds = self._schedules.get(key)
         if cmds is None:
             cmds = self._schedules[key] = self._schedule(warm, bins)
@@ -331,19 +332,26 @@ class BendFitSolver:
             warm: start from the previous fit (moved with the anchors, when it was ok) with
                 ``warm_iterations``; else straight along the anchors with ``iterations``.
         """
-        self._run(warm, None)
+        self._run(warm, "points", None)
 
     def step_bins(self, bin_sum: wp.array, bin_count: wp.array, anchors: wp.array, warm: bool) -> None:
         """Fits to the skeleton's bins: sums of positions (B,) vec3, counts (B,) int32, anchors (2,)
-        vec3 (butt, heel), metres. The schedule keeps these arrays: pass the same ones every frame
-        (the skeleton stage's buffers); other arrays re-record it (and re-capture on CUDA)."""
+        vec3 (butt, heel), metres. The schedule reads the arrays of the first call in place (the
+        skeleton stage's buffers, refilled every frame); other arrays are copied into the fitter's
+        own first (three small device copies before the graph)."""
+        if (bin_sum.dtype != wp.vec3 or bin_count.dtype != wp.int32 or anchors.dtype != wp.vec3
+                or bin_sum.shape != (self.n_bins,) or bin_count.shape != (self.n_bins,) or anchors.shape != (2,)):
+            raise ValueError(f"bins: expected ({self.n_bins},) vec3 sums, ({self.n_bins},) int32 counts and (2,) vec3 "
+                             f"anchors, got {bin_sum.dtype.__name__}{bin_sum.shape}, {bin_count.dtype.__name__}"
+                             f"{bin_count.shape}, {anchors.dtype.__name__}{anchors.shape}")
         bins = (bin_sum, bin_count, anchors)
-        if bin_sum.shape != (self.n_bins,) or bin_count.shape != (self.n_bins,) or anchors.shape != (2,):
-            raise ValueError(f"bins: expected ({self.n_bins},) sums and counts and (2,) anchors, got {bin_sum.shape}, "
-                             f"{bin_count.shape}, {anchors.shape}")
-        if self._bins_in is None or any(a.ptr != b.ptr for a, b in zip(self._bins_in, bins)):
-            for key in [k for k in self._schedules if k[1]]:
-                self._schedules.pop(key)
-                self._graphs.pop(key, None)
-            self._bins_in = bins
-        self._run(warm, bins)
+        if self._bins_in is None:
+            self._bins_in = bins  # kept alive: the recorded launches hold their pointers
+        if all(a.ptr == b.ptr for a, b in zip(self._bins_in, bins)):
+            self._run(warm, "bins", self._bins_in)
+            return
+        if self._bins_staged is None:
+            self._bins_staged = tuple(wp.empty_like(b) for b in bins)
+        for dst, src in zip(self._bins_staged, bins):
+            wp.copy(dst, src)
+        self._run(warm, "staged", self._bins_staged)
