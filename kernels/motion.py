@@ -299,6 +299,61 @@ def farneback_matrices(
     return vec5(r4 * r4 + r6 * r6, (r4 + r5) * r6, r5 * r5 + r6 * r6, r4 * r2 + r6 * r3, r6 * r2 + r5 * r3)
 
 
+@wp.func
+def farneback_matrices_cl(
+    R0: wp.array3d(dtype=vec5),
+    R1: wp.array3d(dtype=vec5),
+    flow: wp.array4d(dtype=float),
+    border_x: wp.array(dtype=float),
+    border_y: wp.array(dtype=float),
+    b: int,
+    y: int,
+    x: int,
+):
+    """farneback_matrices with channels-last coefficients (B, h, w) vec5: the same arithmetic."""
+    width = R0.shape[2]
+    height = R0.shape[1]
+    dx = flow[b, 0, y, x]
+    dy = flow[b, 1, y, x]
+    fx = float(x) + dx
+    fy = float(y) + dy
+    x1 = int(wp.floor(fx))
+    y1 = int(wp.floor(fy))
+    r2 = float(0.0)
+    r3 = float(0.0)
+    c0 = R0[b, y, x]
+    r4 = c0[2]
+    r5 = c0[3]
+    r6 = c0[4] * 0.5
+    if x1 >= 0 and x1 < width - 1 and y1 >= 0 and y1 < height - 1:
+        fx -= float(x1)
+        fy -= float(y1)
+        a00 = (1.0 - fx) * (1.0 - fy)
+        a01 = fx * (1.0 - fy)
+        a10 = (1.0 - fx) * fy
+        a11 = fx * fy
+        sv = a00 * R1[b, y1, x1] + a01 * R1[b, y1, x1 + 1] + a10 * R1[b, y1 + 1, x1] + a11 * R1[b, y1 + 1, x1 + 1]
+        r2 = sv[0]
+        r3 = sv[1]
+        s4 = sv[2]
+        s5 = sv[3]
+        s6 = sv[4]
+        r4 = (c0[2] + s4) * 0.5
+        r5 = (c0[3] + s5) * 0.5
+        r6 = (c0[4] + s6) * 0.25
+    r2 = (c0[0] - r2) * 0.5
+    r3 = (c0[1] - r3) * 0.5
+    r2 += r4 * dy + r6 * dx
+    r3 += r6 * dy + r5 * dx
+    s = border_x[x] * border_y[y]
+    r2 *= s
+    r3 *= s
+    r4 *= s
+    r5 *= s
+    r6 *= s
+    return vec5(r4 * r4 + r6 * r6, (r4 + r5) * r6, r5 * r5 + r6 * r6, r4 * r2 + r6 * r3, r6 * r2 + r5 * r3)
+
+
 @wp.kernel
 def farneback_update_matrices(
     R0: wp.array4d(dtype=float),
@@ -369,7 +424,8 @@ def farneback_poly_exp_rows(n: int):
     constant bounds, so Warp unrolls them (2x faster than a loop over a tap array on CPU).
 
     Launch with ``dim=B`` and inputs ``src (B, 1, h, w), g, xg, xxg (taps k = 0..n as poly_taps,
-    n <= POLY_EXP_MAX_N), ig11, ig03, ig33, ig55 (float64), row (B, w + 2n) vec3 scratch, dst (B, 5, h, w)``.
+    n <= POLY_EXP_MAX_N), ig11, ig03, ig33, ig55 (float64), row (B, w + 2n) vec3 scratch, dst (B, h, w) vec5`` (channels
+    last: the five coefficients of a pixel side by side, as OpenCV stores them).
     The vertical sums are float as in OpenCV; the horizontal ones are float too (OpenCV: double),
     which changes the coefficients by ~1e-7 relative; the final scaling by the inverse Gram
     matrix entries is double, as OpenCV's.
@@ -392,7 +448,7 @@ def farneback_poly_exp_rows(n: int):
         ig33: wp.float64,
         ig55: wp.float64,
         row: wp.array2d(dtype=wp.vec3),
-        dst: wp.array4d(dtype=float),
+        dst: wp.array3d(dtype=vec5),
     ):
         b = wp.tid()
         height = src.shape[2]
@@ -434,11 +490,9 @@ def farneback_poly_exp_rows(n: int):
                     b3 = b3 + t[1] * g[k]
                     b6 = b6 + d[1] * xg[k]
                     b5 = b5 + t[2] * g[k]
-                dst[b, 0, y, x] = float(wp.float64(b3) * ig11)
-                dst[b, 1, y, x] = float(wp.float64(b2) * ig11)
-                dst[b, 2, y, x] = float(wp.float64(b1) * ig03 + wp.float64(b5) * ig33)
-                dst[b, 3, y, x] = float(wp.float64(b1) * ig03 + wp.float64(b4) * ig33)
-                dst[b, 4, y, x] = float(wp.float64(b6) * ig55)
+                dst[b, y, x] = vec5(float(wp.float64(b3) * ig11), float(wp.float64(b2) * ig11),
+                                    float(wp.float64(b1) * ig03 + wp.float64(b5) * ig33),
+                                    float(wp.float64(b1) * ig03 + wp.float64(b4) * ig33), float(wp.float64(b6) * ig55))
 
     _POLY_EXP_ROWS[n] = poly_exp_rows
     return poly_exp_rows
@@ -510,8 +564,8 @@ def farneback_box_solve_rows(
 
 @wp.func
 def _farneback_ring_row(
-    R0: wp.array4d(dtype=float),
-    R1: wp.array4d(dtype=float),
+    R0: wp.array3d(dtype=vec5),
+    R1: wp.array3d(dtype=vec5),
     flow: wp.array4d(dtype=float),
     border_x: wp.array(dtype=float),
     border_y: wp.array(dtype=float),
@@ -520,16 +574,16 @@ def _farneback_ring_row(
     r: int,
     slots: int,
 ):
-    width = R0.shape[3]
+    width = R0.shape[2]
     o = (r % slots) * width
     for x in range(width):
-        ring[b, o + x] = farneback_matrices(R0, R1, flow, border_x, border_y, b, r, x)
+        ring[b, o + x] = farneback_matrices_cl(R0, R1, flow, border_x, border_y, b, r, x)
 
 
 @wp.kernel
 def farneback_update_box_solve_rows(
-    R0: wp.array4d(dtype=float),
-    R1: wp.array4d(dtype=float),
+    R0: wp.array3d(dtype=vec5),
+    R1: wp.array3d(dtype=vec5),
     flow: wp.array4d(dtype=float),
     border_x: wp.array(dtype=float),
     border_y: wp.array(dtype=float),
@@ -543,11 +597,12 @@ def farneback_update_box_solve_rows(
     current flow when the window reaches it (into a ring of ``2m + 2`` rows), summed by running
     double sums over the (2m+1)^2 box (replicated border) and solved into row ``y`` of ``flow``
     in place. Row ``y + m`` of the flow is still the previous iteration's when it is read, so this
-    is the same Jacobi update as the matrices-then-average form. ``ring``: (B, (2m+2) w) scratch,
+    is the same Jacobi update as the matrices-then-average form. R0, R1: (B, h, w) vec5
+    coefficients (channels last), flow (B, 2, h, w). ``ring``: (B, (2m+2) w) scratch,
     ``vsum``: (B, 5 (w + 2m + 2)) scratch."""
     b = wp.tid()
-    height = R0.shape[2]
-    width = R0.shape[3]
+    height = R0.shape[1]
+    width = R0.shape[2]
     slots = 2 * m + 2
     base = (m + 1) * 5
     mp2 = wp.float64(float(m + 2))

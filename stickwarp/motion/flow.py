@@ -327,7 +327,7 @@ class Farneback:
         iterations = self.config.iterations
         for k in range(len(self.levels) - 1, -1, -1):
             level = self.levels[k]
-            R0, R1 = R0s[k].contiguous(), R1s[k].contiguous()
+            R0, R1 = R0s[k], R1s[k]
             B, h, w = R0.shape[0], level.height, level.width
             if flow is None:
                 flow = R0.new_zeros((B, 2, h, w))
@@ -336,12 +336,15 @@ class Farneback:
                 flow = flow.contiguous()
             bx, by = level.wp_border
             if self._wp_rows:  # CPU: the matrices, box average and solve in one row-streaming pass
-                r0, r1, fl = (wp.from_torch(t) for t in (R0, R1, flow))
+                # channels last (B, h, w) vec5; a view of expand's tensors (copied only if not)
+                r0, r1 = (wp.from_torch(t.permute(0, 2, 3, 1).contiguous(), dtype=km.vec5) for t in (R0, R1))
+                fl = wp.from_torch(flow)
                 ring, vsum = self._row_scratch(B, "ring"), self._row_scratch(B)
                 for i in range(iterations):
                     wp.launch(km.farneback_update_box_solve_rows, dim=B, device=dev,
                               inputs=[r0, r1, fl, bx, by, self._win_half, self._box_scale, ring, vsum])
                 continue
+            R0, R1 = R0.contiguous(), R1.contiguous()
             M = R0.new_empty((B, 5, h, w))
             V = torch.empty_like(M)
             r0, r1, fl, m_, v_ = (wp.from_torch(t) for t in (R0, R1, flow, M, V))
@@ -382,15 +385,26 @@ class Farneback:
         return self._poly_exp_conv(x) if self.use_conv else self._poly_exp_shift(x)
 
     def _poly_exp_rows(self, x: torch.Tensor) -> torch.Tensor:
-        """CPU: OpenCV's FarnebackPolyExp row loop as one Warp launch (one core per call)."""
+        """CPU: OpenCV's FarnebackPolyExp row loop as one Warp launch (one core per call).
+
+        Returns (B, 5, h, w) in channels-last memory (a pixel's five coefficients side by side,
+        as OpenCV stores them): the flow kernels then gather a neighbour's coefficients at once."""
         wp = self._wp
         x = x.contiguous()
         B, _, h, w = x.shape
-        out = x.new_empty((B, 5, h, w))
+        out = x.new_empty((B, h, w, 5))
         kernel, *consts = self._wp_poly
-        wp.launch(kernel, dim=B, inputs=[wp.from_torch(x), *consts, self._row_scratch(B, "poly"), wp.from_torch(out)],
-                  device=self._wp_device)
-        return out
+        wp.launch(kernel, dim=B, inputs=[wp.from_torch(x), *consts, self._row_scratch(B, "poly"),
+                                         wp.from_torch(out, dtype=self._km.vec5)], device=self._wp_device)
+        return out.permute(0, 3, 1, 2)
+
+    @property
+    def expansion_memory_format(self) -> torch.memory_format:
+        """Memory format of :meth:`expand`'s tensors (channels last on CPU with Warp), for buffers
+        that hold expansions between calls without a layout change."""
+        if self.backend == "warp" and getattr(self, "_wp_poly", None) is not None:
+            return torch.channels_last
+        return torch.contiguous_format
 
     def _poly_exp_conv(self, x: torch.Tensor) -> torch.Tensor:
         n = self._poly_n

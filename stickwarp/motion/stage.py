@@ -94,7 +94,8 @@ class MotionStage:
         self.keep = torch.zeros(config.max_points, device=self.device, dtype=torch.bool)
         self.flow = torch.zeros((2, 2, H, W), device=self.device)  # the last call's flow, pixels
         self._points = torch.zeros((config.max_points, 3), device=self.device)
-        self._expansion_t = [torch.zeros((2, 5, lv.height, lv.width), device=self.device)
+        fmt = self.farneback.expansion_memory_format  # as expand makes them: copies keep the layout
+        self._expansion_t = [torch.zeros((2, 5, lv.height, lv.width), device=self.device).contiguous(memory_format=fmt)
                              for lv in self.farneback.levels]
         self._key_t1: tuple | None = None
         self._calls = 0
