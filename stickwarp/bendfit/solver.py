@@ -8,12 +8,15 @@ is read back on the host inside a frame, so the whole frame is one graph: on CUD
 (``wp.ScopedCapture``), on CPU Warp's recorded launches. Two schedules exist, the cold start
 (``iterations`` per candidate) and the warm start from the previous frame (``warm_iterations``).
 
-Where the torch reference spent its ~115 ms per fit (2-core CPU, 64 bins, 11 candidates): about
-14 % of it in Python and dispatch of ~2,700 small torch ops, the rest in their arithmetic on
-(K, 15, S, 3) batches: the brute-force nearest-sample search (K x B x S distances, twice per
-step), the centreline tables of every finite-difference neighbour, the gathers. The kernels do the
-same arithmetic once per element, skip table samples that provably cannot be the nearest, and on
-CPU replay the launches without Python dispatch.
+Where the torch reference spends its time (profiled on the 2-core CPU, one torch thread, per fit
+of 11 knot candidates x 8 + 8 Levenberg-Marquardt steps, no line search, no autograd: the
+Jacobian is finite differences over 15 parameter sets): about 60 % in the brute-force foot-point
+search, the (11, 64, 193, 3) distance tensor built, squared, summed and arg-minimised twice per step;
+about 10 % in the centreline tables of the 15 parameter sets; the rest in gathers, small ops and
+the Python dispatch of ~27,000 torch calls (views included). The kernels do the same arithmetic
+once per element, skip the table samples that the step bound proves farther than the best so
+far (~12 of 193 visited), skip the tables of held unknowns (their Jacobian columns are never
+read), and replay the ~200 launches as one graph.
 """
 
 from __future__ import annotations
