@@ -46,7 +46,30 @@ def polar_rotation_svd(F: wp.mat33):
 
 @wp.func
 def polar_rotation(F: wp.mat33):
-    return polar_rotation_svd(F)
+    """``polar_rotation_svd(F)``, by Newton's iteration ``X <- (X + X^-T) / 2`` from ``F`` where
+    ``det F`` is safely positive (quadratic convergence: the co-rotated elements' stretch is ~1e-3,
+    so two or three iterations reach float32 precision, several times cheaper than the SVD); the
+    SVD for inverted, flat or strongly compressed elements and if Newton has not converged."""
+    det = wp.determinant(F)
+    scale = wp.ddot(F, F) / 3.0  # ~ the squared singular values
+    R = F
+    done = int(0)
+    if det > 0.1 * scale * wp.sqrt(scale):
+        for it in range(8):
+            # Higham's determinant scaling while far from orthogonal, none near it
+            d = wp.determinant(R)
+            g = wp.pow(wp.abs(d), -1.0 / 3.0)
+            if wp.abs(d - 1.0) < 1.0e-2:
+                g = 1.0
+            Rn = 0.5 * (g * R + wp.transpose(wp.inverse(R)) / g)
+            delta = wp.ddot(Rn - R, Rn - R)
+            R = Rn
+            if delta < 1.0e-12:
+                done = 1
+                break
+    if done == 0:
+        R = polar_rotation_svd(F)
+    return R
 
 
 @wp.func
@@ -936,13 +959,20 @@ def fem_two_level_apply_kernel(
     aggregate: wp.array(dtype=int),
     offset: wp.array(dtype=wp.vec3d),
     coarse: wp.array(dtype=wp.float64),
+    num_nodes: int,
+    coarse_rhs: wp.array(dtype=wp.float64),
 ):
-    """``z = alpha (D^-1 x + P yc) + beta y`` with the coarse solution ``yc``."""
+    """``z = alpha (D^-1 x + P yc) + beta y`` with the coarse solution ``yc`` (``coarse``), then
+    ``coarse_rhs = 0`` for the next restriction (saves a memset; launched over
+    ``max(V, len(coarse_rhs))`` threads)."""
     i = wp.tid()
-    j = 6 * aggregate[i]
-    t = wp.vec3d(coarse[j], coarse[j + 1], coarse[j + 2])
-    w = wp.vec3d(coarse[j + 3], coarse[j + 4], coarse[j + 5])
-    v = alpha * (inv_diag[i] * x[i] + wp.vec3(t + wp.cross(w, offset[i])))
-    if beta != 0.0:
-        v = v + beta * y[i]
-    z[i] = v
+    if i < coarse_rhs.shape[0]:
+        coarse_rhs[i] = wp.float64(0.0)
+    if i < num_nodes:
+        j = 6 * aggregate[i]
+        t = wp.vec3d(coarse[j], coarse[j + 1], coarse[j + 2])
+        w = wp.vec3d(coarse[j + 3], coarse[j + 4], coarse[j + 5])
+        v = alpha * (inv_diag[i] * x[i] + wp.vec3(t + wp.cross(w, offset[i])))
+        if beta != 0.0:
+            v = v + beta * y[i]
+        z[i] = v

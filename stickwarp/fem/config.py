@@ -84,15 +84,18 @@ class FemConfig:
             depend on its starting point).
         rigid_prealign_regularisation: weight of the identity in the Kabsch fit (fixes the twist of a
             straight shaft at the warm start's).
-        outer_iterations: co-rotational outer iterations per frame (rotations re-extracted each). On
-            the slap shot at 275 fps, 1 iteration ends 4 um RMS from the equilibrium, 2 (default)
-            0.6 um; 2 keep a margin for larger frame-to-frame changes (a frame after a lost one).
+        outer_iterations: co-rotational outer iterations per frame (rotations re-extracted each).
+            Each frame starts from the last one's solution moved by the kinematic bend's change, so
+            what one iteration leaves is taken up by the next frame's: on the slap shot (pipeline
+            template, 30 frames at 275 fps) 1 iteration (default) ends within 4 um RMS of the
+            converged equilibrium (2: 0.6 um, at 1.3x the CG iterations and twice the assembly),
+            and on the fit check's jumps of up to four frames within 0.1 mm of 6 iterations.
         cg_max_iterations: CG iterations per outer iteration at most (CG stops earlier at the
             tolerance, on CUDA inside the graph). With the two-level preconditioner the generator's
             slap shot (pipeline template, 25.9k tets, 30 consecutive frames, warm start) takes
-            61 CG iterations per frame on average (2 outer iterations; 115 at most) and ends
-            within 1 um RMS of the converged equilibrium, 0.27 mm / 0.008 deg of the truth; block
-            Jacobi used the whole 3 x 300 and stayed 1.2 mm from the equilibrium.
+            48 CG iterations per frame on average (82 at most; 61 and 115 with 2 outer
+            iterations) and ends 0.27 mm / 0.008 deg from the truth; block Jacobi (and the
+            proximal term) used the whole 3 x 300 and stayed 0.6-1.2 mm from the equilibrium.
         preconditioner: ``"two_level"`` (block Jacobi plus a coarse correction on the rigid motions
             of slices across the shaft and the blade, :mod:`stickwarp.fem.precond`) or
             ``"jacobi"`` (3x3 block Jacobi alone).
@@ -120,7 +123,7 @@ class FemConfig:
     proximal_relative: float = 0.0
     rigid_prealign: bool = True
     rigid_prealign_regularisation: float = 1.0e-3
-    outer_iterations: int = 2
+    outer_iterations: int = 1
     cg_max_iterations: int = 300
     preconditioner: str = "two_level"
     coarse_slice_m: float = 0.02

@@ -79,6 +79,7 @@ class TwoLevelPreconditioner:
                   inputs=[x, self.aggregate, self.centroid], outputs=[self.offset], record_tape=False)
         self.coarse_diag.zero_()
         self.coarse_off.zero_()
+        self.coarse_rhs.zero_()  # (kept zero between applications by ``apply``)
         wp.launch(K.fem_coarse_element_kernel, dim=s.num_tets, device=dev,
                   inputs=[s.tets, s.Dm_inv, s.volume, s.material, rotation, self.aggregate, self.offset],
                   outputs=[self.coarse_diag, self.coarse_off], record_tape=False)
@@ -95,32 +96,27 @@ class TwoLevelPreconditioner:
                       outputs=[self.inverse], record_tape=False)
 
     def coarse_solve(self, rhs: wp.array, out: wp.array) -> None:
-        """``out = Ac^-1 rhs`` (both (6 n,) float64; ``out`` may be ``rhs`` on the sweep path only)."""
+        """``out = Ac^-1 rhs`` (both (6 n,) float64, distinct)."""
         n, dev = self.num_slices, self.device
         if self.explicit_inverse:
             wp.launch(K.fem_coarse_dense_mv_kernel, dim=6 * n, device=dev, inputs=[self.inverse, rhs, 6 * n],
                       outputs=[out], record_tape=False)
         else:
-            if out.ptr != rhs.ptr:
-                wp.copy(out, rhs)
+            wp.copy(out, rhs)
             wp.launch(K.fem_coarse_solve_kernel, dim=1, device=dev, inputs=[self.factor_diag, self.factor_off, n],
                       outputs=[out], record_tape=False)
 
     def apply(self, x: wp.array, y: wp.array, z: wp.array, alpha: float, beta: float) -> None:
-        """``z = alpha M^-1 x + beta y`` ((V,) vec3; ``z`` may be ``y``)."""
+        """``z = alpha M^-1 x + beta y`` ((V,) vec3; ``z`` may be ``y``). Three launches: the
+        restriction, the coarse solve, the prolongation with block Jacobi (which also zeroes the
+        restriction's buffer for the next call)."""
         s, dev = self.solver, self.device
-        self.coarse_rhs.zero_()
         wp.launch(K.fem_coarse_restrict_kernel, dim=s.num_nodes, device=dev,
                   inputs=[x, self.aggregate, self.offset], outputs=[self.coarse_rhs], record_tape=False)
-        if self.explicit_inverse:
-            self.coarse_solve(self.coarse_rhs, self.coarse_sol)
-            sol = self.coarse_sol
-        else:
-            self.coarse_solve(self.coarse_rhs, self.coarse_rhs)
-            sol = self.coarse_rhs
-        wp.launch(K.fem_two_level_apply_kernel, dim=s.num_nodes, device=dev,
-                  inputs=[s.inv_diag, x, y, z, float(alpha), float(beta), self.aggregate, self.offset, sol],
-                  record_tape=False)
+        self.coarse_solve(self.coarse_rhs, self.coarse_sol)
+        wp.launch(K.fem_two_level_apply_kernel, dim=max(s.num_nodes, 6 * self.num_slices), device=dev,
+                  inputs=[s.inv_diag, x, y, z, float(alpha), float(beta), self.aggregate, self.offset,
+                          self.coarse_sol, s.num_nodes], outputs=[self.coarse_rhs], record_tape=False)
 
     def coarse_matrix(self) -> np.ndarray:
         """The assembled coarse matrix ``Ac`` (6n, 6n) float64, dense (for checks)."""
