@@ -24,6 +24,17 @@ on CPU and CUDA:
 OpenCV interleaves steps 3 and 4 row by row, but only ever updates rows that the window has left
 behind, so a whole-image update per iteration computes the same thing.
 
+Back ends (``backend``): on CUDA the Warp kernels run a thread per pixel; on CPU, where a Warp
+launch runs on one core, steps 2-4 are OpenCV's own row-streaming loops as Warp kernels
+(``kernels/motion.py``): the expansion with a row buffer and unrolled taps, and each iteration
+as one pass that computes a row's normal equations when the window reaches it (a ring of
+``2m + 2`` rows), sums the box by running double sums and solves, in place. That is O(1) per
+pixel in the window size and follows OpenCV's arithmetic (the flow agrees to ~1e-7 px median);
+the expansions are then channels-last (a pixel's five coefficients side by side). Callers that
+want both cores run an image per thread (:meth:`Farneback.__call__` does for B > 1, and
+:class:`~stickwarp.motion.MotionStage` a camera per thread). The torch back end is the
+tensor-op transcription, kept for float64 checks.
+
 Flow is returned as ``(B, 2, H, W)``: channel 0 the x (column) displacement, channel 1 the y (row)
 displacement, pixels, such that ``I1(x + d) ~ I0(x)`` (OpenCV's ``flow[..., 0]``, ``flow[..., 1]``).
 """

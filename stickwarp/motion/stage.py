@@ -5,6 +5,10 @@ kept for the next frame), a MOG2 update with frame t, the mask ``normalised |flo
 MOG2 foreground (dilated by 3 px), and the points of frame t's cloud whose pixel lies on the mask
 of at least one camera that sees them. On the generator's 30-frame shots (defaults) this keeps
 98.6% (slap) / 97.5% (wrist) of the stick points and removes 96.9% / 96.9% of the floor and wall.
+
+On CPU each camera runs in its own thread with torch's intra-op threads at 1 for the whole call
+(:mod:`stickwarp.motion.threads` says why: OpenMP barriers on the busy 2-core box made the stage
+~6x slower than its work, 1.25 s instead of 0.22 s per frame at load 4).
 """
 
 from __future__ import annotations
