@@ -128,6 +128,25 @@ def test_flow_parameters_match_opencv(kw, backend, device):
     assert np.percentile(diff, 99) < 1e-2
 
 
+def test_cuda_kernel_path_on_cpu():
+    """The per-pixel Warp kernels that CUDA runs (matrices, row and column averages + solve) and
+    the torch expansion, exercised on CPU: the same flow as OpenCV and as the CPU row kernels."""
+    prev, nxt, _ = CASES[1][1:]
+    prev, nxt = prev[:160, :200].copy(), nxt[:160, :200].copy()
+    cfg = FarnebackConfig()
+    ref = cv2.calcOpticalFlowFarneback(prev, nxt, None, *cfg.opencv_args())
+    rows = Farneback((200, 160), cfg, backend="warp")
+    pixel = Farneback((200, 160), cfg, backend="warp")
+    pixel._wp_rows, pixel._wp_poly = False, None  # what the CUDA device selects
+    a, b = torch.from_numpy(prev)[None], torch.from_numpy(nxt)[None]
+    fr, fp = rows(a, b)[0], pixel(a, b)[0]
+    assert rows.expansion_memory_format == torch.channels_last
+    assert pixel.expansion_memory_format == torch.contiguous_format
+    diff = np.linalg.norm(fp.permute(1, 2, 0).numpy() - ref, axis=-1)
+    assert np.median(diff) < 1e-3 and np.percentile(diff, 99) < 1e-2
+    assert float((fr - fp).abs().max()) < 1e-2
+
+
 def test_conv_and_shift_paths_agree():
     """CUDA uses cuDNN convolutions, CPU shifted adds: the same numbers."""
     fb = Farneback((96, 80), FarnebackConfig())
