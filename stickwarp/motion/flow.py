@@ -395,7 +395,7 @@ class Farneback:
             return self._poly_exp_rows(x)
         return self._poly_exp_conv(x) if self.use_conv else self._poly_exp_shift(x)
 
-    def _poly_exp_rows(self, x: torch.Tensor) -> torch.Tensor:
+    def _poly_exp_rows(self, x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
         """CPU: OpenCV's FarnebackPolyExp row loop as one Warp launch (one core per call).
 
         Returns (B, 5, h, w) in channels-last memory (a pixel's five coefficients side by side,
@@ -403,11 +403,11 @@ class Farneback:
         wp = self._wp
         x = x.contiguous()
         B, _, h, w = x.shape
-        out = x.new_empty((B, h, w, 5))
+        cl = x.new_empty((B, h, w, 5)) if out is None else out.permute(0, 2, 3, 1)
         kernel, *consts = self._wp_poly
         wp.launch(kernel, dim=B, inputs=[wp.from_torch(x), *consts, self._row_scratch(B, "poly"),
-                                         wp.from_torch(out, dtype=self._km.vec5)], device=self._wp_device)
-        return out.permute(0, 3, 1, 2)
+                                         wp.from_torch(cl, dtype=self._km.vec5)], device=self._wp_device)
+        return cl.permute(0, 3, 1, 2)
 
     @property
     def expansion_memory_format(self) -> torch.memory_format:
@@ -458,17 +458,31 @@ class Farneback:
         base = b1 * ig03
         return torch.stack([b3 * ig11, b2 * ig11, base + b5 * ig33, base + b4 * ig33, b6 * ig55], dim=1)
 
-    def expand(self, images: torch.Tensor) -> list[torch.Tensor]:
+    def expand(self, images: torch.Tensor, out: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
         """Polynomial expansion pyramid of grey images.
 
         Args:
             images: (B, H, W) grey levels (0-255).
+            out: optional buffers to fill, one (B, 5, h_k, w_k) per level in
+                :attr:`expansion_memory_format` (the CPU Warp path writes them directly, the
+                others copy into them).
 
         Returns:
-            One (B, 5, h_k, w_k) tensor per level, level 0 (full size) first.
+            One (B, 5, h_k, w_k) tensor per level, level 0 (full size) first (``out`` if given).
         """
         x = self._check_images(images, "images")
-        return [self._poly_exp(self._smooth(x, level)) for level in self.levels]
+        if out is None:
+            return [self._poly_exp(self._smooth(x, level)) for level in self.levels]
+        if len(out) != len(self.levels):
+            raise ValueError(f"out: expected {len(self.levels)} buffers, got {len(out)}")
+        direct = self.backend == "warp" and self._wp_poly is not None
+        for level, buf in zip(self.levels, out):
+            s = self._smooth(x, level)
+            if direct and buf.permute(0, 2, 3, 1).is_contiguous():
+                self._poly_exp_rows(s, out=buf)
+            else:
+                buf.copy_(self._poly_exp(s))
+        return out
 
     # -- flow ------------------------------------------------------------------------------------
 

@@ -101,6 +101,9 @@ class MotionStage:
         fmt = self.farneback.expansion_memory_format  # as expand makes them: copies keep the layout
         self._expansion_t = [torch.zeros((2, 5, lv.height, lv.width), device=self.device).contiguous(memory_format=fmt)
                              for lv in self.farneback.levels]
+        # CPU: frame t+1's expansion goes straight into a second set, and the two swap roles
+        # after each frame (no copy); the CUDA graph reads fixed buffers, so there t+1 is copied.
+        self._expansion_t1 = [torch.zeros_like(b) for b in self._expansion_t] if self._cpu_threads(config) else None
         self._key_t1: tuple | None = None
         self._calls = 0
         self._pool = None
@@ -109,6 +112,9 @@ class MotionStage:
         self._use_graph = bool(config.cuda_graph) and self.device.type == "cuda"
         self._graph = None
         self.graph_error: str | None = None
+
+    def _cpu_threads(self, config: MotionConfig) -> bool:
+        return bool(config.cpu_camera_threads) and self.device.type == "cpu"
 
     @staticmethod
     def _key(a: torch.Tensor, b: torch.Tensor) -> tuple:
@@ -235,22 +241,22 @@ class MotionStage:
                 bg_mask = background(self._frames_t)
 
         def camera(i: int) -> None:
+            R0 = [r[i:i + 1] for r in self._expansion_t]
             if expand_t:
-                for buf, r in zip(self._expansion_t, fb.expand(self._frames_t[i:i + 1])):
-                    buf[i:i + 1].copy_(r)
-            R1 = fb.expand(self._frames_t1[i:i + 1])
+                fb.expand(self._frames_t[i:i + 1], out=R0)
+            R1 = fb.expand(self._frames_t1[i:i + 1], out=[r[i:i + 1] for r in self._expansion_t1])
             flow = self.flow[i:i + 1]
-            flow.copy_(fb.flow_from_expansions([r[i:i + 1] for r in self._expansion_t], R1))
+            flow.copy_(fb.flow_from_expansions(R0, R1))
             fg = None
             if cfg.use_background:
                 mask = background.update_streams(i, i + 1) if split else bg_mask
                 fg = mask[i:i + 1] == FOREGROUND  # the model is updated in every frame
             self.masks[i:i + 1].copy_(motion_mask(flow, fg if with_background else None, threshold=cfg.flow_threshold,
                                                   cap_px=cfg.flow_threshold_cap_px, dilate_px=cfg.dilate_px))
-            for buf, r in zip(self._expansion_t, R1):  # frame t+1 is the next call's frame t
-                buf[i:i + 1].copy_(r)
 
         self._pool.map(camera, range(2))
+        # frame t+1 is the next call's frame t
+        self._expansion_t, self._expansion_t1 = self._expansion_t1, self._expansion_t
         rule = cfg.camera_rule if with_background else cfg.flow_only_camera_rule
         half = (n + 1) // 2
 
