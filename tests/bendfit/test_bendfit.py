@@ -251,3 +251,20 @@ def test_warp_fit_degenerate_input(device):
         assert float(fast.quality[4]) == float(ref.quality[4]) == len(pts)
         if len(pts) > 8:  # (five points leave the 14 unknowns ill-posed: rounding shows)
             _assert_same_fit(fast, ref)
+
+
+@pytest.mark.parametrize("options", [dict(planar=False), dict(energy_weight_m=0.0, sign_weight=0.0),
+                                     dict(knot_candidates=5, samples=97, plane_iterations=0)])
+def test_warp_fit_matches_reference_across_options(options, device):
+    """The kernels follow the configuration as the reference does: both bend components free, no
+    energy or sign rows, another grid and table."""
+    cfg = BendFitConfig(**options)
+    m, frames = _noisy_bins("three_point", "wrist", 2, (-1, 0))
+    L = m.stick.heel_s_m
+    fast = PhysicalBendFitter(64, cfg, device, shaft_length_m=L)
+    ref = PhysicalBendFitter(64, cfg, device, shaft_length_m=L, backend="torch")
+    for P, keep, anchors in frames:
+        args = (torch.as_tensor(P, device=device), torch.as_tensor(keep, device=device), torch.as_tensor(anchors, device=device))
+        fast.fit(*args)
+        ref.fit(*args)
+        _assert_same_fit(fast, ref)
