@@ -77,6 +77,9 @@ class RunConfig:
         bend_passes: after the bend fit, this many more passes of skeleton and fit, each with the
             template bent along the last fit (plane sections, no FEM) as the skeleton's gate and
             re-centring surface (0: the thesis's single pass around the last frame's bent template).
+        refine_bent: after the bend passes, refine the pose once more (``refine_visible``) with the
+            template bent along this frame's fit, then one more skeleton and fit.
+        refine_bent_radii_m: that refinement's pairing distances and Tukey cut-offs, metres.
         first_gate_m: on tracked frames with bend passes, the first skeleton's gate and re-centring
             distance (``skeleton.prune.recentre_radius_m`` of a second skeleton stage), metres: wide
             enough to catch a blade the growing bend has moved away from the last frame's template;
@@ -112,6 +115,8 @@ class RunConfig:
     predict_twist: bool = False
     bend_passes: int = 2
     first_gate_m: float | None = None
+    refine_bent: bool = True
+    refine_bent_radii_m: tuple[float, ...] = (0.02, 0.015, 0.012, 0.01)
     bend_search_scales: tuple[float, ...] = ()
     plot: bool = True
     overlay_video: bool = True

@@ -167,7 +167,7 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
             v[f"true_{key}"] = float(true[i])
             if ang is not None and key in ang:
                 v[f"err_{key}"] = float(ang[key] - true[i])
-        v.update({f"q_{k}": float(x) for k, x in frame.quality.items() if k in ("align_fitness", "align_rmse_m", "refine_inliers", "align_global")})
+        v.update({f"q_{k}": float(x) for k, x in frame.quality.items()})
         rows.append(FrameDiagnosis(i, frame.status, v))
 
     run_shot(shot_dir, out_dir, config=config, device=device, frames=frames, on_frame=on_frame)

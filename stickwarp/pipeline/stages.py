@@ -269,6 +269,26 @@ class Pipeline:
             frame.data["prune_keep"] = self.skeleton.pruned.keep[:n]
             frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
             curve = self.curve.run(frame.data["skeleton"])
+        if self.config.run.bend_passes > 0 and self.config.run.refine_bent:
+            # the pose again, now with this frame's bend: the rigid alignment of the last frame's
+            # bend to a bend that changed by several degrees turns the template by a few degrees
+            from stickwarp.pipeline.refine import refine_visible
+
+            run = self.config.run
+            R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
+            bent = self.skin(curve, R)
+            Rc, tc, _ = refine_visible(frame.data["motion_points"], bent, self._normals(bent), self.viewpoint,
+                                       radii_m=run.refine_bent_radii_m, occluder_m=run.refine_occluder_m)
+            correction = np.eye(4)
+            correction[:3, :3], correction[:3, 3] = Rc.cpu().numpy(), tc.cpu().numpy()
+            frame.data["pose"] = correction @ np.asarray(frame.data["pose"])
+            bent = (bent.double() @ Rc.T + tc).float().contiguous()
+            frame.data["aligned_vertices"] = bent
+            frame.data["skeleton"] = self.skeleton.run(frame.data["motion_points"], bent)
+            n = frame.data["motion_points"].shape[0]
+            frame.data["prune_keep"] = self.skeleton.pruned.keep[:n]
+            frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
+            curve = self.curve.run(frame.data["skeleton"])
         quality = {**self.skeleton.quality(), **self.curve.quality()}
         values = torch.stack([v.float().reshape(()) for v in quality.values()]).cpu().numpy()
         frame.quality.update({k: float(v) for k, v in zip(quality, values)})
