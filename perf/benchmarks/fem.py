@@ -39,6 +39,7 @@ Euler–Bernoulli with the section's resolution (value: FEM / EB tip deflection;
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -123,16 +124,20 @@ def _iteration_stats(step, solver, ctx: Context, calls: int = 6, prefix: str = "
     from harness import synchronize
 
     iterations = 0
-    times = []
+    times, cpu = [], []
     for _ in range(calls):
         synchronize(ctx.device)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         step()
         synchronize(ctx.device)
         times.append((time.perf_counter() - start) * 1e3)
+        cpu.append((time.process_time() - start_cpu) * 1e3)
         iterations += sum(solver.last_cg_iterations())
     out = {f"{prefix}cg_iterations_per_step": round(iterations / calls, 1),
            f"{prefix}ms_per_cg_iteration": round(sum(times) / max(iterations, 1), 5)}
+    if ctx.device == "cpu":
+        # this process's CPU time: less sensitive than the wall clock to the other users of the 2 cores
+        out[f"{prefix}cpu_ms_per_step"] = round(statistics.median(cpu), 3)
     out[f"{prefix}median_ms" if prefix else "stats_median_ms"] = round(statistics.median(times), 4)
     return out
 
@@ -143,6 +148,8 @@ def _stats_both(ctx: Context, step, solver, jacobi):
     def extra():
         row = _iteration_stats(step, solver, ctx)
         row["outer_iterations"] = solver.config.outer_iterations
+        if ctx.device == "cpu":
+            row["load_average_1min"] = round(os.getloadavg()[0], 2)  # the 2-core CPU is shared
         row["preconditioner"] = solver.config.preconditioner
         if solver._two_level is not None:
             row["coarse_slices"] = solver._two_level.num_slices
@@ -153,6 +160,8 @@ def _stats_both(ctx: Context, step, solver, jacobi):
             row.update(_iteration_stats(j_step, j_solver, ctx, calls=4, prefix="jacobi_"))
             row["jacobi_cg_max_iterations"] = j_solver.config.cg_max_iterations * j_solver.config.outer_iterations
             row["speedup_vs_jacobi"] = round(row["jacobi_median_ms"] / row["stats_median_ms"], 2)
+            if ctx.device == "cpu":
+                row["cpu_speedup_vs_jacobi"] = round(row["jacobi_cpu_ms_per_step"] / row["cpu_ms_per_step"], 2)
         return row
 
     return extra

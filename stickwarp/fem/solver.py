@@ -12,10 +12,13 @@ and runs ``outer_iterations`` co-rotational iterations:
 2. per constrained point ``p = sum_a w_a x_a`` with target ``t``: penalty
    ``k/2 (p - t)^T P (p - t)`` (``P = I``, or ``n n^T`` for a twist constraint);
 3. per node: the external load and an optional proximal term ``alpha/2 |x - x_k|^2``;
-4. block-Jacobi preconditioned CG on ``A dx = f(x_k)``, ``A = sum_e R K_e R^T + penalties``
-   applied matrix-free (the element strain is formed from differences, so rigid translations
-   give exactly zero: an assembled float32 matrix does not, and that spoils the soft bending modes
-   of a slender beam), then ``x_{k+1} = x_k + dx``.
+4. preconditioned CG on ``A dx = f(x_k)``, ``A = sum_e R K_e R^T + penalties`` applied
+   matrix-free (the element strain is formed from differences, so rigid translations give exactly
+   zero: an assembled float32 matrix does not, and that spoils the soft bending modes of a slender
+   beam), then ``x_{k+1} = x_k + dx``. The preconditioner (``config.preconditioner``) is two-level
+   by default: block Jacobi plus a Galerkin coarse correction on the rigid motions of slices
+   across the mesh (:mod:`stickwarp.fem.precond`), rebuilt from ``x_k`` and the rotations every
+   outer iteration by kernels (no host work); block Jacobi alone is the other choice.
 
 The fixed point of this iteration is the exact equilibrium of the co-rotated energy plus penalties
 (stiffness warping, Müller & Gross 2004, with the Newton-form residual). ``__init__`` allocates
@@ -70,6 +73,10 @@ class FemSolver:
         requires_grad: keep per-iteration buffers for :meth:`solve_with_tape`.
         constraint_stiffness: (S,) N/m per constraint (default ``config.constraint_stiffness_n_per_m``).
         external_forces: (V, 3) N nodal loads (default none).
+
+    The constraints must hold every rigid motion (the default ``proximal_relative`` is 0): e.g. a
+    centreline alone leaves the twist about it free; add an off-axis point (or a twist
+    constraint, as :class:`~stickwarp.fem.TemplateBender` does), or set ``proximal_relative``.
 
     Attributes:
         x: (V,) vec3 current positions (warm start of the next ``step``, result of the last one).
