@@ -226,7 +226,7 @@ class PhysicalBendFitter:
     def __call__(self, bin_sum: wp.array, bin_u: wp.array, bin_count: wp.array, anchors: wp.array) -> PhysicalBendCurve:
         if self._solver is not None:
             warm = self.config.warm_start and self._have_prev
-            self._solver.step_bins(bin_sum, bin_count, anchors, warm)
+            self._solver.step(warm, (bin_sum, bin_count, anchors))
             self._have_prev = True
             return self.curve
         s = wp.to_torch(bin_sum).to(torch.float64)
@@ -255,7 +255,7 @@ class PhysicalBendFitter:
             sv.points.copy_(points)
             sv.valid.copy_(valid)
             sv.anchors.copy_(anchors)
-            sv.step_points(cfg.warm_start and self._have_prev)
+            sv.step(cfg.warm_start and self._have_prev)
             self._have_prev = True
             return self.curve
         x = points.to(dev, torch.float64)

@@ -56,9 +56,9 @@ class BendFitSolver:
         use_graph: replay one captured graph per frame (a CUDA graph on CUDA devices, Warp's CPU
             graph on CPU); else the recorded launches one by one.
 
-    :meth:`step_bins` fits from the skeleton's bins (Warp arrays), :meth:`step_points` from the
-    staging buffers :attr:`points` (B, 3) float64, :attr:`valid` (B,) int32 and :attr:`anchors`
-    (2, 3) float64 (torch views; write into them first).
+    :meth:`step` fits one frame: from the skeleton's bins (Warp arrays), or from the staging
+    buffers :attr:`points` (B, 3) float64, :attr:`valid` (B,) int32 and :attr:`anchors` (2, 3)
+    float64 (torch views; write into them first).
     """
 
     def __init__(self, n_bins: int, config: BendFitConfig, device: str, length_m: float, out: dict[str, torch.Tensor],
@@ -328,14 +328,19 @@ class BendFitSolver:
         if cuda and not same:
             wts.wait_stream(ws)
 
-    def step_points(self, warm: bool) -> None:
-        """Fits to the staging buffers :attr:`points`, :attr:`valid`, :attr:`anchors`.
+    def step(self, warm: bool, bins: tuple[wp.array, wp.array, wp.array] | None = None) -> None:
+        """One frame: the fit, into the output tensors (no allocation, no host sync).
 
         Args:
             warm: start from the previous fit (moved with the anchors, when it was ok) with
                 ``warm_iterations``; else straight along the anchors with ``iterations``.
+            bins: the skeleton's ``(bin_sum, bin_count, anchors)`` (see :meth:`step_bins`), or
+                ``None``: the staging buffers :attr:`points`, :attr:`valid`, :attr:`anchors`.
         """
-        self._run(warm, "points", None)
+        if bins is None:
+            self._run(warm, "points", None)
+        else:
+            self.step_bins(*bins, warm)
 
     def step_bins(self, bin_sum: wp.array, bin_count: wp.array, anchors: wp.array, warm: bool) -> None:
         """Fits to the skeleton's bins: sums of positions (B,) vec3, counts (B,) int32, anchors (2,)
