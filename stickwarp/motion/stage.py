@@ -2,9 +2,9 @@
 
 Per frame t (thesis 4.4.1): Farnebäck flow from t to t+1 in both cameras (the expansion of t+1 is
 kept for the next frame), a MOG2 update with frame t, the mask ``normalised |flow| >= 0.05`` AND
-MOG2 foreground (dilated by 3 px), and the points of frame t's cloud whose pixel lies on the mask
-of at least one camera that sees them. On the generator's 30-frame shots (defaults) this keeps
-98.6% (slap) / 97.5% (wrist) of the stick points and removes 96.9% / 96.9% of the floor and wall.
+MOG2 foreground (dilated by 3 px), and the points of frame t's cloud whose pixel lies on the
+masks, the two cameras combined by ``MotionConfig.camera_rule`` (its docstring gives the default
+and the figures behind it).
 
 On CPU each camera runs in its own thread with torch's intra-op threads at 1 for the whole call
 (:mod:`stickwarp.motion.threads` says why: OpenMP barriers on the busy 2-core box made the stage
