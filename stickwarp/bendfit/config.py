@@ -78,7 +78,9 @@ class BendFitConfig:
             with the anchors), with ``warm_iterations`` per candidate. Off by default: on the
             generated shots (10 seeds, three-point) the warm start read 0.57 deg RMS per frame
             against 0.49 from the straight start (the bend changes by up to 8 deg a frame during
-            loading and release; the stale curvature then leads Tukey's weights astray).
+            loading and release; the stale curvature then leads Tukey's weights astray). Either
+            start is a fixed schedule of kernel launches (``warp`` backend: 174 launches a frame
+            cold, 134 warm on CUDA; 208 / 160 on CPU), captured once per kind of start.
         max_step_m: a step moving the curve by more than this (sup over the samples) is scaled down.
     """
 
