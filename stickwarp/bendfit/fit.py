@@ -25,7 +25,8 @@ fixed launch schedule (:class:`stickwarp.bendfit.solver.BendFitSolver`: allocate
 as one CUDA graph on CUDA and as Warp's CPU graph on CPU), and ``torch``, this module's batched
 torch ops, kept as the reference: the tests hold the two to 1e-7 in the parameters and 1e-8 m in
 the centreline (they differ by float64 rounding: sums in another order, a finite-difference
-Jacobian at 1e-11). On the 2-core CPU the warp backend takes ~10 ms a fit against ~115 ms.
+Jacobian at 1e-11). On the 2-core CPU the warp backend takes 10-20 ms a fit (by the machine's
+load) against 115-400 ms.
 """
 
 from __future__ import annotations
@@ -153,7 +154,6 @@ class PhysicalBendFitter:
         device: ``"cpu"`` or ``"cuda:N"``.
         shaft_length_m: the rest shaft's butt -> heel length (default: ``config.shaft_length_m``,
             else 1.45 m).
-
         backend: ``"warp"`` (default): the fit as Warp kernels in one fixed launch schedule
             (:class:`stickwarp.bendfit.solver.BendFitSolver`; a CUDA graph on CUDA, no host sync);
             ``"torch"``: the reference implementation in batched torch ops (this class's methods),
