@@ -278,8 +278,9 @@ class Farneback:
         self._wp, self._km = wp, km
         self._wp_device = wp.device_from_torch(self.device)
         self._wp_streams: dict[int, object] = {}
-        # CPU, box window: OpenCV's row-streaming average + solve (farneback_box_solve_rows); its
-        # running-sum buffer is per launching thread and batch size, made on first use.
+        # CPU, box window: OpenCV's row-streaming matrices + average + solve in one kernel
+        # (farneback_update_box_solve_rows); its scratch rows are per launching thread and batch
+        # size, made on first use.
         self._wp_rows = self.device.type == "cpu" and not self.config.gaussian_window
         self._wp_scratch: dict[tuple, object] = {}
         # CPU: the polynomial expansion as OpenCV's row loop too (unrolled taps; ~2x torch's shifted adds)
