@@ -244,20 +244,30 @@ def bendfit_setup(
 
 
 @wp.func
-def local_tangent(theta: wp.array2d(dtype=wp.float64), k: int, q: int, fd_h: wp.array(dtype=wp.float64),
-                  cs: wp.vec2d, s: wp.float64, r: wp.float64):
-    """``Rot((w1, w2, 0)) e_z`` of parameter set (k, q) at arc length s: ``w`` the curvature
-    integral relative to the reference section, turned into the bend plane (cos, sin) ``cs``."""
+def reference_turn(theta: wp.array2d(dtype=wp.float64), k: int, q: int, fd_h: wp.array(dtype=wp.float64),
+                   r: wp.float64):
+    """The curvature integrals of parameter set (k, q) at the reference section (both components)."""
     st = param(theta, k, q, 11, fd_h)
     sb = param(theta, k, q, 12, fd_h)
-    a1 = param(theta, k, q, 5, fd_h)
-    b1 = param(theta, k, q, 6, fd_h)
-    c1 = param(theta, k, q, 7, fd_h)
-    a2 = param(theta, k, q, 8, fd_h)
-    b2 = param(theta, k, q, 9, fd_h)
-    c2 = param(theta, k, q, 10, fd_h)
-    w0 = curvature_integral(s, st, sb, a1, b1, c1, r) - curvature_integral(r, st, sb, a1, b1, c1, r)
-    w1 = curvature_integral(s, st, sb, a2, b2, c2, r) - curvature_integral(r, st, sb, a2, b2, c2, r)
+    w0 = curvature_integral(r, st, sb, param(theta, k, q, 5, fd_h), param(theta, k, q, 6, fd_h),
+                            param(theta, k, q, 7, fd_h), r)
+    w1 = curvature_integral(r, st, sb, param(theta, k, q, 8, fd_h), param(theta, k, q, 9, fd_h),
+                            param(theta, k, q, 10, fd_h), r)
+    return wp.vec2d(w0, w1)
+
+
+@wp.func
+def local_tangent(theta: wp.array2d(dtype=wp.float64), k: int, q: int, fd_h: wp.array(dtype=wp.float64),
+                  cs: wp.vec2d, wr: wp.vec2d, s: wp.float64, r: wp.float64):
+    """``Rot((w1, w2, 0)) e_z`` of parameter set (k, q) at arc length s: ``w`` the curvature
+    integral relative to the reference section's (``wr``, :func:`reference_turn`), turned into the
+    bend plane (cos, sin) ``cs``."""
+    st = param(theta, k, q, 11, fd_h)
+    sb = param(theta, k, q, 12, fd_h)
+    w0 = curvature_integral(s, st, sb, param(theta, k, q, 5, fd_h), param(theta, k, q, 6, fd_h),
+                            param(theta, k, q, 7, fd_h), r) - wr[0]
+    w1 = curvature_integral(s, st, sb, param(theta, k, q, 8, fd_h), param(theta, k, q, 9, fd_h),
+                            param(theta, k, q, 10, fd_h), r) - wr[1]
     u1 = cs[0] * w0 - cs[1] * w1
     u2 = cs[1] * w0 + cs[0] * w1
     phi = wp.sqrt(u1 * u1 + u2 * u2)
@@ -300,8 +310,9 @@ def bendfit_tangents(
         else:
             cs = plane[k, 0]
             B0 = base[k, 0]
+        wr = reference_turn(theta, k, 0, fd_h, r)
         for i in range(i0, i1):
-            local = local_tangent(theta, k, 0, fd_h, cs, s_table[i], r)
+            local = local_tangent(theta, k, 0, fd_h, cs, wr, s_table[i], r)
             tangents[k, 0, i] = B0 * local
             if tangents.shape[1] > 1:
                 for q in range(1, 6):
@@ -324,8 +335,9 @@ def bendfit_tangents(
         else:
             cs = plane[k, q]
             Bq = base[k, q]
+        wr = reference_turn(theta, k, q, fd_h, r)
         for i in range(i0, i1):
-            tangents[k, q, i] = Bq * local_tangent(theta, k, q, fd_h, cs, s_table[i], r)
+            tangents[k, q, i] = Bq * local_tangent(theta, k, q, fd_h, cs, wr, s_table[i], r)
 
 
 @wp.kernel
