@@ -17,7 +17,8 @@ FLEX85_BENDING_STIFFNESS_NM2 = 310.0
 #: The coarsest parametric-stick resolution (``stickwarp.template.StickResolution`` fields) that
 #: passes the fit check with margin: ~7.1k tets. Bending the template to the generator's true
 #: centrelines (tests/fem/test_fit.py: slap shot, frames 0, 4, 6, 8, 9, up to 28 deg between the
-#: A and C frames; converged solves) gives the worst vertex RMS and the worst marker-angle error
+#: A and C frames; 2 outer iterations, converged: 1 moves these by 0.1 mm at most) gives the
+#: worst vertex RMS and the worst marker-angle error
 #: against the truth (limits 2 mm, 0.3 deg):
 #:
 #: ==========================================  =====  ===========================  ==============
@@ -75,7 +76,8 @@ class FemConfig:
             stiffness diagonal. It vanishes at the solution (no bias) but drags the soft modes: with
             the twist constraints the system is definite without it, and on the generator's slap
             shot (pipeline template, 30 frames) 1e-4 or even 1e-6 left the blade lagging 1-7 mm
-            behind the equilibrium from frame to frame; 0 (default) reaches it in 2 outer iterations.
+            behind the equilibrium from frame to frame; with 0 (default) the solve follows it
+            within micrometres.
         rigid_prealign: at the start of each step, move the warm start rigidly (weighted Kabsch of the
             constrained points onto their targets) before the FEM iterations. The equilibrium is
             rotation invariant, so this changes only the starting point; without it a frame-to-frame
@@ -104,10 +106,11 @@ class FemConfig:
         coarse_refresh: ``"outer"``: rebuild the coarse matrix every outer iteration; ``"step"``:
             at the first outer iteration of each step only (the later ones reuse it).
         cg_tolerance: CG stops when ``|r| <= max(cg_tolerance * |b|, cg_absolute_tolerance_n)``.
-        cg_absolute_tolerance_n: force residual norm (N) below which CG stops in any case. The
-            float32 forces of the default template carry ~10 N of rounding noise in this norm (~1 N
-            at a node); on the slap shot 10 N (default) ends 0.6 um RMS from the equilibrium,
-            1 N 0.3 um at twice the iterations, 30 N 1.4 um.
+        cg_absolute_tolerance_n: force residual norm (N) below which CG stops in any case (~10 N
+            was the float32 rounding noise of the forces with the SVD polar rotation). On the slap
+            shot with 2 outer iterations 10 N (default) ends 0.6 um RMS from the equilibrium, 1 N
+            0.3 um at twice the iterations, 30 N 1.4 um; with 1 outer iteration what it leaves
+            (4 um) dominates (3 N: 3.8 um at 1.3x the iterations).
         cg_check_every: on CPU, test the residual every this many iterations (host sync); on CUDA
             the test runs on the device (conditional graph node) and never syncs.
         use_cuda_graph: capture ``step`` in one CUDA graph on CUDA devices.
