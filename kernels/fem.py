@@ -804,8 +804,10 @@ def fem_coarse_node_kernel(
 
 @wp.func
 def cholesky66(M: mat66d):
-    """Lower Cholesky factor of a symmetric 6x6 matrix; a non-positive pivot (a rigid mode that
-    the aggregate's nodes do not span, e.g. collinear nodes) is replaced by a tiny one."""
+    """Lower Cholesky factor of a symmetric 6x6 matrix, stored with the reciprocals of its diagonal
+    (so that the sweeps multiply instead of dividing: float64 division is slow on a GPU thread). A
+    non-positive pivot (a rigid mode that the aggregate's nodes do not span, e.g. collinear nodes)
+    is replaced by a tiny one."""
     L = mat66d()
     scale = wp.float64(1.0e-300)
     for i in range(6):
@@ -814,38 +816,38 @@ def cholesky66(M: mat66d):
         s = M[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
-        d = wp.sqrt(wp.max(s, wp.float64(1.0e-14) * scale))
-        L[j, j] = d
+        r = wp.float64(1.0) / wp.sqrt(wp.max(s, wp.float64(1.0e-14) * scale))
         for i in range(j + 1, 6):
             v = M[i, j]
             for k in range(j):
                 v -= L[i, k] * L[j, k]
-            L[i, j] = v / d
+            L[i, j] = v * r
+        L[j, j] = r
     return L
 
 
 @wp.func
 def forward66(L: mat66d, b: vec6d):
-    """``L^-1 b`` for lower-triangular ``L``."""
+    """``L^-1 b`` for lower-triangular ``L`` stored as by :func:`cholesky66`."""
     y = vec6d()
     for i in range(6):
         v = b[i]
         for k in range(i):
             v -= L[i, k] * y[k]
-        y[i] = v / L[i, i]
+        y[i] = v * L[i, i]
     return y
 
 
 @wp.func
 def backward66(L: mat66d, b: vec6d):
-    """``L^-T b`` for lower-triangular ``L``."""
+    """``L^-T b`` for lower-triangular ``L`` stored as by :func:`cholesky66`."""
     y = vec6d()
     for ii in range(6):
         i = 5 - ii
         v = b[i]
         for k in range(i + 1, 6):
             v -= L[k, i] * y[k]
-        y[i] = v / L[i, i]
+        y[i] = v * L[i, i]
     return y
 
 
