@@ -33,9 +33,12 @@ N_FRAMES = 6
 def _interleaved(case: Case, ctx: Context) -> Value:
     """Times ``case.fn`` and ``case.peer_fn`` alternately (``ctx.runs`` each, after ``ctx.warmup``
     calls of each), the device synchronised around ours; a perf-format row as a Value."""
+    import os
+
     for _ in range(ctx.warmup):
         case.fn()
         case.peer_fn()
+    load_start = os.getloadavg()[0]
     ours, peer = [], []
     for _ in range(ctx.runs):
         ctx.synchronize()
@@ -51,7 +54,8 @@ def _interleaved(case: Case, ctx: Context) -> Value:
     extra = {"median_ms": round(med, 4), "min_ms": round(min(ours), 4), "max_ms": round(max(ours), 4),
              "runs": len(ours), "peer": case.peer, "peer_median_ms": round(peer_med, 4),
              "peer_min_ms": round(min(peer), 4), "peer_runs": len(peer), "speedup": round(peer_med / med, 2),
-             "timing": "interleaved with the peer", **case.extra}
+             "timing": "interleaved with the peer",
+             "load_avg_1min": [round(load_start, 2), round(os.getloadavg()[0], 2)], **case.extra}
     if case.extra_fn is not None:
         extra.update(case.extra_fn())
     return Value(value=round(med, 4), unit="ms", size=case.size, extra=extra)
@@ -198,5 +202,5 @@ def bench_mog2(ctx: Context) -> Case:
 
     return _finish(Case(fn=run, size=f"{size[0]}x{size[1]} stereo pair", peer_fn=_cv_peer(left, right, flow=False),
                         peer=f"opencv mog2 x2 (cpu, {cv2.getNumThreads()} threads)",
-                        extra={"backend": mog.config.backend, "note": "one Warp launch for both streams (one core)",
+                        extra={"backend": mog.config.backend, "note": "a Warp launch per stream, one thread each",
                                "opencv_threads": cv2.getNumThreads()}), ctx)
