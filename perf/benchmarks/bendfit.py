@@ -95,6 +95,33 @@ def _synced(fn, device: str):
     return run
 
 
+def _kernel_times(fitter, warm: bool, device: str) -> dict:
+    """On CUDA: the GPU time of each kernel of one frame's schedule, launched one by one (Warp's
+    activity timing; the graph replay's wall time is the row's figure). Where the frame's time
+    goes, for the next optimisation."""
+    if not device.startswith("cuda"):
+        return {}
+    import warp as wp
+
+    sv = fitter._solver
+    cmds = sv._schedules.get((bool(warm), "bins"))
+    if cmds is None:
+        return {}
+    try:
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+        for cmd in cmds:
+            cmd.launch()
+        results = wp.timing_end()
+    except Exception as e:  # noqa: BLE001 - a diagnostic only
+        return {"gpu_kernel_timing_error": repr(e)}
+    per: dict[str, float] = {}
+    for r in results:
+        per[r.name] = per.get(r.name, 0.0) + r.elapsed
+    top = dict(sorted(per.items(), key=lambda kv: -kv[1])[:10])
+    return {"gpu_kernel_ms_total": round(sum(per.values()), 4), "gpu_kernels": len(results),
+            "gpu_kernel_ms": {k: round(v, 4) for k, v in top.items()}}
+
+
 def _fit_case(ctx: Context, warm: bool) -> Case:
     from stickwarp.bendfit import BendFitConfig, PhysicalBendFitter
 
@@ -124,7 +151,7 @@ def _fit_case(ctx: Context, warm: bool) -> Case:
             fast(*b)
             ref(*b)
         launches = {("warm" if key[0] else "cold"): len(cmds) for key, cmds in fast._solver._schedules.items()}
-        return {"cuda_graph": bool(ctx.device.startswith("cuda") and fast._solver.use_graph),
+        return {**_kernel_times(fast, warm, ctx.device), "cuda_graph": bool(ctx.device.startswith("cuda") and fast._solver.use_graph),
                 "curve_ok": bool(fast.curve.ok), "launches_per_fit": launches,
                 "max_param_diff_vs_reference": float((fast.params - ref.params).abs().max()),
                 "max_table_diff_vs_reference_m": float((fast.points_table - ref.points_table).abs().max()),
