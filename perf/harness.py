@@ -117,7 +117,8 @@ def run_case(name: str, case: Case | Value, ctx: Context) -> dict[str, Any]:
     }
     if case.peer_fn is not None:
         peer_runs = case.peer_runs or max(3, min(ctx.runs, 10))
-        peer_times = time_callable(case.peer_fn, device="cpu", runs=peer_runs, warmup=1)
+        # synchronised on the run's device too: a peer may be a GPU path (the torch reference ...)
+        peer_times = time_callable(case.peer_fn, device=ctx.device, runs=peer_runs, warmup=1)
         row["peer"] = case.peer
         row["peer_median_ms"] = round(statistics.median(peer_times), 4)
         row["peer_runs"] = peer_runs
