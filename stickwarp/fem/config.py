@@ -89,15 +89,16 @@ class FemConfig:
         outer_iterations: co-rotational outer iterations per frame (rotations re-extracted each).
             Each frame starts from the last one's solution moved by the kinematic bend's change, so
             what one iteration leaves is taken up by the next frame's: on the slap shot (pipeline
-            template, 30 frames at 275 fps) 1 iteration (default) ends within 4 um RMS of the
-            converged equilibrium (2: 0.6 um, at 1.3x the CG iterations and twice the assembly),
+            template, 30 frames at 275 fps, CG to 10 N) 1 iteration (default) ends within 4 um RMS
+            of the converged equilibrium (2: 0.6 um, at 1.3x the CG iterations and twice the
+            assembly),
             and on the fit check's jumps of up to four frames within 0.1 mm of 6 iterations.
         cg_max_iterations: CG iterations per outer iteration at most (CG stops earlier at the
             tolerance, on CUDA inside the graph). With the two-level preconditioner the generator's
             slap shot (pipeline template, 25.9k tets, 30 consecutive frames, warm start) takes
-            48 CG iterations per frame on average (82 at most; 61 and 115 with 2 outer
-            iterations) and ends 0.27 mm / 0.008 deg from the truth; block Jacobi (and the
-            proximal term) used the whole 3 x 300 and stayed 0.6-1.2 mm from the equilibrium.
+            25 CG iterations per frame on average (53 at most) and ends 0.27 mm / 0.008 deg from
+            the truth; block Jacobi (and the proximal term) used the whole 3 x 300 and stayed
+            0.6-1.8 mm from the equilibrium.
         preconditioner: ``"two_level"`` (block Jacobi plus a coarse correction on the rigid motions
             of slices across the shaft and the blade, :mod:`stickwarp.fem.precond`) or
             ``"jacobi"`` (3x3 block Jacobi alone).
@@ -106,11 +107,13 @@ class FemConfig:
         coarse_refresh: ``"outer"``: rebuild the coarse matrix every outer iteration; ``"step"``:
             at the first outer iteration of each step only (the later ones reuse it).
         cg_tolerance: CG stops when ``|r| <= max(cg_tolerance * |b|, cg_absolute_tolerance_n)``.
-        cg_absolute_tolerance_n: force residual norm (N) below which CG stops in any case (~10 N
-            was the float32 rounding noise of the forces with the SVD polar rotation). On the slap
-            shot with 2 outer iterations 10 N (default) ends 0.6 um RMS from the equilibrium, 1 N
-            0.3 um at twice the iterations, 30 N 1.4 um; with 1 outer iteration what it leaves
-            (4 um) dominates (3 N: 3.8 um at 1.3x the iterations).
+        cg_absolute_tolerance_n: force residual norm (N) below which CG stops in any case. What a
+            frame's solve leaves, the next frame's takes up (it starts from this solution), and the
+            two-level preconditioner removes the soft modes' residual first: on the slap shot
+            (pipeline template, 30 frames, 1 outer iteration) 10 N ends 4.1 um RMS from the
+            converged equilibrium at 48 CG iterations per frame, 100 N (default) 4.9 um at 25,
+            200 N 9 um at 19, 500 N 20 um at 13; on the wrist shot (seed 1, 40 frames) 10 N 4.3 um
+            at 40, 100 N 4.8 um at 20, 300 N 13 um at 13.
         cg_check_every: on CPU, test the residual every this many iterations (host sync); on CUDA
             the test runs on the device (conditional graph node) and never syncs.
         use_cuda_graph: capture ``step`` in one CUDA graph on CUDA devices.
@@ -132,7 +135,7 @@ class FemConfig:
     coarse_slice_m: float = 0.02
     coarse_refresh: str = "outer"
     cg_tolerance: float = 1.0e-5
-    cg_absolute_tolerance_n: float = 10.0
+    cg_absolute_tolerance_n: float = 100.0
     cg_check_every: int = 10
     use_cuda_graph: bool = True
 
