@@ -1,0 +1,59 @@
+"""The visible-surface pose refinement and the pipeline's stage diagnosis helpers (no pipeline run)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from stickwarp.pipeline.diagnose import point_polyline_distance
+from stickwarp.pipeline.refine import refine_visible
+from stickwarp.pipeline.stages import vertex_normals
+
+
+def _cylinder(radius: float = 0.015, length: float = 1.2, rings: int = 121, around: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """A closed-ish tube along +z (vertices (V, 3), faces (F, 3)), outward winding."""
+    z = np.linspace(0.0, length, rings)
+    a = np.linspace(0.0, 2 * math.pi, around, endpoint=False)
+    v = np.stack([np.repeat(z, around) * 0 + np.tile(radius * np.cos(a), rings),
+                  np.tile(radius * np.sin(a), rings), np.repeat(z, around)], -1)
+    faces = []
+    for r in range(rings - 1):
+        for k in range(around):
+            i0, i1 = r * around + k, r * around + (k + 1) % around
+            j0, j1 = i0 + around, i1 + around
+            faces += [[i0, i1, j1], [i0, j1, j0]]
+    return v, np.asarray(faces, np.int64)
+
+
+def test_refine_visible_recovers_offset_and_ignores_an_occluder() -> None:
+    rng = np.random.default_rng(0)
+    v, f = _cylinder()
+    eye = np.array([0.0, -3.0, 0.6])
+    n = vertex_normals(v, f)
+    # the cloud: the camera-facing half of the true tube, with depth noise along the rays
+    facing = ((eye - v) * n).sum(-1) > 0.2 * np.linalg.norm(eye - v, axis=1)
+    pts = v[facing][rng.choice(int(facing.sum()), 400, replace=False)]
+    ray = pts - eye
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    pts = pts + ray * rng.normal(0.0, 0.002, (len(pts), 1))
+    # an occluder (a glove) 4 cm in front of the tube around z = 0.3 m
+    glove = np.stack([rng.uniform(-0.05, 0.05, 300), np.full(300, -0.055), rng.uniform(0.22, 0.38, 300)], -1)
+    cloud = np.concatenate([pts, glove])
+    # the template starts 8 mm off toward the camera and 6 mm sideways
+    start = v + np.array([0.006, -0.008, 0.0])
+    R, t, inliers = refine_visible(torch.as_tensor(cloud), torch.as_tensor(start),
+                                   torch.as_tensor(vertex_normals(start, f)), torch.as_tensor(eye))
+    moved = start @ R.numpy().T + t.numpy()
+    mid = (v[:, 2] > 0.1) & (v[:, 2] < 1.1)  # the ends slide along the axis freely (no caps)
+    off = (moved - v)[mid][:, :2].mean(0)
+    assert np.abs(off).max() < 0.002, off
+    assert float(inliers) > 100
+
+
+def test_point_polyline_distance() -> None:
+    line = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
+    d, s = point_polyline_distance(np.array([[0.1, 0.0, 0.5], [0.0, 0.5, 1.2]]), line)
+    assert np.allclose(d, [0.1, 0.2])
+    assert np.allclose(s, [0.25, 0.75])
