@@ -87,6 +87,8 @@ class MOG2:
         self._lr = torch.zeros(1, device=self.device)
         flat = lambda t: wp.from_torch(t.view(-1))  # noqa: E731  (shares memory)
         self._streams = ImagePool(self.batch, "stickwarp-mog2")
+        if self.device.type == "cpu":  # loaded before any concurrent launch (Warp's load takes no lock)
+            km.mog2_update_rows.module.load(wp.device_from_torch(self.device))
         self._warp = dict(
             kernel=km.mog2_update, rows_kernel=km.mog2_update_rows, wp=wp, device=wp.device_from_torch(self.device),
             arrays=[flat(self._frame), flat(self.weight), flat(self.variance), flat(self.mean), flat(self.nmodes),

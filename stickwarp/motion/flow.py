@@ -290,6 +290,12 @@ class Farneback:
             pad = [0.0] * (km.POLY_EXP_MAX_N - n)
             g, xg, xxg = (km.poly_taps(*(list(t) + pad)) for t in (self._g, self._xg, self._xxg))
             self._wp_poly = (km.farneback_poly_exp_rows(n), g, xg, xxg, *(float(v) for v in self._ig))
+        if self.device.type == "cpu":
+            # Load (compile once, then from the cache) here, not at the first launch: the stage's
+            # camera threads launch concurrently and Warp's module load takes no lock.
+            km.farneback_update_box_solve_rows.module.load(self._wp_device)
+            if self._wp_poly is not None:
+                self._wp_poly[0].module.load(self._wp_device)
         m = self._win_half
         if self.config.gaussian_window:
             k = self._win_h.view(-1)[: 2 * m + 1].contiguous()
