@@ -388,6 +388,10 @@ class Farneback:
         """GaussianBlur (reflect-101) of the full-size images, resized to the level: (B, 1, h, w)."""
         r = level.blur.numel() // 2
         x = F.pad(images, (r, r, r, r), mode="reflect")
+        f = self.height // level.height
+        if (not self.use_conv and f >= 2 and f % 2 == 0 and self.height == f * level.height
+                and self.width == f * level.width):
+            return self._smooth_even_factor(x, level, f, r)
         if self.use_conv:
             x = F.conv2d(F.conv2d(x, level.blur_v), level.blur_h)
         else:
@@ -395,6 +399,36 @@ class Farneback:
         if (level.height, level.width) != (self.height, self.width):
             x = F.interpolate(x, size=(level.height, level.width), mode="bilinear", align_corners=False)
         return x
+
+    @staticmethod
+    def _smooth_even_factor(x: torch.Tensor, level: _Level, f: int, r: int) -> torch.Tensor:
+        """Blur + bilinear resize by an even integer factor ``f``, evaluated only where the resize
+        reads: output pixel ``d`` is the mean of the blurred pixels ``f d + f/2 - 1`` and
+        ``f d + f/2`` in each direction (bilinear, half-pixel centres, both weights 1/2). The blur
+        runs on 2 of every ``f`` rows, then on 2 of every ``f`` columns of those (3x less work at
+        the 1/4 level than blurring the whole image). ``x``: padded by ``r`` (B, 1, H + 2r, W + 2r)."""
+        taps, h, w = level.blur_taps, level.height, level.width
+        o0, o1 = f // 2 - 1, f // 2
+
+        def rows(o: int) -> torch.Tensor:  # vertical blur at padded rows r + f d + o
+            def at(k: int) -> torch.Tensor:
+                return x[:, :, r + o + k: r + o + k + f * (h - 1) + 1: f]
+            out = at(0) * taps[0]
+            for k in range(1, r + 1):
+                out.add_(at(k) + at(-k), alpha=taps[k])
+            return out
+
+        v = rows(o0).add_(rows(o1))  # (B, 1, h, W + 2r), the sum of the two rows
+
+        def cols(o: int) -> torch.Tensor:
+            def at(k: int) -> torch.Tensor:
+                return v[..., r + o + k: r + o + k + f * (w - 1) + 1: f]
+            out = at(0) * taps[0]
+            for k in range(1, r + 1):
+                out.add_(at(k) + at(-k), alpha=taps[k])
+            return out
+
+        return cols(o0).add_(cols(o1)).mul_(0.25)
 
     def _poly_exp(self, x: torch.Tensor) -> torch.Tensor:
         """FarnebackPolyExp of (B, 1, h, w) images: coefficients (B, 5, h, w)."""
