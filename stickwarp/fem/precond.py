@@ -17,9 +17,16 @@ after the factorisation). Everything is allocated here; ``update`` and ``apply``
 and are capturable in a CUDA graph.
 
 Measured (pipeline template, 25.9k tets, the slap shot's peak frame, first outer iteration, same
-tolerance): block Jacobi 580 CG iterations, two-level 91 (2 cm slices); exact per-slice solves would
-give 43, a symmetric multiplicative variant 86 at two products per iteration. Thinner slices or
-twelve (affine) modes per slice gave no fewer iterations.
+tolerance, prototype in scipy): block Jacobi 580 CG iterations, two-level 91 (2 cm slices); exact
+per-slice solves would give 43, a symmetric multiplicative variant 86 at two products per iteration.
+Thinner slices or twelve (affine) modes per slice gave no fewer iterations. On box beams of 2k to
+200k tets the iterations per frame barely grow with the mesh (perf/results/2026-12-12-cpu-fem.json).
+
+Cost on CPU (2 cores, shared): an application 0.15 ms against 1.0 ms for the matrix-free product
+(25.9k tets), an update 4-6 ms. On CUDA (not yet measured): the factorisation is one thread over
+the slices (~600 dependent float64 operations a slice: an estimated 0.05-0.15 ms for 88 slices),
+then the explicit inverse by 6 n threads; ``coarse_slice_m`` trades slices (their cost) for CG
+iterations (4 cm: 44 slices, ~20 % more iterations on the slap shot).
 """
 
 from __future__ import annotations
