@@ -57,6 +57,15 @@ class RunConfig:
         max_rotation_deg_per_frame, max_motion_m_per_frame: what the stick can turn (degrees) and
             its centroid move (metres) per frame, generously (at 275 fps a slap shot's swing turns
             it ~2 deg and moves it ~3 cm per frame).
+        track_max_rotation_deg_per_frame, track_max_motion_m_per_frame: the same limits for a
+            tracked frame's pose against the last frame's (``tracking_jump``). The pose is the bent
+            template's: while the bend grows by 5-6 deg per frame it turns 9-11 deg and its rest
+            centroid moves 8-11 cm per frame (generated slap seed 0), so these limits fail the
+            frames of a fast bend rise; a slip that flips the blade turns it 170-180 deg. Measured
+            on slap seed 0 with ``predict_bend`` on and 20 deg / 0.2 m: the peak is read 4.6 / 3.3
+            deg low (A-B / A-C; 15.9 / 24.1 with the defaults, whose peak frames fail), but the
+            recoil frames after it read 6-10 deg high and stay ok (angle RMS 4.6 against 1.8 deg),
+            so the defaults keep the tighter limits and no bend prediction.
         global_min_fitness: a global alignment whose ICP fitness (the template's inlier fraction)
             is lower fails the frame (``alignment_unsure``); correct first frames of generated shots
             scored 0.83-0.87, wrong ones (blade turned over) 0.49-0.65.
@@ -106,6 +115,8 @@ class RunConfig:
     jump_window_frames: int = 10
     max_rotation_deg_per_frame: float = 10.0
     max_motion_m_per_frame: float = 0.10
+    track_max_rotation_deg_per_frame: float = 10.0
+    track_max_motion_m_per_frame: float = 0.10
     global_min_fitness: float = 0.7
     global_confirm_seeds: int = 1
     global_agree_deg: float = 5.0

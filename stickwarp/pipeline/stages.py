@@ -203,7 +203,8 @@ class Pipeline:
             angle, move = self._pose_change(pose, tr.pose)
             gap = max(1, frame.index - tr.index)
             frame.quality.update(track_turn_deg=angle, track_move_m=move)
-            if angle > self.config.run.max_rotation_deg_per_frame * gap or move > self.config.run.max_motion_m_per_frame * gap:
+            run = self.config.run
+            if angle > run.track_max_rotation_deg_per_frame * gap or move > run.track_max_motion_m_per_frame * gap:
                 frame.fail("tracking_jump", f"tracking turned the stick {angle:.0f} deg and moved it {move * 1e3:.0f} mm "
                                             f"in {gap} frame(s)")
                 return
