@@ -12,6 +12,15 @@ each stage's share of it, the run's ``seconds_per_frame`` (all frames), the proc
 memory and, on CUDA, the peak GPU memory come with it. No peer: the thesis's MATLAB/PCL pipeline
 took ~100 s per frame.
 
+``diagnose`` (a command of this file): one generated shot through the pipeline with each stage
+compared with the generator's truth (:mod:`stickwarp.pipeline.diagnose`: stick / non-stick points
+kept by the motion stage, the aligned template's error and its offset along the shaft / view ray /
+across, the proximity pruning's and the skeleton input's stick and non-stick points, skeleton and
+curve distance to the true centreline, FEM vertex and marker error, angle error), one row per
+frame, ``diagnosis.json`` beside the run::
+
+    python perf/benchmarks/pipeline.py diagnose --shot slap --seed 0 --root /tmp/sw [--config FILE]
+
 ``accuracy`` (a command of this file, not a timed benchmark): generates shots (slap and wrist,
 several seeds, the generator's occlusion and clutter on), runs the pipeline, and prints the
 table of :func:`stickwarp.pipeline.evaluate.format_table` against the issue's targets.
