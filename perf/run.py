@@ -74,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.list or not args.names:
         print("\n".join(sorted(REGISTRY)))
         return 0
-    wanted = sorted(REGISTRY) if args.names == ["all"] else [
-        n for n in sorted(REGISTRY) if any(n == a or n.startswith(a + ".") for a in args.names)]
+    # in the order asked (the most wanted first: a device call may be cut short), each once
+    wanted = sorted(REGISTRY) if args.names == ["all"] else list(dict.fromkeys(
+        n for a in args.names for n in sorted(REGISTRY) if n == a or n.startswith(a + ".")))
     unknown = [a for a in args.names if a != "all" and not any(n == a or n.startswith(a + ".") for n in REGISTRY)]
     if unknown:
         print(f"unknown benchmark(s): {', '.join(unknown)}; --list shows them", file=sys.stderr)
