@@ -21,6 +21,9 @@ if [ -d .gl ] && [ ! -d /tmp/gl ]; then
   done
 fi
 [ -d /tmp/gl ] && export LD_LIBRARY_PATH=/tmp/gl/usr/lib/x86_64-linux-gnu${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}
+# Kernels compiled ahead of time by perf/device/prebuild (carried as .wpcache/): a writable copy
+if [ -d .wpcache ] && [ ! -d /tmp/wpcache ]; then cp -r .wpcache /tmp/wpcache; fi
+[ -d /tmp/wpcache ] && export WARP_CACHE_PATH=/tmp/wpcache
 # The checkout is not pip-installed there: map kernels/ to stickwarp.kernels as setup.py does.
 [ -e stickwarp/kernels ] || ln -s ../kernels stickwarp/kernels
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$out/gpu.txt"
