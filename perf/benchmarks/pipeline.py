@@ -121,10 +121,26 @@ def bench_frame(ctx: Context) -> Value:
                  size=f"672x608 stereo, ~100k points, {frames} frames (steady state from frame 11)", extra=figures)
 
 
-def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root: Path) -> str:
+def _config_file(config_file: Path | None):
+    """The pipeline config of ``config_file`` (JSON/TOML) with the views off, or the quiet defaults."""
+    if config_file is None:
+        return _quiet_config()
+    import dataclasses
+
+    from stickwarp.pipeline.config import load_config
+
+    config = load_config(config_file)
+    return dataclasses.replace(config, run=dataclasses.replace(config.run, plot=False, overlay_video=False,
+                                                              recording=False, write_stage_data=False))
+
+
+def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root: Path,
+             config_file: Path | None = None, tag: str = "run") -> str:
     """Generates, runs and evaluates each (shot, seed); returns the Markdown table."""
     from stickwarp.pipeline.evaluate import TARGETS, evaluate_run, format_table, write_evaluation
     from stickwarp.synth import generate_shot
+
+    config = _config_file(config_file)
 
     results, lines = {}, []
     for shot in shots:
@@ -134,9 +150,10 @@ def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root:
             if not (truth_dir / "truth.json").is_file():
                 generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir)
             t0 = time.perf_counter()
-            figures = timed_run(shot_dir, root / f"{name}_run", device)
-            e = evaluate_run(root / f"{name}_run", truth_dir)
-            write_evaluation(root / f"{name}_run" / "evaluation.json", e)
+            out = root / f"{name}_{tag}"
+            figures = timed_run(shot_dir, out, device, config=config)
+            e = evaluate_run(out, truth_dir)
+            write_evaluation(out / "evaluation.json", e)
             results[name] = e
             lines.append(f"{name}: {time.perf_counter() - t0:.0f} s, {figures['run_seconds_per_frame']:.2f} s/frame, "
                          f"stages {figures['stage_median_ms']}, statuses {e.statuses}, rss MiB {figures['host_rss_mib_first_last']}")
@@ -180,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
     a.add_argument("--frames", type=int, default=30)
     a.add_argument("--root", type=Path, default=None, help="where shots and runs go (default: a temporary folder)")
+    a.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
+    a.add_argument("--tag", default="run", help="runs go to ROOT/SHOT-seedN_TAG (compare configs side by side)")
     dg = sub.add_parser("diagnose", help="per-stage figures against the truth on one generated shot")
     dg.add_argument("--device", default="cpu")
     dg.add_argument("--shot", default="slap")
@@ -200,10 +219,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.root is None:
         with tempfile.TemporaryDirectory(prefix="stickwarp-accuracy-") as tmp:
-            print(accuracy(args.shots, args.seeds, args.frames, device, Path(tmp)))
+            print(accuracy(args.shots, args.seeds, args.frames, device, Path(tmp), args.config, args.tag))
     else:
         args.root.mkdir(parents=True, exist_ok=True)
-        print(accuracy(args.shots, args.seeds, args.frames, device, args.root))
+        print(accuracy(args.shots, args.seeds, args.frames, device, args.root, args.config, args.tag))
     return 0
 
 

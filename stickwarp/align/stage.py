@@ -128,7 +128,8 @@ class AlignStage:
                 self._lost = True
             return
 
-    def __call__(self, points, *, source=None, seed: int | None = None) -> AlignResult:
+    def __call__(self, points, *, source=None, seed: int | None = None, global_source=None,
+                 global_normals=None) -> AlignResult:
         """Aligns the template to one frame's pruned cloud.
 
         Args:
@@ -136,6 +137,10 @@ class AlignStage:
             source: ``(V, 3)`` template-frame vertices to track with (the previous frame's bent
                 template), or ``None`` for the rest template. Ignored by the global step.
             seed: RANSAC seed (default ``config.seed + frame index``).
+            global_source, global_normals: ``(V, 3)`` template-frame vertices and their outward
+                normals the *global* step aligns instead of the rest template (e.g. the last
+                measured frame's bent template, after a loss while the stick is bent); its FPFH is
+                computed on this call. ``None``: the rest template (prepared once).
 
         Returns:
             :class:`AlignResult` (valid for the next ``RING`` frames).
@@ -158,10 +163,17 @@ class AlignStage:
             return AlignResult(self.poses[slot : slot + 1], self.quality[slot], "failed", None)
         if self._lost:
             target = prepare_cloud(cloud, cfg, viewpoint=self.viewpoint, device=self.device)
-            result = global_registration(self.prepared, target, cfg,
+            prepared, template = self.prepared, self.template
+            if global_source is not None:
+                template = as_points(global_source, self.device, "global_source")
+                if template.shape[0] != self.template.shape[0]:
+                    raise ValueError(f"global_source: expected {self.template.shape[0]} vertices, got {template.shape[0]}")
+                prepared = prepare_cloud(template, cfg, device=self.device,
+                                         reference_normals=as_points(global_normals, self.device, "global_normals"))
+            result = global_registration(prepared, target, cfg,
                                          seed=cfg.seed + self.frame if seed is None else seed, device=self.device)
             _, ransac_info = result.fetch()
-            last = self._run_schedule(cfg.icp_refine_schedule_m, self.template, cloud, result.transform)
+            last = self._run_schedule(cfg.icp_refine_schedule_m, template, cloud, result.transform)
             mode = "global"
         else:
             src = self.template if source is None else as_points(source, self.device, "source")

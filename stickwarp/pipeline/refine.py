@@ -127,7 +127,11 @@ def refine_visible(
     damping: float = 1e-3,
     crop_m: float = 0.06,
     chunk: int = 4096,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    modes: torch.Tensor | None = None,
+    mode_range: tuple[float, float] = (-1.0, 3.0),
+    mode_prior: float | None = None,
+    mode_prior_scale_m: float = 0.002,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Rigid correction of an aligned template against a one-sided, cluttered cloud: template to cloud.
 
     Each camera-facing template vertex pairs with its nearest cloud point within ``radius``; the
@@ -146,10 +150,19 @@ def refine_visible(
         occluder_m: a cloud point this far or further in front of its vertex (along the ray) is an
             occluder, metres.
         crop_m: only cloud points within this of some template vertex take part (once, at the start).
+        modes: optional (K, V, 3) displacement fields, world metres: the template becomes
+            ``vertices + sum_k a_k modes[k]`` and the amplitudes ``a`` (K,) are estimated with the
+            pose (joint pose + shape Gauss-Newton; e.g. the last frame's bend as its one mode, so
+            that a bend that grew or shrank since is followed instead of turning the rigid pose).
+        mode_range: bounds of each amplitude (clamped after every step).
+        mode_prior: standard deviation of a zero-mean Gaussian prior on each amplitude (mode units),
+            weighted so that one standard deviation costs as much as every weighted pair off by
+            ``mode_prior_scale_m``; ``None``: no prior.
 
     Returns:
-        ``(R (3, 3), t (3,), inliers ())`` float64: the correction ``x -> R x + t`` and the number of
-        vertices with positive weight in the last step.
+        ``(R (3, 3), t (3,), inliers ())`` float64: the correction ``x -> R x + t`` (applied to the
+        moved vertices ``vertices + sum a_k modes[k]``) and the number of vertices with positive
+        weight in the last step; with ``modes``, ``(R, t, inliers, a (K,))``.
     """
     if points.ndim != 2 or points.shape[-1] != 3 or vertices.ndim != 2 or vertices.shape[-1] != 3:
         raise ValueError(f"refine_visible: expected (N, 3) points and (V, 3) vertices, got {tuple(points.shape)}, {tuple(vertices.shape)}")
@@ -158,18 +171,23 @@ def refine_visible(
     v0 = vertices.to(torch.float64)
     n0 = normals.to(dev, torch.float64)
     eye = viewpoint.to(dev, torch.float64).reshape(3)
+    m = None if modes is None else modes.to(dev, torch.float64).reshape(-1, v0.shape[0], 3)
+    K = 0 if m is None else m.shape[0]
+    a = torch.zeros(K, dtype=torch.float64, device=dev)
     if p.shape[0]:
-        near = torch.cat([torch.cdist(p[k:k + chunk], v0).min(dim=1).values for k in range(0, p.shape[0], chunk)])
+        reach = v0 if m is None else torch.cat([v0, v0 + mode_range[1] * m.sum(0)])  # the bent-on template too
+        near = torch.cat([torch.cdist(p[k:k + chunk], reach).min(dim=1).values for k in range(0, p.shape[0], chunk)])
         p = p[near < crop_m]
     R = torch.eye(3, dtype=torch.float64, device=dev)
     t = torch.zeros(3, dtype=torch.float64, device=dev)
     inliers = torch.zeros((), dtype=torch.float64, device=dev)
     if p.shape[0] < 10:
-        return R, t, inliers
+        return (R, t, inliers) if m is None else (R, t, inliers, a)
     c = v0.mean(0)
     for radius in radii_m:
         for _ in range(iterations_per_radius):
-            v = v0 @ R.T + t
+            vm = v0 if m is None else v0 + (a[:, None, None] * m).sum(0)
+            v = vm @ R.T + t
             n = n0 @ R.T
             facing = camera_facing(v, n, eye)
             d2 = torch.cdist(v, p)
@@ -183,12 +201,28 @@ def refine_visible(
             ok = facing & ~front & (dist < radius) & (u.abs() < 1)
             w = torch.where(ok, (1 - u * u) ** 2, torch.zeros_like(u))
             J = torch.cat([torch.cross(v - c, n, dim=-1), n], dim=-1)
+            if m is not None:  # d r / d a_k = n . (R m_k)
+                J = torch.cat([J, ((m @ R.T) * n[None]).sum(-1).T], dim=-1)
             A = (J * w[:, None]).T @ J
             b = -(J * (w * r)[:, None]).sum(0)
-            lam = damping * torch.diagonal(A).sum().clamp_min(1e-12) / 6 + 1e-12
-            x = torch.linalg.solve(A + lam * torch.eye(6, dtype=A.dtype, device=dev), b)
+            nx = 6 + K
+            lam = damping * torch.diagonal(A)[:6].sum().clamp_min(1e-12) / 6 + 1e-12
+            # the pose's damping from its own scale; a mode's relative to its own diagonal (a mode is
+            # a displacement of centimetres at most: the pose's damping would freeze it)
+            diag = torch.cat([lam.expand(6), damping * torch.diagonal(A)[6:] + 1e-12])
+            if m is not None and mode_prior is not None:
+                # a Gaussian prior on each amplitude (sd mode_prior): a change of one sd costs as much
+                # as every weighted pair moving by mode_prior_scale_m
+                k = w.sum() * (mode_prior_scale_m / mode_prior) ** 2
+                diag = diag + torch.cat([torch.zeros(6, dtype=A.dtype, device=dev), k.expand(K)])
+                b = b - torch.cat([torch.zeros(6, dtype=A.dtype, device=dev), k * a])
+            x = torch.linalg.solve(A + torch.diag(diag), b)
+            # the rotation about c is applied to the moved template: fold the old pose's move of
+            # the mode step in through t (v = R vm + t; vm changes by sum dx_k m_k)
             dR = _exp_so3(x[:3])
             R = dR @ R
-            t = dR @ (t - c) + c + x[3:]
+            t = dR @ (t - c) + c + x[3:6]
+            if m is not None:
+                a = (a + x[6:]).clamp(mode_range[0], mode_range[1])
             inliers = (w > 0).sum().to(torch.float64)
-    return R, t, inliers
+    return (R, t, inliers) if m is None else (R, t, inliers, a)

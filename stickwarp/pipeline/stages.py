@@ -104,7 +104,15 @@ class Pipeline:
         self.tracking = _Tracking()
         self.reference_fitness: float | None = None
         self.last_ok: tuple[int, np.ndarray] | None = None  # (frame, pose) of the last measured frame
+        self.last_good_bent: tuple[int, torch.Tensor] | None = None  # (frame, bent template frame) of it
         self.rest_centroid = surface.mean(axis=0)
+        # the template vertices near the butt (rest z under run.track_region_m): the pose of a tracked
+        # frame is refined on them alone (None: on the whole camera-facing surface)
+        self.bend_modes = torch.as_tensor(self._bend_modes(surface, config.run.bend_mode_top_m, config.run.bend_mode_load_m),
+                                          device=device)
+        self.track_region = None
+        if config.run.track_region_m is not None:
+            self.track_region = torch.as_tensor(surface[:, 2] < config.run.track_region_m, device=device)
         self._skin_samples = 257
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
@@ -142,7 +150,28 @@ class Pipeline:
                 Dt = torch.as_tensor(D[:3, 3], dtype=source.dtype, device=source.device)
                 source = source @ Dr.T + Dt
             source = source.contiguous()
-        result = self.align(frame.data["motion_points"], source=source, seed=self.config.align.seed + frame.index)
+        seed = self.config.align.seed + frame.index
+        family = self._recovery_family(frame) if source is None else []
+        gsrc = None
+        if family:
+            # after a loss while the stick was bent: the global step on each template of the family
+            # (the last measured bend scaled, the rest template among them), the best fitness kept
+            best, best_fit = None, -1.0
+            for k, candidate in enumerate(family):
+                self.align.lose()
+                trial = self.align(frame.data["motion_points"], source=None, seed=seed, **self._global_kwargs(candidate))
+                fit = float(trial.quality.numpy()[0]) if trial.mode == "global" else -1.0
+                if fit > best_fit:
+                    best, best_fit = k, fit
+            gsrc = family[best]
+            frame.quality["align_recovery_scale"] = float(self.config.run.recover_scales[best])
+            if best != len(family) - 1:  # the align stage tracks from its last call: the best one again
+                self.align.lose()
+        frame.data["global_source"] = gsrc
+        if family and best == len(family) - 1:
+            result = trial
+        else:
+            result = self.align(frame.data["motion_points"], source=source, seed=seed, **self._global_kwargs(gsrc))
         pose = result.pose_numpy()
         fitness, rmse = (float(v) for v in result.quality.numpy()[:2])
         frame.quality.update(align_fitness=fitness, align_rmse_m=rmse, align_global=float(result.mode == "global"))
@@ -170,16 +199,47 @@ class Pipeline:
             return
         R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
         t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
-        src = self.rest_surface if source is None else source
+        src = source if source is not None else (gsrc if gsrc is not None else self.rest_surface)
         aligned = src @ R.T + t
         if D is not None and result.mode == "track":
             pose = pose @ D  # the ICP pose takes the moved source to the world
+        run = self.config.run
+        tracked = result.mode == "track"
+        region = self.track_region if tracked else None
+        if tracked and run.track_pose_from == "prediction":
+            # the pose predicted at constant velocity, not the ICP's: the rigid ICP of the last
+            # frame's bend onto a stick whose bend grew turns the template by the bend's change
+            pose = tr.pose @ D if D is not None else tr.pose.copy()
+            Rp = torch.as_tensor(tr.pose[:3, :3], dtype=torch.float32, device=self.device)
+            tp = torch.as_tensor(tr.pose[:3, 3], dtype=torch.float32, device=self.device)
+            aligned = (source @ Rp.T + tp).contiguous()
         if self.config.run.refine_visible:
             from stickwarp.pipeline.refine import refine_visible
 
-            run = self.config.run
-            Rc, tc, inliers = refine_visible(frame.data["motion_points"], aligned, self._normals(aligned), self.viewpoint,
-                                             radii_m=run.refine_visible_radii_m, occluder_m=run.refine_occluder_m)
+            normals = self._normals(aligned)
+            if tracked and run.track_bend_mode:
+                # pose and bend together: the last frame's bend (its displacement from the straight
+                # template in the same pose) is one mode whose amplitude is fitted with the pose, so
+                # a bend that grew since (5-6 deg a frame on generated slap shots at 275 fps) moves
+                # the blade into the skeleton's gate instead of turning the rigid pose by 9-11 deg
+                Rw = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
+                modes = self.bend_modes[list(run.bend_mode_axes)] @ Rw.T
+                Rc, tc, inliers, amp = refine_visible(frame.data["motion_points"], aligned, normals, self.viewpoint,
+                                                      radii_m=run.refine_visible_radii_m,
+                                                      occluder_m=run.refine_occluder_m, modes=modes,
+                                                      mode_range=run.track_bend_range,
+                                                      mode_prior=math.radians(run.track_bend_prior_deg)
+                                                      if run.track_bend_prior_deg else None)
+                aligned = (aligned.double() + (amp[:, None, None] * modes).sum(0)).float()
+                for axis, a in zip(run.bend_mode_axes, torch.rad2deg(amp).cpu().numpy()):
+                    frame.quality[f"track_bend_{'xy'[axis]}_deg"] = float(a)
+            elif region is not None:  # the pose on the part of the shaft the bend moves least
+                Rc, tc, inliers = refine_visible(frame.data["motion_points"], aligned[region], normals[region],
+                                                 self.viewpoint, radii_m=run.track_region_radii_m,
+                                                 occluder_m=run.refine_occluder_m)
+            else:
+                Rc, tc, inliers = refine_visible(frame.data["motion_points"], aligned, normals, self.viewpoint,
+                                                 radii_m=run.refine_visible_radii_m, occluder_m=run.refine_occluder_m)
             correction = np.eye(4)
             correction[:3, :3], correction[:3, 3] = Rc.cpu().numpy(), tc.cpu().numpy()
             pose = correction @ pose
@@ -210,6 +270,7 @@ class Pipeline:
                 return
         frame.data["pose"] = pose
         frame.data["aligned_vertices"] = aligned
+        frame.data["gate_vertices"] = aligned
         frame.data["align_mode"] = result.mode
 
     def _bend_search(self, frame: Frame) -> None:
@@ -297,6 +358,45 @@ class Pipeline:
             frame.fail("curve_failed", "too few skeleton points along the shaft to fit the bend curve")
             return
         frame.data["curve_points"] = curve.points(self.curve_u * curve.s_range[1])
+        if self.config.run.check_bend:
+            self._check_bend(frame, curve)
+
+    def _surface_support(self, points: torch.Tensor, vertices: torch.Tensor, radius_m: float) -> torch.Tensor:
+        """How many of ``points`` (N, 3) lie within ``radius_m`` of a camera-facing vertex of the
+        posed surface ``vertices`` (V, 3), world metres; 0-d tensor on the device."""
+        from stickwarp.pipeline.refine import camera_facing
+
+        v = vertices.to(torch.float64)
+        facing = camera_facing(v, self._normals(v), self.viewpoint)
+        d = torch.cdist(points.to(torch.float64), v[facing]).min(dim=1).values
+        return (d < radius_m).sum()
+
+    def _check_bend(self, frame: Frame, curve: Any) -> None:
+        """Does this frame's bend agree with the cloud? The cloud points on the camera-facing surface
+        of the template bent along the fit are counted against those on the alignment's template
+        (the last frame's bend, moved by the tracked bend mode): a fit that kept fewer than
+        ``run.check_support_ratio`` of them (it stayed straight while the blade moved on, or followed a
+        glove) fails the frame (``bend_disagrees``) rather than report a bend the cloud does not show."""
+        run = self.config.run
+        R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
+        bent = self.skin(curve, R)
+        p = frame.data["motion_points"]
+        gate = frame.data.get("gate_vertices")
+        near = torch.cdist(p.to(torch.float64), bent.to(torch.float64)).min(dim=1).values < 0.15
+        p = p[near]
+        fit_support = self._surface_support(p, bent, run.check_support_m)
+        values = [fit_support]
+        if gate is not None:
+            values.append(self._surface_support(p, gate, run.check_support_m))
+        values = torch.stack(values).cpu().numpy().astype(float)
+        frame.quality["check_fit_support"] = values[0]
+        if len(values) > 1:
+            frame.quality["check_gate_support"] = values[1]
+            ratio = values[0] / max(values[1], 1.0)
+            frame.quality["check_support_ratio"] = ratio
+            if run.check_support_ratio is not None and ratio < run.check_support_ratio:
+                frame.fail("bend_disagrees", f"the fitted bend's surface holds {values[0]:.0f} cloud points, the "
+                                             f"alignment's {values[1]:.0f} (under {run.check_support_ratio:g} of them)")
 
     def _fem(self, frame: Frame) -> None:
         tr = self.tracking
@@ -334,6 +434,7 @@ class Pipeline:
             return
         frame.data["angles_deg"] = dict(zip(angles, (float(v) for v in values)))
         self.last_ok = (frame.index, np.asarray(frame.data["pose"], dtype=np.float64))
+        self.last_good_bent = (frame.index, self.tracking.bent_template_frame)
 
     def _confirm_global(self, frame: Frame, result: Any, fitness: float) -> Any:
         """Accepts a global alignment only if it matches well (``run.global_min_fitness``) and
@@ -351,7 +452,8 @@ class Pipeline:
         for k in range(run.global_confirm_seeds):
             self.align.lose()
             other = self.align(frame.data["motion_points"], source=None,
-                               seed=self.config.align.seed + frame.index + 7919 * (k + 1))
+                               seed=self.config.align.seed + frame.index + 7919 * (k + 1),
+                               **self._global_kwargs(frame.data.get("global_source")))
             angle, move = self._pose_change(other.pose_numpy(), pose)
             frame.quality.update(align_confirm_deg=angle, align_confirm_m=move)
             if angle > run.global_agree_deg or move > run.global_agree_m:
@@ -360,6 +462,49 @@ class Pipeline:
                 return None
             result = other
         return result
+
+    def _bend_modes(self, surface: np.ndarray, top_m: float, load_beyond_m: float) -> np.ndarray:
+        """Two linearised bend modes of the rest template, (2, V, 3) template-frame metres per radian
+        of tangent angle at the heel: the shaft bent toward +x and toward +y as a cantilever clamped
+        at ``top_m`` from the butt with the load ``load_beyond_m`` past the heel (curvature falling
+        linearly to the load: the bendfit's model between the hands and the blade). A vertex at
+        arc length ``s = min(z, L)`` with section offset ``o = (x, y, z - s)`` moves by
+        ``w(s) e + phi(s) (e_z x e) x o`` (deflection ``w``, tangent angle ``phi``)."""
+        L = self.shaft_length
+        v = np.asarray(surface, np.float64)
+        s = np.clip(v[:, 2], 0.0, L)
+        off = np.stack([v[:, 0], v[:, 1], v[:, 2] - s], -1)
+        a, q = top_m, L + load_beyond_m
+        u = np.clip(s, a, None)
+        # phi(s) = int_a^s (q - x) dx, w(s) = int_a^s phi, both zero above the clamp
+        phi = q * (u - a) - (u * u - a * a) / 2.0
+        w = q * (u - a) ** 2 / 2.0 - (u ** 3 - a ** 3) / 6.0 + a * a * (u - a) / 2.0
+        uL = L
+        phi_L = q * (uL - a) - (uL * uL - a * a) / 2.0
+        modes = []
+        for e in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])):
+            axis = np.cross([0.0, 0.0, 1.0], e)
+            modes.append((w[:, None] * e + phi[:, None] * np.cross(axis, off)) / phi_L)
+        return np.stack(modes)
+
+    def _recovery_family(self, frame: Frame) -> list:
+        """After a loss, the templates the global step tries: the last measured frame's bend (its
+        displacement from the rest template, template frame) scaled by each of
+        ``run.recover_scales`` (0: the rest template, given as ``None``), when that frame is at most
+        ``run.recover_window_frames`` old; else ``[]`` (the rest template alone). The rest template
+        does not fit a stick bent by 10-20 deg: generated slap shots failed 4-10 frames per shot as
+        ``alignment_unsure`` / ``alignment_ambiguous`` after a loss at the bend's rise."""
+        good = self.last_good_bent
+        run = self.config.run
+        if good is None or run.recover_window_frames <= 0 or frame.index - good[0] > run.recover_window_frames:
+            return []
+        delta = good[1] - self.rest_surface
+        return [None if a == 0.0 else (self.rest_surface + a * delta).contiguous() for a in run.recover_scales]
+
+    def _global_kwargs(self, gsrc: torch.Tensor | None) -> dict:
+        if gsrc is None:
+            return {}
+        return {"global_source": gsrc, "global_normals": self._normals(gsrc).float().contiguous()}
 
     def _without_twist(self, D: np.ndarray) -> np.ndarray:
         """The template-frame motion ``D`` (4, 4) without its turn about the shaft (+z), the

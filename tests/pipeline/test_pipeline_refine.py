@@ -52,6 +52,35 @@ def test_refine_visible_recovers_offset_and_ignores_an_occluder() -> None:
     assert float(inliers) > 100
 
 
+def test_refine_visible_with_a_bend_mode_recovers_the_bend_and_the_pose() -> None:
+    # a tube bent by a known mode (deflection toward -y growing as z^2), seen from its camera side;
+    # the template starts straight and 5 mm off: the fitted amplitude and the pose come back
+    rng = np.random.default_rng(1)
+    v, f = _cylinder()
+    eye = np.array([0.0, -3.0, 0.6])
+    mode = np.zeros_like(v)
+    mode[:, 1] = -(v[:, 2] / 1.2) ** 2 * 0.05  # 5 cm at the far end per unit amplitude
+    truth = v + 0.8 * mode
+    n = vertex_normals(truth, f)
+    facing = ((eye - truth) * n).sum(-1) > 0.2 * np.linalg.norm(eye - truth, axis=1)
+    pts = truth[facing][rng.choice(int(facing.sum()), 600, replace=False)]
+    pts = pts + rng.normal(0.0, 0.001, pts.shape)
+    start = v + np.array([0.004, 0.0, 0.0]) + np.array([0.0, -0.003, 0.0])
+    R, t, inliers, a = refine_visible(torch.as_tensor(pts), torch.as_tensor(start),
+                                      torch.as_tensor(vertex_normals(start, f)), torch.as_tensor(eye),
+                                      radii_m=(0.05, 0.03, 0.02, 0.012), modes=torch.as_tensor(mode)[None],
+                                      mode_range=(-2.0, 2.0))
+    assert abs(float(a[0]) - 0.8) < 0.1, a
+    moved = (start + float(a[0]) * mode) @ R.numpy().T + t.numpy()
+    mid = (v[:, 2] > 0.1) & (v[:, 2] < 1.1)
+    assert np.abs((moved - truth)[mid][:, :2]).mean(0).max() < 0.003
+    # without the mode, the rigid pose cannot follow the bend
+    R0, t0, _ = refine_visible(torch.as_tensor(pts), torch.as_tensor(start), torch.as_tensor(vertex_normals(start, f)),
+                               torch.as_tensor(eye), radii_m=(0.05, 0.03, 0.02, 0.012))
+    rigid = start @ R0.numpy().T + t0.numpy()
+    assert np.abs((rigid - truth)[mid][:, :2]).mean(0).max() > np.abs((moved - truth)[mid][:, :2]).mean(0).max()
+
+
 def test_point_polyline_distance() -> None:
     line = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
     d, s = point_polyline_distance(np.array([[0.1, 0.0, 0.5], [0.0, 0.5, 1.2]]), line)
