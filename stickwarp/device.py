@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 
-__all__ = ["resolve_device", "cuda_available", "DeviceError"]
+__all__ = ["resolve_device", "cuda_available", "cuda_graphs_allowed", "DeviceError"]
 
 
 class DeviceError(ValueError):
@@ -27,6 +27,18 @@ def cuda_available() -> bool:
 
     wp.init()
     return wp.is_cuda_available()
+
+
+def cuda_graphs_allowed() -> bool:
+    """Whether stages may capture their steady-state work in CUDA graphs (default: yes).
+
+    ``STICKWARP_CUDA_GRAPHS=0`` in the environment makes every stage launch its kernels directly:
+    a switch for diagnosing a fault that only a graph replay shows, and an escape hatch for a
+    driver whose graphs misbehave. Read at each stage's construction.
+    """
+    import os
+
+    return os.environ.get("STICKWARP_CUDA_GRAPHS", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
 def resolve_device(device: str = "auto") -> str:

@@ -13,6 +13,7 @@ import dataclasses
 
 import numpy as np
 import warp as wp
+from stickwarp.device import cuda_graphs_allowed
 
 from stickwarp.align._arrays import as_points, grid_dims
 from stickwarp.kernels import align as K
@@ -79,7 +80,7 @@ class ICP:
         self.init = wp.array([np.eye(4)], dtype=wp.mat44d, device=d)
         self.history = wp.zeros((self.max_iteration + 1, 2), dtype=wp.float64, device=d)
         self.result = wp.zeros(4, dtype=wp.float64, device=d)
-        self._use_graph = use_graph and wp.get_device(d).is_cuda
+        self._use_graph = use_graph and wp.get_device(d).is_cuda and cuda_graphs_allowed()
         self._graph = None
         self._alloc_target(int(target_capacity))
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 import warp as wp
+from stickwarp.device import cuda_graphs_allowed
 
 from stickwarp.bendfit import model as M
 from stickwarp.bendfit.config import BendFitConfig
@@ -161,7 +162,7 @@ class BendFitSolver:
         }
         self._prev_anchors = z(2, wp.vec3d)
         self._prev_ok = z(1, wp.int32)
-        self.use_graph = bool(use_graph)
+        self.use_graph = bool(use_graph) and cuda_graphs_allowed()
         # samples per thread of the tangents: one on CUDA; the whole table on CPU, where a launch
         # runs its threads one after the other and a thread's set-up would be repeated per sample
         # (set :attr:`samples_per_thread` before the first step to choose; the tests run the CUDA

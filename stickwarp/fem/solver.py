@@ -40,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 import warp as wp
+from stickwarp.device import cuda_graphs_allowed
 import warp.optim.linear as wpl
 
 from stickwarp import kernels  # noqa: F401  (makes stickwarp.kernels importable)
@@ -177,7 +178,7 @@ class FemSolver:
         n = 3 * V
         self.operator = wpl.LinearOperator((n, n), wp.float32, dev, self._matvec)
         self.preconditioner = wpl.LinearOperator((n, n), wp.float32, dev, self._precond_mv)
-        self._graph_ok = dev.is_cuda and cfg.use_cuda_graph
+        self._graph_ok = dev.is_cuda and cfg.use_cuda_graph and cuda_graphs_allowed()
         check_every = 0 if self._graph_ok else max(1, cfg.cg_check_every)
         use_cond = self._graph_ok and wp.is_conditional_graph_supported()
         self._cg_on_device = self._graph_ok

@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+from stickwarp.device import cuda_graphs_allowed
 
 from stickwarp.camera.model import StereoRig
 from stickwarp.camera.projection import CameraTensors
@@ -109,7 +110,7 @@ class MotionStage:
         self._pool = None
         if config.cpu_camera_threads and self.device.type == "cpu":
             self._pool = ImagePool(2, "stickwarp-motion")
-        self._use_graph = bool(config.cuda_graph) and self.device.type == "cuda"
+        self._use_graph = bool(config.cuda_graph) and self.device.type == "cuda" and cuda_graphs_allowed()
         self._graph = None
         self.graph_error: str | None = None
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 import warp as wp
+from stickwarp.device import cuda_graphs_allowed
 
 from stickwarp.kernels import skeleton as K
 from stickwarp.skeleton.config import SkeletonConfig
@@ -99,7 +100,7 @@ class SkeletonStage:
         self.config = cfg = config or SkeletonConfig()
         self.device = device
         self.capacity = int(capacity)
-        self.use_graph = bool(use_graph) and wp.get_device(device).is_cuda
+        self.use_graph = bool(use_graph) and wp.get_device(device).is_cuda and cuda_graphs_allowed()
         self._graph = None
         self.points_buf = wp.zeros(self.capacity, dtype=wp.vec3, device=device)
         self.vertices_buf = wp.zeros(len(template.surface_vertices), dtype=wp.vec3, device=device)

@@ -128,3 +128,28 @@ def test_adaptive_template_keeps_the_bend(shot, stages):
             kept[name].append(keep[stick].mean())
     assert min(kept["adaptive"]) > 0.995  # every stick point, blade included
     assert min(kept["unbent"]) < 0.97  # the blade end of the bent stick is lost
+
+
+def test_graph_replay_matches_direct_launches_frame_after_frame(shot, device):
+    """The stage captured in a CUDA graph (replayed with new clouds and templates every frame) gives
+    what direct launches give. On CPU both paths launch directly (no CUDA graph there), so this
+    bites on ``--device cuda``; the pipeline's frames after the first are all graph replays."""
+    from stickwarp.io.ply import read_ply
+    from stickwarp.template import make_stick
+
+    truth = shot.with_name(shot.name + "_truth")
+    V = np.load(truth / "vertices.npy")
+    origin = left_camera_centre(shot)
+    graphed = SkeletonStage(make_stick(), SkeletonConfig(), device, capacity=110_000, view_origin=origin, use_graph=True)
+    direct = SkeletonStage(make_stick(), SkeletonConfig(), device, capacity=110_000, view_origin=origin, use_graph=False)
+    for t in range(2, 10):  # the first call captures, the others replay
+        pts, _ = read_ply(shot / "clouds" / f"{t:06d}.ply")
+        cloud = torch.as_tensor(pts, device=device)
+        verts = torch.as_tensor(V[t], dtype=torch.float32, device=device)
+        a, b = graphed.run(cloud, verts), direct.run(cloud, verts)
+        qa = {k: float(v) for k, v in graphed.quality().items()}
+        qb = {k: float(v) for k, v in direct.quality().items()}
+        assert qa == pytest.approx(qb, rel=1e-5, abs=1e-7), f"frame {t}"
+        assert qa["skeleton_input_points"] > 100, f"frame {t}: {qa}"
+        assert np.array_equal(a.bin_count.numpy(), b.bin_count.numpy()), f"frame {t}"
+        torch.testing.assert_close(a.samples[a.active], b.samples[b.active], atol=1e-5, rtol=0)
