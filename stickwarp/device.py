@@ -7,9 +7,11 @@ and passes it through :func:`resolve_device` once. The resolved string is valid 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
-__all__ = ["resolve_device", "cuda_available", "cuda_graphs_allowed", "DeviceError"]
+__all__ = ["resolve_device", "cuda_available", "cuda_graphs_allowed", "shared_stream", "warp_waits_for_torch",
+           "torch_waits_for_warp", "DeviceError"]
 
 
 class DeviceError(ValueError):
@@ -39,6 +41,62 @@ def cuda_graphs_allowed() -> bool:
     import os
 
     return os.environ.get("STICKWARP_CUDA_GRAPHS", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+@contextlib.contextmanager
+def shared_stream(device: str):
+    """Torch and Warp issue their work on one CUDA stream inside the block (nothing on CPU).
+
+    Torch runs on its current stream, Warp on a stream of its own: a tensor written by torch and
+    read by a Warp kernel (or a CUDA graph replay, which is issued at once) is otherwise unordered.
+    One fresh, non-default stream for both orders every step and can be captured in CUDA graphs
+    (the legacy default stream cannot). The frame loop runs inside it.
+
+    Example:
+        >>> with shared_stream("cpu"):
+        ...     pass
+    """
+    if not str(device).startswith("cuda"):
+        yield None
+        return
+    import torch
+    import warp as wp
+
+    outer = torch.cuda.current_stream(device)
+    stream = torch.cuda.Stream(device=device)
+    stream.wait_stream(outer)
+    with torch.cuda.stream(stream), wp.ScopedStream(wp.stream_from_torch(stream)):
+        yield stream
+    outer.wait_stream(stream)
+
+
+def _streams(device: str):
+    import torch
+    import warp as wp
+
+    return torch.cuda.current_stream(device), wp.get_stream(device)
+
+
+def warp_waits_for_torch(device: str) -> None:
+    """Warp's current stream waits (on the device, no host sync) for torch's work so far (CUDA only)."""
+    if not str(device).startswith("cuda"):
+        return
+    import warp as wp
+
+    ts, ws = _streams(device)
+    if ts.cuda_stream != ws.cuda_stream:
+        ws.wait_stream(wp.stream_from_torch(ts))
+
+
+def torch_waits_for_warp(device: str) -> None:
+    """Torch's current stream waits (on the device, no host sync) for Warp's work so far (CUDA only)."""
+    if not str(device).startswith("cuda"):
+        return
+    import warp as wp
+
+    ts, ws = _streams(device)
+    if ts.cuda_stream != ws.cuda_stream:
+        wp.stream_from_torch(ts).wait_stream(ws)
 
 
 def resolve_device(device: str = "auto") -> str:

@@ -215,6 +215,27 @@ def run_shot(
         The run's summary. Raises :class:`ShotFormatError` for an unreadable shot and
         :class:`ShotFailedError` when no frame at all could be processed.
     """
+    from stickwarp.device import resolve_device, shared_stream
+
+    dev = resolve_device(device)
+    # one CUDA stream for torch and Warp: every stage's tensors and kernels (and graph replays) in order
+    with shared_stream(dev):
+        return _run_shot(shot_dir, out_dir, config=config, device=dev, frames=frames, resume=resume, progress=progress,
+                         on_frame=on_frame)
+
+
+def _run_shot(
+    shot_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    config: PipelineConfig | None = None,
+    device: str = "auto",
+    frames: tuple[int, int] | None = None,
+    resume: bool = False,
+    progress: bool = False,
+    on_frame: Callable[[Frame], None] | None = None,
+) -> RunResult:
+    """The body of :func:`run_shot` (inside its stream)."""
     from stickwarp.device import resolve_device
     from stickwarp.pipeline.stages import build_pipeline
 

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 import warp as wp
-from stickwarp.device import cuda_graphs_allowed
+from stickwarp.device import cuda_graphs_allowed, torch_waits_for_warp, warp_waits_for_torch
 
 from stickwarp.kernels import skeleton as K
 from stickwarp.skeleton.config import SkeletonConfig
@@ -176,11 +176,12 @@ class SkeletonStage:
             self._grow(n)
         self._points_t[:n].copy_(c)
         self._vertices_t.copy_(v)
+        # the copies are torch's; a graph replay is issued at once and must not overtake them
+        warp_waits_for_torch(self.device)
         self.pruner.set_count(n)
         if not self.use_graph:
             self._launch()
-            return self.skeleton
-        if self._graph is None:
+        elif self._graph is None:
             self._launch()  # loads the modules; the capture must not compile
             try:
                 with wp.ScopedCapture(device=self.device) as capture:
@@ -191,8 +192,9 @@ class SkeletonStage:
 
                 warnings.warn(f"SkeletonStage: CUDA graph capture failed ({exc}); launching kernels directly", stacklevel=2)
                 self.use_graph = False
-            return self.skeleton
-        wp.capture_launch(self._graph)
+        else:
+            wp.capture_launch(self._graph)
+        torch_waits_for_warp(self.device)  # the views are read by torch next
         return self.skeleton
 
     def _grow(self, n: int) -> None:
