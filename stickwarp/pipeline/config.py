@@ -96,6 +96,26 @@ class RunConfig:
         bend_search_scales: on tracked frames, the last frame's bend is scaled by each of these and
             the scale whose surface has the most cloud points within the skeleton's gate gates the
             skeleton (:meth:`Pipeline._bend_search`); empty: off.
+        recover_window_frames: after a loss, the global step also tries the last measured frame's
+            bend when that frame is at most this many frames old (0: the rest template only), with
+            the bend scaled by each of ``recover_scales`` (0: the rest template); the best ICP fitness
+            is kept. The rest template does not fit a stick bent by 10-20 deg (generated slap shots:
+            ``alignment_unsure`` / ``alignment_ambiguous`` for 4-10 frames per shot). Each scale costs
+            one global alignment on lost frames only.
+        track_bend_mode: on tracked frames, refine pose and bend together: ``refine_visible`` with the
+            linearised cantilever bend modes of ``bend_mode_axes`` (0: toward the blade, +x; 1: across
+            the blade face, +y, the shot's load) added to the last frame's bend, their amplitudes
+            (radians of heel tangent angle, within ``track_bend_range``, Gaussian prior of sd
+            ``track_bend_prior_deg``) fitted with the pose. Without it the rigid ICP of the last
+            frame's bend onto a bend that grew by 5-6 deg turned the pose by 9-11 deg and the blade
+            left the skeleton's gate (slap seed 0: frames 5-11 failed or read 7 deg low). Both axes:
+            the toward-the-blade mode trades with the slide along the shaft (50 mm off, measured).
+        bend_mode_top_m, bend_mode_load_m: the modes' clamp (arc length from the butt, m) and load
+            point (past the heel, m): curvature falling linearly from the clamp to the load.
+        skeleton_butt_exclude_m: cloud points whose nearest aligned-template vertex has rest z under
+            this (the top hand's glove wraps the butt) are kept from the skeleton (None: off). On the
+            bend's rise on generated slap shots the glove's points put the curve's first 15 cm 35-45
+            mm off the shaft and the bend read 5-6 deg low (seed 0); 0.10 m left them in.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -129,18 +149,13 @@ class RunConfig:
     refine_bent: bool = True
     refine_bent_radii_m: tuple[float, ...] = (0.02, 0.015, 0.012, 0.01)
     bend_search_scales: tuple[float, ...] = ()
-    track_region_m: float | None = None
-    track_region_radii_m: tuple[float, ...] = (0.03, 0.02, 0.015, 0.012)
-    track_pose_from: str = "icp"
-    recover_window_frames: int = 0
+    recover_window_frames: int = 10
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
-    track_bend_mode: bool = False
+    track_bend_mode: bool = True
     track_bend_range: tuple[float, float] = (-0.35, 0.35)
-    track_bend_prior_deg: float | None = 5.0
+    track_bend_prior_deg: float | None = 8.0
     bend_mode_axes: tuple[int, ...] = (1,)
-    check_bend: bool = False
-    check_support_m: float = 0.01
-    check_support_ratio: float | None = None
+    skeleton_butt_exclude_m: float | None = 0.15
     bend_mode_top_m: float = 0.06
     bend_mode_load_m: float = 0.1
     plot: bool = True

@@ -106,13 +106,10 @@ class Pipeline:
         self.last_ok: tuple[int, np.ndarray] | None = None  # (frame, pose) of the last measured frame
         self.last_good_bent: tuple[int, torch.Tensor] | None = None  # (frame, bent template frame) of it
         self.rest_centroid = surface.mean(axis=0)
-        # the template vertices near the butt (rest z under run.track_region_m): the pose of a tracked
-        # frame is refined on them alone (None: on the whole camera-facing surface)
+        # linearised cantilever bend modes of the rest template (tracked frames fit their amplitude)
         self.bend_modes = torch.as_tensor(self._bend_modes(surface, config.run.bend_mode_top_m, config.run.bend_mode_load_m),
                                           device=device)
-        self.track_region = None
-        if config.run.track_region_m is not None:
-            self.track_region = torch.as_tensor(surface[:, 2] < config.run.track_region_m, device=device)
+        self._butt_region = torch.as_tensor(surface[:, 2] < (config.run.skeleton_butt_exclude_m or 0.0), device=device)
         self._skin_samples = 257
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
@@ -205,23 +202,15 @@ class Pipeline:
             pose = pose @ D  # the ICP pose takes the moved source to the world
         run = self.config.run
         tracked = result.mode == "track"
-        region = self.track_region if tracked else None
-        if tracked and run.track_pose_from == "prediction":
-            # the pose predicted at constant velocity, not the ICP's: the rigid ICP of the last
-            # frame's bend onto a stick whose bend grew turns the template by the bend's change
-            pose = tr.pose @ D if D is not None else tr.pose.copy()
-            Rp = torch.as_tensor(tr.pose[:3, :3], dtype=torch.float32, device=self.device)
-            tp = torch.as_tensor(tr.pose[:3, 3], dtype=torch.float32, device=self.device)
-            aligned = (source @ Rp.T + tp).contiguous()
         if self.config.run.refine_visible:
             from stickwarp.pipeline.refine import refine_visible
 
             normals = self._normals(aligned)
             if tracked and run.track_bend_mode:
-                # pose and bend together: the last frame's bend (its displacement from the straight
-                # template in the same pose) is one mode whose amplitude is fitted with the pose, so
-                # a bend that grew since (5-6 deg a frame on generated slap shots at 275 fps) moves
-                # the blade into the skeleton's gate instead of turning the rigid pose by 9-11 deg
+                # pose and bend change together: a cantilever bend mode across the blade face is added
+                # to the last frame's bend with an amplitude fitted with the pose, so a bend that grew
+                # since (5-6 deg a frame on generated slap shots at 275 fps) moves the blade back into
+                # the skeleton's gate instead of turning the rigid pose by 9-11 deg
                 Rw = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
                 modes = self.bend_modes[list(run.bend_mode_axes)] @ Rw.T
                 Rc, tc, inliers, amp = refine_visible(frame.data["motion_points"], aligned, normals, self.viewpoint,
@@ -233,10 +222,6 @@ class Pipeline:
                 aligned = (aligned.double() + (amp[:, None, None] * modes).sum(0)).float()
                 for axis, a in zip(run.bend_mode_axes, torch.rad2deg(amp).cpu().numpy()):
                     frame.quality[f"track_bend_{'xy'[axis]}_deg"] = float(a)
-            elif region is not None:  # the pose on the part of the shaft the bend moves least
-                Rc, tc, inliers = refine_visible(frame.data["motion_points"], aligned[region], normals[region],
-                                                 self.viewpoint, radii_m=run.track_region_radii_m,
-                                                 occluder_m=run.refine_occluder_m)
             else:
                 Rc, tc, inliers = refine_visible(frame.data["motion_points"], aligned, normals, self.viewpoint,
                                                  radii_m=run.refine_visible_radii_m, occluder_m=run.refine_occluder_m)
@@ -270,7 +255,6 @@ class Pipeline:
                 return
         frame.data["pose"] = pose
         frame.data["aligned_vertices"] = aligned
-        frame.data["gate_vertices"] = aligned
         frame.data["align_mode"] = result.mode
 
     def _bend_search(self, frame: Frame) -> None:
@@ -306,11 +290,38 @@ class Pipeline:
         if best != 1.0:
             frame.data["aligned_vertices"] = (straight + best * delta).float().contiguous()
 
+    def _skeleton_points(self, frame: Frame) -> torch.Tensor:
+        """The motion-pruned points the skeleton sees (N, 3), same order: those whose nearest vertex
+        of the aligned template lies in the top hand's region (rest z under
+        ``run.skeleton_butt_exclude_m``) are moved out of every gate's reach. The top glove wraps the
+        butt: on generated slap shots its points passed the gate at the bend's rise and put the
+        curve's first 15 cm 35-45 mm off the shaft, tilting its start toward the bend (read 5-6 deg
+        low with the rest of the curve within 2-7 mm). The curve's start is then the butt anchor's
+        (the pose), and curvature is zero above the top hand in the bend model anyway."""
+        points = frame.data["motion_points"]
+        cut = self.config.run.skeleton_butt_exclude_m
+        if cut is None or points.shape[0] == 0:
+            return points
+        v = frame.data["aligned_vertices"].to(torch.float64)
+        butt = self._butt_region
+        p = points.to(torch.float64)
+        near_butt = torch.cdist(p, v[butt]).min(dim=1).values
+        cand = near_butt < 0.05
+        if not bool(cand.any()):
+            return points
+        rest = torch.cdist(p[cand], v[~butt]).min(dim=1).values
+        drop = torch.zeros_like(cand)
+        drop[cand] = near_butt[cand] < rest
+        frame.quality["skeleton_butt_dropped"] = float(drop.sum())
+        far = torch.full_like(points, 1.0e3)
+        return torch.where(drop[:, None], far, points).contiguous()
+
     def _skeleton(self, frame: Frame) -> None:
         if self.config.run.bend_search_scales and frame.data.get("align_mode") == "track":
             self._bend_search(frame)
         first = self.skeleton_wide if self.skeleton_wide is not None and frame.data.get("align_mode") == "track" else self.skeleton
-        skeleton = first.run(frame.data["motion_points"], frame.data["aligned_vertices"])
+        frame.data["skeleton_points"] = self._skeleton_points(frame)
+        skeleton = first.run(frame.data["skeleton_points"], frame.data["aligned_vertices"])
         frame.data["skeleton"] = skeleton
         n = frame.data["motion_points"].shape[0]  # views of the stage's buffers (diagnostics)
         frame.data["prune_keep"] = first.pruned.keep[:n]
@@ -326,7 +337,7 @@ class Pipeline:
             R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
             bent = self.skin(curve, R)
             frame.data["aligned_vertices"] = bent
-            frame.data["skeleton"] = self.skeleton.run(frame.data["motion_points"], bent)
+            frame.data["skeleton"] = self.skeleton.run(frame.data["skeleton_points"], bent)
             n = frame.data["motion_points"].shape[0]
             frame.data["prune_keep"] = self.skeleton.pruned.keep[:n]
             frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
@@ -346,7 +357,7 @@ class Pipeline:
             frame.data["pose"] = correction @ np.asarray(frame.data["pose"])
             bent = (bent.double() @ Rc.T + tc).float().contiguous()
             frame.data["aligned_vertices"] = bent
-            frame.data["skeleton"] = self.skeleton.run(frame.data["motion_points"], bent)
+            frame.data["skeleton"] = self.skeleton.run(frame.data["skeleton_points"], bent)
             n = frame.data["motion_points"].shape[0]
             frame.data["prune_keep"] = self.skeleton.pruned.keep[:n]
             frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
@@ -358,45 +369,6 @@ class Pipeline:
             frame.fail("curve_failed", "too few skeleton points along the shaft to fit the bend curve")
             return
         frame.data["curve_points"] = curve.points(self.curve_u * curve.s_range[1])
-        if self.config.run.check_bend:
-            self._check_bend(frame, curve)
-
-    def _surface_support(self, points: torch.Tensor, vertices: torch.Tensor, radius_m: float) -> torch.Tensor:
-        """How many of ``points`` (N, 3) lie within ``radius_m`` of a camera-facing vertex of the
-        posed surface ``vertices`` (V, 3), world metres; 0-d tensor on the device."""
-        from stickwarp.pipeline.refine import camera_facing
-
-        v = vertices.to(torch.float64)
-        facing = camera_facing(v, self._normals(v), self.viewpoint)
-        d = torch.cdist(points.to(torch.float64), v[facing]).min(dim=1).values
-        return (d < radius_m).sum()
-
-    def _check_bend(self, frame: Frame, curve: Any) -> None:
-        """Does this frame's bend agree with the cloud? The cloud points on the camera-facing surface
-        of the template bent along the fit are counted against those on the alignment's template
-        (the last frame's bend, moved by the tracked bend mode): a fit that kept fewer than
-        ``run.check_support_ratio`` of them (it stayed straight while the blade moved on, or followed a
-        glove) fails the frame (``bend_disagrees``) rather than report a bend the cloud does not show."""
-        run = self.config.run
-        R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
-        bent = self.skin(curve, R)
-        p = frame.data["motion_points"]
-        gate = frame.data.get("gate_vertices")
-        near = torch.cdist(p.to(torch.float64), bent.to(torch.float64)).min(dim=1).values < 0.15
-        p = p[near]
-        fit_support = self._surface_support(p, bent, run.check_support_m)
-        values = [fit_support]
-        if gate is not None:
-            values.append(self._surface_support(p, gate, run.check_support_m))
-        values = torch.stack(values).cpu().numpy().astype(float)
-        frame.quality["check_fit_support"] = values[0]
-        if len(values) > 1:
-            frame.quality["check_gate_support"] = values[1]
-            ratio = values[0] / max(values[1], 1.0)
-            frame.quality["check_support_ratio"] = ratio
-            if run.check_support_ratio is not None and ratio < run.check_support_ratio:
-                frame.fail("bend_disagrees", f"the fitted bend's surface holds {values[0]:.0f} cloud points, the "
-                                             f"alignment's {values[1]:.0f} (under {run.check_support_ratio:g} of them)")
 
     def _fem(self, frame: Frame) -> None:
         tr = self.tracking
