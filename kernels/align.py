@@ -4,8 +4,9 @@ feature matching, RANSAC and ICP.
 All kernels live in this one module so that Warp compiles one module (CPU compilation is slow).
 Orchestration (allocation, launch order, graphs) is in ``stickwarp/align``.
 
-Determinism: no floating-point atomics. Reductions are either per-thread loops in a fixed order
-or integer atomics (associative, hence order-independent); arg-minima break ties on the index.
+Determinism: no floating-point atomics. Reductions are either per-thread loops in a fixed order,
+integer sums (associative, hence order-independent: atomics, or FPFH's fixed-point neighbour sums,
+whose order is the hash grid's) or arg-minima that break ties on the index.
 """
 
 from __future__ import annotations
@@ -28,6 +29,10 @@ vec6d = wp.types.vector(length=6, dtype=wp.float64)
 vec8i = wp.types.vector(length=MAX_SAMPLE, dtype=wp.int32)
 vec4i = wp.types.vector(length=4, dtype=wp.int32)
 vec33d = wp.types.vector(length=33, dtype=wp.float64)
+vec33l = wp.types.vector(length=33, dtype=wp.int64)
+# fixed-point unit of FPFH's weighted neighbour sums (terms <= 100 after scaling by the nearest
+# neighbour's weight: 2^40 keeps 1e-12 of a percent and room for 80,000 neighbours in an int64)
+FPFH_FIXED_SCALE = wp.constant(wp.float64(1099511627776.0))
 vec29d = wp.types.vector(length=29, dtype=wp.float64)
 
 
@@ -209,8 +214,11 @@ def compute_spfh(
     radius: wp.float64,
     spfh: wp.array2d[wp.float64],
     neighbours: wp.array[wp.int32],
+    nearest_d2: wp.array[wp.float64],
 ):
-    """Simplified point feature histogram of point i over its radius neighbours (itself excluded)."""
+    """Simplified point feature histogram of point i over its radius neighbours (itself excluded);
+    also the squared distance to its nearest neighbour at a nonzero distance (r^2 if none), the
+    weight scale of the FPFH's fixed-point sums."""
     i = wp.tid()
     p = points[i]
     p1 = wp.vec3d(p)
@@ -218,16 +226,21 @@ def compute_spfh(
     r2 = radius * radius
     qr = wp.float32(radius) * 1.0001
     count = int(0)
+    dmin2 = r2
     query = wp.hash_grid_query(grid, p, qr)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
         if j != i:
             d = wp.vec3d(points[j]) - p1
-            if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < r2:
+            d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+            if d2 < r2:
                 count += 1
+                if d2 != wp.float64(0.0):
+                    dmin2 = wp.min(dmin2, d2)
     for b in range(33):
         spfh[i, b] = wp.float64(0.0)
     neighbours[i] = count
+    nearest_d2[i] = dmin2
     if count == 0:
         return
     incr = wp.float64(100.0) / wp.float64(count)
@@ -250,8 +263,11 @@ def compute_spfh(
                     nt = n2
                     dpp = dp
                     f2c = a1
-                    # Open3D: acos(|a1|) > acos(|a2|); acos is decreasing, and comparing the cosines
-                    # separates cosines one ulp apart that acos would merge; this reproduces Open3D there
+                    # Open3D's source: acos(|a1|) > acos(|a2|). Cosines a last bit apart that libm's acos
+                    # merges are where Open3D builds disagree: 0.19.0 keeps each end as its own source
+                    # (mirrored f2 in the two SPFH), 0.20.0 swaps as the cosines say, i.e. the same
+                    # source from both ends. We compare the cosines: 0.20's choice, the same on every
+                    # device (no acos, whose last bit differs between libm and CUDA)
                     if wp.abs(a1) < wp.abs(a2):
                         ns = n2
                         nt = n1
@@ -280,9 +296,15 @@ def compute_fpfh(
     radius: wp.float64,
     spfh: wp.array2d[wp.float64],
     neighbours: wp.array[wp.int32],
+    nearest_d2: wp.array[wp.float64],
     fpfh: wp.array2d[wp.float32],
 ):
-    """FPFH(i) = SPFH(i) + per-block normalised sum of SPFH(j) / |p_i - p_j|^2 (Open3D's weights)."""
+    """FPFH(i) = SPFH(i) + per-block normalised sum of SPFH(j) / |p_i - p_j|^2 (Open3D's weights).
+
+    The neighbour sums are exact integer sums of fixed-point terms SPFH(j) * d_min^2 / d^2 (the
+    common factor d_min^2 cancels in the normalisation): the result does not depend on the order
+    in which the hash grid returns the neighbours (a build, a device, a permutation of the input).
+    Absolute error against the float64 sum: at most neighbours x 1e-12 percent."""
     i = wp.tid()
     if neighbours[i] == 0:
         for b in range(33):
@@ -292,10 +314,11 @@ def compute_fpfh(
     p1 = wp.vec3d(p)
     r2 = radius * radius
     qr = wp.float32(radius) * 1.0001
-    acc = vec33d()
-    s0 = wp.float64(0.0)
-    s1 = wp.float64(0.0)
-    s2 = wp.float64(0.0)
+    scale = nearest_d2[i] * FPFH_FIXED_SCALE
+    acc = vec33l()
+    t0 = wp.int64(0)
+    t1 = wp.int64(0)
+    t2 = wp.int64(0)
     query = wp.hash_grid_query(grid, p, qr)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
@@ -303,28 +326,32 @@ def compute_fpfh(
             d = wp.vec3d(points[j]) - p1
             d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
             if d2 < r2 and d2 != wp.float64(0.0):
+                wgt = scale / d2  # <= 2^40: d2 >= the nearest nonzero d^2
                 for b in range(33):
-                    val = spfh[j, b] / d2
-                    acc[b] = acc[b] + val
+                    q = wp.int64(spfh[j, b] * wgt)
+                    acc[b] = acc[b] + q
                     if b < 11:
-                        s0 += val
+                        t0 += q
                     elif b < 22:
-                        s1 += val
+                        t1 += q
                     else:
-                        s2 += val
-    if s0 != wp.float64(0.0):
-        s0 = wp.float64(100.0) / s0
-    if s1 != wp.float64(0.0):
-        s1 = wp.float64(100.0) / s1
-    if s2 != wp.float64(0.0):
-        s2 = wp.float64(100.0) / s2
+                        t2 += q
+    s0 = wp.float64(0.0)
+    s1 = wp.float64(0.0)
+    s2 = wp.float64(0.0)
+    if t0 != wp.int64(0):
+        s0 = wp.float64(100.0) / wp.float64(t0)
+    if t1 != wp.int64(0):
+        s1 = wp.float64(100.0) / wp.float64(t1)
+    if t2 != wp.int64(0):
+        s2 = wp.float64(100.0) / wp.float64(t2)
     for b in range(33):
         s = s2
         if b < 11:
             s = s0
         elif b < 22:
             s = s1
-        fpfh[i, b] = wp.float32(acc[b] * s + spfh[i, b])
+        fpfh[i, b] = wp.float32(wp.float64(acc[b]) * s + spfh[i, b])
 
 
 # ---------------------------------------------------------------------------------------------

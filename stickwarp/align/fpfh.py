@@ -19,7 +19,9 @@ def compute_fpfh(points, normals, radius_m: float, *, grid: wp.HashGrid | None =
     Same conventions as Open3D (``KDTreeSearchParamRadius(radius_m)``): 3 x 11 bins of the pair
     angles (phi = atan2 in [-pi, pi], alpha, theta-cosine), each block in percent; the FPFH adds
     the point's SPFH to the 1 / distance^2-weighted, per-block renormalised sum of its
-    neighbours' SPFH. A point without neighbours gets zeros.
+    neighbours' SPFH. A point without neighbours gets zeros. Order-independent: the same
+    histograms for any order of the input points and on every device (integer neighbour sums;
+    the pair-feature source choice compares cosines, as Open3D 0.20, see ``kernels/align.py``).
 
     Args:
         points: ``(N, 3)`` metres.
@@ -40,8 +42,11 @@ def compute_fpfh(points, normals, radius_m: float, *, grid: wp.HashGrid | None =
         grid = make_grid(pts, radius_m)
     spfh = wp.empty((n, FPFH_BINS), dtype=wp.float64, device=device)
     count = wp.empty(n, dtype=wp.int32, device=device)
+    nearest_d2 = wp.empty(n, dtype=wp.float64, device=device)
     out = wp.empty((n, FPFH_BINS), dtype=wp.float32, device=device)
     if n:
-        wp.launch(K.compute_spfh, dim=n, inputs=[grid.id, pts, nrm, float(radius_m)], outputs=[spfh, count], device=device)
-        wp.launch(K.compute_fpfh, dim=n, inputs=[grid.id, pts, float(radius_m), spfh, count], outputs=[out], device=device)
+        wp.launch(K.compute_spfh, dim=n, inputs=[grid.id, pts, nrm, float(radius_m)], outputs=[spfh, count, nearest_d2],
+                  device=device)
+        wp.launch(K.compute_fpfh, dim=n, inputs=[grid.id, pts, float(radius_m), spfh, count, nearest_d2], outputs=[out],
+                  device=device)
     return out
