@@ -153,7 +153,6 @@ class RunConfig:
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
     track_bend_mode: bool = True
     track_bend_range: tuple[float, float] = (-0.35, 0.35)
-    track_predicted_start: bool = False
     track_bend_prior_deg: float | None = 8.0
     bend_mode_axes: tuple[int, ...] = (1,)
     skeleton_butt_exclude_m: float | None = 0.15

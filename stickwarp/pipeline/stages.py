@@ -211,29 +211,14 @@ class Pipeline:
                 # to the last frame's bend with an amplitude fitted with the pose, so a bend that grew
                 # since (5-6 deg a frame on generated slap shots at 275 fps) moves the blade back into
                 # the skeleton's gate instead of turning the rigid pose by 9-11 deg
-                starts = [(pose, aligned, normals)]
-                if run.track_predicted_start and D is not None:
-                    # the pose predicted at constant velocity as a second start (the ICP of the last
-                    # bend onto a stick whose bend changed fast can slip); the start whose refinement
-                    # pairs more camera-facing vertices wins
-                    Rp = torch.as_tensor(tr.pose[:3, :3], dtype=torch.float32, device=self.device)
-                    tp = torch.as_tensor(tr.pose[:3, 3], dtype=torch.float32, device=self.device)
-                    predicted = (source @ Rp.T + tp).contiguous()
-                    starts.append((tr.pose @ D, predicted, self._normals(predicted)))
-                best = None
-                for k, (pose_k, aligned_k, normals_k) in enumerate(starts):
-                    Rw = torch.as_tensor(pose_k[:3, :3], dtype=torch.float64, device=self.device)
-                    modes = self.bend_modes[list(run.bend_mode_axes)] @ Rw.T
-                    out = refine_visible(frame.data["motion_points"], aligned_k, normals_k, self.viewpoint,
-                                         radii_m=run.refine_visible_radii_m, occluder_m=run.refine_occluder_m,
-                                         modes=modes, mode_range=run.track_bend_range,
-                                         mode_prior=math.radians(run.track_bend_prior_deg)
-                                         if run.track_bend_prior_deg else None)
-                    score = float(out[2])
-                    if best is None or score > best[0]:
-                        best = (score, k, pose_k, aligned_k, modes, out)
-                _, k, pose, aligned, modes, (Rc, tc, inliers, amp) = best
-                frame.quality["track_start"] = float(k)
+                Rw = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
+                modes = self.bend_modes[list(run.bend_mode_axes)] @ Rw.T
+                Rc, tc, inliers, amp = refine_visible(frame.data["motion_points"], aligned, normals, self.viewpoint,
+                                                      radii_m=run.refine_visible_radii_m,
+                                                      occluder_m=run.refine_occluder_m, modes=modes,
+                                                      mode_range=run.track_bend_range,
+                                                      mode_prior=math.radians(run.track_bend_prior_deg)
+                                                      if run.track_bend_prior_deg else None)
                 aligned = (aligned.double() + (amp[:, None, None] * modes).sum(0)).float()
                 for axis, a in zip(run.bend_mode_axes, torch.rad2deg(amp).cpu().numpy()):
                     frame.quality[f"track_bend_{'xy'[axis]}_deg"] = float(a)
