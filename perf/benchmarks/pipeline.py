@@ -23,7 +23,9 @@ frame, ``diagnosis.json`` beside the run::
 
 ``accuracy`` (a command of this file, not a timed benchmark): generates shots (slap and wrist,
 several seeds, the generator's occlusion and clutter on), runs the pipeline, and prints the
-table of :func:`stickwarp.pipeline.evaluate.format_table` against the issue's targets.
+table of :func:`stickwarp.pipeline.evaluate.format_table` against the issue's targets. ``--config FILE``
+runs it with a pipeline config (views off), ``--tag NAME`` names the run folders (``ROOT/SHOT-seedN_NAME``)
+so that configurations can be compared on the same generated shots.
 """
 
 from __future__ import annotations
