@@ -285,7 +285,9 @@ def write_acquisition(shot_dir: str | Path, acq_or_fields: Acquisition | Mapping
     Raises:
         ValueError: for content the reader would reject (bad fps, marker shape, unknown pair ...).
     """
-    root = Path(shot_dir)
+    # absolute: relative field paths are joined to it and written back relative to it; with a
+    # relative shot_dir they would be written relative to the working directory instead
+    root = Path(shot_dir).absolute()
     if isinstance(acq_or_fields, Acquisition):
         a = acq_or_fields
         fields: dict[str, Any] = dict(a.extra)
@@ -293,7 +295,7 @@ def write_acquisition(shot_dir: str | Path, acq_or_fields: Acquisition | Mapping
             fps=a.fps, cameras=a.cameras, left=a.left, right=a.right, clouds=a.clouds, template=a.template,
             shaft=a.shaft, markers=a.markers, angles=a.angles, xml_labels=a.xml_labels,
         )
-        src_root = a.root
+        src_root = Path(a.root).absolute()
     else:
         fields = dict(acq_or_fields)
         src_root = root

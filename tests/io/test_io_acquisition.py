@@ -148,3 +148,26 @@ def test_write_rejects_bad_content(tmp_path):
         with pytest.raises(ValueError):
             write_acquisition(tmp_path, {**good, **bad})
     assert isinstance(Acquisition, type)
+
+
+def test_write_with_a_relative_shot_dir_writes_paths_relative_to_the_shot(tmp_path, monkeypatch):
+    """`stickwarp demo` writes into ``out/demo/...`` (relative to the working directory): the
+    paths in acquisition.json must still be relative to the shot folder, and read back."""
+    monkeypatch.chdir(tmp_path)
+    shot = Path("out") / ".shot.partial"
+    shot.mkdir(parents=True)
+    fields = dict(fps=275, cameras="cameras.json", left="left", right="right", clouds="clouds", template="template.obj",
+                  markers={"A": np.eye(3), "B": 2 * np.eye(3)}, angles=[("A", "B")])
+    write_acquisition(shot, fields)
+    doc = json.loads((shot / "acquisition.json").read_text())
+    assert {k: doc[k] for k in ("cameras", "left", "right", "clouds", "template")} == {
+        "cameras": "cameras.json", "left": "left", "right": "right", "clouds": "clouds", "template": "template.obj"}
+    # the folder renamed into place (as the generator does) still reads
+    final = Path("out") / "shot"
+    shot.rename(final)
+    for name in ("cameras.json", "template.obj"):
+        (final / name).write_text("")
+    for name in ("left", "right", "clouds"):
+        (final / name).mkdir()
+    acq = read_acquisition(final)
+    assert acq.cameras.resolve() == (tmp_path / "out" / "shot" / "cameras.json").resolve()
