@@ -176,8 +176,7 @@ def refine_visible(
     a = torch.zeros(K, dtype=torch.float64, device=dev)
     if p.shape[0]:
         reach = v0 if m is None else torch.cat([v0, v0 + mode_range[1] * m.sum(0)])  # the bent-on template too
-        near = torch.cat([torch.cdist(p[k:k + chunk], reach).min(dim=1).values for k in range(0, p.shape[0], chunk)])
-        p = p[near < crop_m]
+        p = p[_within(p, reach, crop_m, chunk)]
     R = torch.eye(3, dtype=torch.float64, device=dev)
     t = torch.zeros(3, dtype=torch.float64, device=dev)
     inliers = torch.zeros((), dtype=torch.float64, device=dev)
@@ -226,3 +225,33 @@ def refine_visible(
                 a = (a + x[6:]).clamp(mode_range[0], mode_range[1])
             inliers = (w > 0).sum().to(torch.float64)
     return (R, t, inliers) if m is None else (R, t, inliers, a)
+
+
+def _within(points: torch.Tensor, vertices: torch.Tensor, radius: float, chunk: int) -> torch.Tensor:
+    """(N,) bool: points (N, 3) whose nearest of vertices (V, 3) is closer than ``radius`` (metres),
+    by ``torch.cdist`` as before, over the points that can be that close only: a point further than
+    one cell (of 1.25 ``radius``) in some axis from every vertex's cell is more than ``radius`` from
+    every vertex (the full distance matrix of the cropping was 2/3 of the refinement's time)."""
+    keep = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
+    if points.shape[0] == 0 or vertices.shape[0] == 0:
+        return keep
+    cell = 1.25 * radius
+    vc = torch.floor(vertices / cell).long()
+    pc = torch.floor(points / cell).long()
+    lo = torch.minimum(vc.min(0).values, pc.min(0).values) - 1
+    vc, pc = vc - lo, pc - lo
+    size = torch.maximum(vc.max(0).values, pc.max(0).values) + 2
+    sy, sz = int(size[1]), int(size[2])
+    occupied = torch.unique(((vc[:, 0] * sy + vc[:, 1]) * sz + vc[:, 2]))
+    cand = torch.zeros_like(keep)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                key = ((pc[:, 0] + dx) * sy + (pc[:, 1] + dy)) * sz + (pc[:, 2] + dz)
+                cand |= torch.isin(key, occupied)
+    idx = cand.nonzero()[:, 0]
+    if idx.numel():
+        q = points[idx]
+        near = torch.cat([torch.cdist(q[k:k + chunk], vertices).min(dim=1).values for k in range(0, q.shape[0], chunk)])
+        keep[idx] = near < radius
+    return keep

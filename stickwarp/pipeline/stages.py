@@ -111,6 +111,8 @@ class Pipeline:
                                           device=device)
         self._butt_region = torch.as_tensor(surface[:, 2] < (config.run.skeleton_butt_exclude_m or 0.0), device=device)
         self._skin_samples = 257
+        self._skin_const: tuple | None = None
+        self._normals_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (global source, its normals)
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
@@ -476,7 +478,10 @@ class Pipeline:
     def _global_kwargs(self, gsrc: torch.Tensor | None) -> dict:
         if gsrc is None:
             return {}
-        return {"global_source": gsrc, "global_normals": self._normals(gsrc).float().contiguous()}
+        # the same recovery template again (the confirming seeds): its normals once
+        if self._normals_cache is None or self._normals_cache[0] is not gsrc:
+            self._normals_cache = (gsrc, self._normals(gsrc).float().contiguous())
+        return {"global_source": gsrc, "global_normals": self._normals_cache[1]}
 
     def _without_twist(self, D: np.ndarray) -> np.ndarray:
         """The template-frame motion ``D`` (4, 4) without its turn about the shaft (+z), the
@@ -537,22 +542,25 @@ class Pipeline:
         curve's tangents from ``rotation`` (3, 3) at the butt (no FEM: for the in-frame passes)."""
         from stickwarp.bendfit.model import transport_frames
 
-        L = self.shaft_length
-        n = self._skin_samples
-        s = torch.linspace(0.0, L, n, dtype=torch.float64, device=self.device)
+        if self._skin_const is None:  # the rest template's sampling: the same every pass and frame
+            L = self.shaft_length
+            n = self._skin_samples
+            s = torch.linspace(0.0, L, n, dtype=torch.float64, device=self.device)
+            v = self.rest_surface.to(torch.float64)
+            arc = v[:, 2].clamp(0.0, L)
+            f = arc / (L / (n - 1))
+            i = f.floor().long().clamp(0, n - 2)
+            f = (f - i)[:, None]
+            off = torch.stack([v[:, 0], v[:, 1], v[:, 2] - arc], -1)[..., None]
+            self._skin_const = (s, i, i + 1, f, (f > 0.5)[..., None], off)
+        s, i, i1, f, upper, off = self._skin_const
         c = curve.points(s).to(torch.float64)
         t = curve.tangents(s).to(torch.float64)
         t = t / t.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         Q = transport_frames(t, rotation)
-        v = self.rest_surface.to(torch.float64)
-        arc = v[:, 2].clamp(0.0, L)
-        f = arc / (L / (n - 1))
-        i = f.floor().long().clamp(0, n - 2)
-        f = (f - i)[:, None]
-        ci = c[i] + f * (c[i + 1] - c[i])
-        Qi = torch.where((f > 0.5)[..., None], Q[i + 1], Q[i])
-        off = torch.stack([v[:, 0], v[:, 1], v[:, 2] - arc], -1)
-        return (ci + (Qi @ off[..., None])[..., 0]).float().contiguous()
+        ci = c[i] + f * (c[i1] - c[i])
+        Qi = torch.where(upper, Q[i1], Q[i])
+        return (ci + (Qi @ off)[..., 0]).float().contiguous()
 
     # ---------------------------------------------------------------- loop hooks
     def warm_up(self) -> None:
