@@ -90,10 +90,29 @@ class AlignStage:
         self._last_slot: int | None = None
         self._global_frame = 0
         self._checked = -1  # last frame whose fitness was checked
+        self._prepared_cache: dict[str, tuple] = {}  # name -> (key, inputs, PreparedCloud), see _cached
         self._cuda = wp.get_device(self.device).is_cuda
         if self._cuda:  # fitness read back without blocking: pinned copies and events
             self._fitness_host = wp.zeros(RING, dtype=wp.float64, device="cpu", pinned=True)
             self._events = [wp.Event(self.device) for _ in range(RING)]
+
+    def _cached(self, name: str, inputs: tuple, prepare) -> PreparedCloud:
+        """``prepare()``, or its result for the same input tensors (the same objects, not modified
+        in place since: torch's version counter) from the last call for ``name``: a lost frame's
+        global step runs on the same cloud and recovery template once per candidate and confirming
+        seed, and their downsampling, normals and FPFH are the same each time. Non-torch inputs
+        are not cached."""
+        import torch
+
+        if not all(isinstance(x, torch.Tensor) for x in inputs):
+            return prepare()
+        key = tuple((id(x), x._version) for x in inputs)
+        hit = self._prepared_cache.get(name)
+        if hit is not None and hit[0] == key and all(a is b for a, b in zip(hit[1], inputs)):
+            return hit[2]
+        prepared = prepare()
+        self._prepared_cache[name] = (key, inputs, prepared)  # holds the inputs: their ids stay theirs
+        return prepared
 
     def _run_schedule(self, schedule, source: wp.array, cloud: wp.array, init: wp.array) -> ICP:
         solver = None
@@ -162,14 +181,15 @@ class AlignStage:
             self.frame += 1
             return AlignResult(self.poses[slot : slot + 1], self.quality[slot], "failed", None)
         if self._lost:
-            target = prepare_cloud(cloud, cfg, viewpoint=self.viewpoint, device=self.device)
+            target = self._cached("target", (points,),
+                                  lambda: prepare_cloud(cloud, cfg, viewpoint=self.viewpoint, device=self.device))
             prepared, template = self.prepared, self.template
             if global_source is not None:
                 template = as_points(global_source, self.device, "global_source")
                 if template.shape[0] != self.template.shape[0]:
                     raise ValueError(f"global_source: expected {self.template.shape[0]} vertices, got {template.shape[0]}")
-                prepared = prepare_cloud(template, cfg, device=self.device,
-                                         reference_normals=as_points(global_normals, self.device, "global_normals"))
+                prepared = self._cached("source", (global_source, global_normals), lambda: prepare_cloud(
+                    template, cfg, device=self.device, reference_normals=as_points(global_normals, self.device, "global_normals")))
             result = global_registration(prepared, target, cfg,
                                          seed=cfg.seed + self.frame if seed is None else seed, device=self.device)
             _, ransac_info = result.fetch()
