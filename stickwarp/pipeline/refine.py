@@ -189,8 +189,13 @@ def refine_visible(
             v = vm @ R.T + t
             n = n0 @ R.T
             facing = camera_facing(v, n, eye)
-            d2 = torch.cdist(v, p)
-            dist, j = d2.min(dim=1)
+            # nearest cloud point of the camera-facing vertices only: a back-facing one gets weight 0
+            # whatever its pair (about half the distance matrix was for them)
+            fi = facing.nonzero()[:, 0]
+            dist = torch.full_like(v[:, 0], float("inf"))
+            j = torch.zeros(v.shape[0], dtype=torch.long, device=dev)
+            if fi.numel():
+                dist[fi], j[fi] = torch.cdist(v[fi], p).min(dim=1)
             q = p[j]
             ray = v - eye
             ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
