@@ -246,14 +246,20 @@ def _within(points: torch.Tensor, vertices: torch.Tensor, radius: float, chunk: 
     lo = torch.minimum(vc.min(0).values, pc.min(0).values) - 1
     vc, pc = vc - lo, pc - lo
     size = torch.maximum(vc.max(0).values, pc.max(0).values) + 2
-    sy, sz = int(size[1]), int(size[2])
-    occupied = torch.unique(((vc[:, 0] * sy + vc[:, 1]) * sz + vc[:, 2]))
-    cand = torch.zeros_like(keep)
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            for dz in (-1, 0, 1):
-                key = ((pc[:, 0] + dx) * sy + (pc[:, 1] + dy)) * sz + (pc[:, 2] + dz)
-                cand |= torch.isin(key, occupied)
+    sx, sy, sz = (int(x) for x in size)
+    if sx * sy * sz <= 1 << 18:  # a dense occupancy grid (cells of centimetres: a few metres), dilated by one cell
+        grid = torch.zeros((sx, sy, sz), dtype=torch.float32, device=points.device)
+        grid[vc[:, 0], vc[:, 1], vc[:, 2]] = 1.0
+        grid = torch.nn.functional.max_pool3d(grid[None, None], 3, stride=1, padding=1)[0, 0]
+        cand = grid[pc[:, 0], pc[:, 1], pc[:, 2]] > 0
+    else:  # a cloud spread far: the occupied cells' keys
+        occupied = torch.unique(((vc[:, 0] * sy + vc[:, 1]) * sz + vc[:, 2]))
+        cand = torch.zeros_like(keep)
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    key = ((pc[:, 0] + dx) * sy + (pc[:, 1] + dy)) * sz + (pc[:, 2] + dz)
+                    cand |= torch.isin(key, occupied)
     idx = cand.nonzero()[:, 0]
     if idx.numel():
         q = points[idx]
