@@ -978,3 +978,388 @@ def fem_two_level_apply_kernel(
         if beta != 0.0:
             v = v + beta * y[i]
         z[i] = v
+
+
+# ---------------------------------------------------------------------------------------------
+# Fused preconditioned CG (the solver's CG loop; three launches per iteration, no host sync).
+#
+# Iteration k is ``fem_cg_matvec_kernel`` (``q = A p'`` and ``p'^T A p'`` with the new search
+# direction ``p' = z + beta p`` formed on the fly), ``fem_cg_update_kernel`` (``p = p'``,
+# ``x += alpha p``, ``r -= alpha q``, the block-Jacobi part ``zj = D^-1 r``, ``r.r``, ``r.zj`` and the
+# restriction ``P^T r``) and one of the coarse kernels (``yc = Ac^-1 P^T r``, ``(P^T r).yc``, and in
+# thread 0 the convergence test). ``z = zj + P yc`` is never stored: the next iteration forms it
+# where it reads it. The scalars are float64 (``CG_*`` slots of ``scalars``), reduced per block
+# (``block_add``) and rotated over three slots by the iteration count, so that no launch is
+# needed to clear or copy them: iteration k reads ``rz`` of slots k and k - 1 and accumulates
+# slot k + 1, which its matvec clears first (that slot, as k - 2, was read last by the update of
+# iteration k - 1). ``state`` is ``(iteration for matvec/update, iteration for the coarse kernel,
+# condition)``: the coarse kernel writes the first, the matvec the second, so no kernel writes an
+# index that its own threads read. Every kernel is a no-op once the condition is 0, so a fixed
+# schedule of iterations (no conditional graph nodes) gives the same result.
+
+CG_RR = wp.constant(0)  # r.r after k updates, slots 0-2
+CG_RZJ = wp.constant(3)  # r.D^-1 r, slots 3-5
+CG_RZC = wp.constant(6)  # (P^T r).Ac^-1 (P^T r), slots 6-8
+CG_PAP = wp.constant(9)  # p^T A p of iteration k, slots 9-11
+CG_TOL = wp.constant(12)  # squared stopping tolerance
+CG_RR_LAST = wp.constant(13)  # r.r at the last test
+CG_SCALARS = 16  # float64 slots ahead of the coarse right-hand side in the solver's work buffer
+
+
+@wp.func
+def block_add(out: wp.array(dtype=wp.float64), slot: int, v: wp.float64, block: int):
+    """``out[slot] += v`` summed over the block first (one atomic a block on CUDA); ``block`` is the
+    launch's block size (1 on CPU, where a plain atomic is cheapest). Every thread must reach it."""
+    if block == 1:
+        wp.atomic_add(out, slot, v)
+    else:
+        wp.tile_atomic_add(out, wp.tile_sum(wp.tile(v)), offset=slot)
+
+
+@wp.func
+def cg_rz(s: wp.array(dtype=wp.float64), k: int):
+    j = k % 3
+    return s[CG_RZJ + j] + s[CG_RZC + j]
+
+
+@wp.func
+def cg_beta(s: wp.array(dtype=wp.float64), k: int):
+    beta = wp.float64(0.0)
+    if k > 0:
+        old = cg_rz(s, k - 1)
+        if old != wp.float64(0.0):
+            beta = cg_rz(s, k) / old
+    return beta
+
+
+@wp.func
+def cg_direction(
+    i: int,
+    z: wp.array(dtype=wp.vec3),
+    p: wp.array(dtype=wp.vec3),
+    beta: float,
+    coarse: wp.array(dtype=wp.float64),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    use_coarse: int,
+):
+    """The new search direction at node ``i``: ``z_i + beta p_i`` with ``z = D^-1 r + P yc``
+    (the matvec and the update evaluate this same expression, bit for bit)."""
+    zi = z[i]
+    if use_coarse != 0:
+        j = 6 * aggregate[i]
+        t = wp.vec3d(coarse[j], coarse[j + 1], coarse[j + 2])
+        w = wp.vec3d(coarse[j + 3], coarse[j + 4], coarse[j + 5])
+        zi = zi + wp.vec3(t + wp.cross(w, offset[i]))
+    return zi + beta * p[i]
+
+
+@wp.func
+def cg_search(
+    i: int,
+    stored: int,
+    z: wp.array(dtype=wp.vec3),
+    p: wp.array(dtype=wp.vec3),
+    beta: float,
+    coarse: wp.array(dtype=wp.float64),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    use_coarse: int,
+):
+    """``p'_i``: stored by ``fem_cg_direction_kernel`` (``stored``: the CPU's choice, where
+    forming it four times per element costs more than the matvec itself), or formed here (CUDA:
+    one launch fewer per iteration, the arithmetic is free next to a launch)."""
+    d = p[i]
+    if stored == 0:
+        d = cg_direction(i, z, p, beta, coarse, aggregate, offset, use_coarse)
+    return d
+
+
+@wp.kernel
+def fem_cg_direction_kernel(
+    coarse: wp.array(dtype=wp.float64),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    use_coarse: int,
+    z: wp.array(dtype=wp.vec3),
+    p: wp.array(dtype=wp.vec3),
+    scalars: wp.array(dtype=wp.float64),
+    state: wp.array(dtype=wp.int32),
+):
+    """``p = z + beta p`` ahead of the matvec (the stored-direction variant)."""
+    i = wp.tid()
+    if state[2] != 0:
+        beta = float(cg_beta(scalars, state[0]))
+        p[i] = cg_direction(i, z, p, beta, coarse, aggregate, offset, use_coarse)
+
+
+@wp.func
+def cg_restrict(i: int, r: wp.vec3, aggregate: wp.array(dtype=int), offset: wp.array(dtype=wp.vec3d),
+                out: wp.array(dtype=wp.float64)):
+    j = 6 * aggregate[i]
+    f = wp.vec3d(r)
+    q = wp.cross(offset[i], f)
+    for m in range(3):
+        wp.atomic_add(out, j + m, f[m])
+        wp.atomic_add(out, j + 3 + m, q[m])
+
+
+@wp.kernel
+def fem_cg_setup_kernel(
+    b: wp.array(dtype=wp.vec3),
+    inv_diag: wp.array(dtype=wp.mat33),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    use_coarse: int,
+    num_nodes: int,
+    block: int,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=wp.vec3),
+    z: wp.array(dtype=wp.vec3),
+    p: wp.array(dtype=wp.vec3),
+    q: wp.array(dtype=wp.vec3),
+    coarse_rhs: wp.array(dtype=wp.float64),
+    scalars: wp.array(dtype=wp.float64),
+    state: wp.array(dtype=wp.int32),
+):
+    """CG from ``x = 0``: ``r = b``, ``zj = D^-1 r``, ``r.r`` and ``r.zj`` into slot 0, ``P^T r``
+    (``scalars`` and ``coarse_rhs`` cleared before)."""
+    blk, lane = wp.tid()
+    i = blk * block + lane
+    rr = wp.float64(0.0)
+    rz = wp.float64(0.0)
+    if i < num_nodes:
+        ri = b[i]
+        zi = inv_diag[i] * ri
+        x[i] = wp.vec3(0.0)
+        r[i] = ri
+        z[i] = zi
+        p[i] = wp.vec3(0.0)
+        q[i] = wp.vec3(0.0)
+        rr = wp.float64(wp.dot(ri, ri))
+        rz = wp.float64(wp.dot(ri, zi))
+        if use_coarse != 0:
+            cg_restrict(i, ri, aggregate, offset, coarse_rhs)
+    if i == 0:
+        state[0] = 0
+        state[1] = -1
+        state[2] = 1
+    block_add(scalars, CG_RR, rr, block)
+    block_add(scalars, CG_RZJ, rz, block)
+
+
+@wp.kernel
+def fem_cg_matvec_kernel(
+    z: wp.array(dtype=wp.vec3),
+    p: wp.array(dtype=wp.vec3),
+    coarse: wp.array(dtype=wp.float64),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    use_coarse: int,
+    stored: int,
+    tets: wp.array(dtype=wp.vec4i),
+    Dm_inv: wp.array(dtype=wp.mat33),
+    volume: wp.array(dtype=float),
+    material: wp.array(dtype=float),
+    rotation: wp.array(dtype=wp.mat33),
+    num_tets: int,
+    con_nodes: wp.array(dtype=wp.vec4i),
+    con_bary: wp.array(dtype=wp.vec4),
+    con_stiffness: wp.array(dtype=float),
+    con_proj: wp.array(dtype=wp.mat33),
+    num_constraints: int,
+    proximal: wp.array(dtype=float),
+    num_nodes: int,
+    block: int,
+    q: wp.array(dtype=wp.vec3),
+    coarse_rhs: wp.array(dtype=wp.float64),
+    scalars: wp.array(dtype=wp.float64),
+    state: wp.array(dtype=wp.int32),
+):
+    """``q += A p'`` (elements, penalties and the proximal term in one launch over
+    ``max(T, S, V, len(coarse_rhs))`` threads) and ``p'^T A p'`` (summed per element as
+    ``V sigma : eps``, non-negative by construction) for ``p' = z + beta p``; clears
+    ``coarse_rhs`` (read by the last coarse solve) and the scalar slots of iteration k + 1."""
+    blk, lane = wp.tid()
+    i = blk * block + lane
+    k = state[0]
+    energy = wp.float64(0.0)
+    if state[2] != 0:
+        beta = float(cg_beta(scalars, k))
+        if i == 0:
+            state[1] = k
+            j = (k + 1) % 3  # accumulated next; last read (as k - 2) by the update of iteration k - 1
+            scalars[CG_RR + j] = wp.float64(0.0)
+            scalars[CG_RZJ + j] = wp.float64(0.0)
+            scalars[CG_RZC + j] = wp.float64(0.0)
+            scalars[CG_PAP + j] = wp.float64(0.0)
+        if i < coarse_rhs.shape[0]:
+            coarse_rhs[i] = wp.float64(0.0)
+        if i < num_tets:
+            t = tets[i]
+            Di = Dm_inv[i]
+            R = rotation[i]
+            lm = lame_parameters(material[0], material[1])
+            p0 = cg_search(t[0], stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+            p1 = cg_search(t[1], stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+            p2 = cg_search(t[2], stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+            p3 = cg_search(t[3], stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+            G = wp.transpose(R) * (wp.matrix_from_cols(p1 - p0, p2 - p0, p3 - p0) * Di)
+            sigma = element_stress(G, lm[0], lm[1])
+            V = volume[i]
+            P = R * sigma
+            for a in range(4):
+                wp.atomic_add(q, t[a], V * (P * shape_gradient(Di, a)))
+            energy += wp.float64(V * wp.ddot(sigma, 0.5 * (G + wp.transpose(G))))
+        if i < num_constraints:
+            n = con_nodes[i]
+            w = con_bary[i]
+            u = (w[0] * cg_search(n[0], stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+                 + w[1] * cg_search(n[1], stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+                 + w[2] * cg_search(n[2], stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+                 + w[3] * cg_search(n[3], stored, z, p, beta, coarse, aggregate, offset, use_coarse))
+            f = con_stiffness[i] * (con_proj[i] * u)
+            for a in range(4):
+                wp.atomic_add(q, n[a], w[a] * f)
+            energy += wp.float64(wp.dot(u, f))
+        if i < num_nodes:
+            alpha = proximal[i]
+            if alpha != 0.0:
+                pi = cg_search(i, stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+                wp.atomic_add(q, i, alpha * pi)
+                energy += wp.float64(alpha * wp.dot(pi, pi))
+    block_add(scalars, CG_PAP + k % 3, energy, block)
+
+
+@wp.kernel
+def fem_cg_update_kernel(
+    inv_diag: wp.array(dtype=wp.mat33),
+    coarse: wp.array(dtype=wp.float64),
+    aggregate: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    use_coarse: int,
+    stored: int,
+    num_nodes: int,
+    block: int,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=wp.vec3),
+    z: wp.array(dtype=wp.vec3),
+    p: wp.array(dtype=wp.vec3),
+    q: wp.array(dtype=wp.vec3),
+    coarse_rhs: wp.array(dtype=wp.float64),
+    scalars: wp.array(dtype=wp.float64),
+    state: wp.array(dtype=wp.int32),
+):
+    """``p = p'``, ``alpha = rz / p^T A p``, ``x += alpha p``, ``r -= alpha q`` (then ``q = 0``),
+    ``zj = D^-1 r``; ``r.r``, ``r.zj`` into slot k + 1 and ``P^T r`` into ``coarse_rhs``."""
+    blk, lane = wp.tid()
+    i = blk * block + lane
+    k = state[0]
+    rr = wp.float64(0.0)
+    rz = wp.float64(0.0)
+    if state[2] != 0 and i < num_nodes:
+        beta = float(cg_beta(scalars, k))
+        pAp = scalars[CG_PAP + k % 3]
+        alpha = float(0.0)
+        if pAp > wp.float64(0.0):
+            alpha = float(cg_rz(scalars, k) / pAp)
+        pi = cg_search(i, stored, z, p, beta, coarse, aggregate, offset, use_coarse)
+        p[i] = pi
+        x[i] = x[i] + alpha * pi
+        ri = r[i] - alpha * q[i]
+        q[i] = wp.vec3(0.0)
+        r[i] = ri
+        zi = inv_diag[i] * ri
+        z[i] = zi
+        rr = wp.float64(wp.dot(ri, ri))
+        rz = wp.float64(wp.dot(ri, zi))
+        if use_coarse != 0:
+            cg_restrict(i, ri, aggregate, offset, coarse_rhs)
+    j = (k + 1) % 3
+    block_add(scalars, CG_RR + j, rr, block)
+    block_add(scalars, CG_RZJ + j, rz, block)
+
+
+@wp.func
+def cg_test(scalars: wp.array(dtype=wp.float64), state: wp.array(dtype=wp.int32), k: int, tol_rel_sq: wp.float64,
+            tol_abs_sq: wp.float64, max_iterations: int, iterations: wp.array(dtype=int), outer: int):
+    """Thread 0 of the coarse kernel, after the update of iteration ``k`` (``k = -1``: the setup):
+    the iterations done, and whether to go on."""
+    done = k + 1
+    go = int(1)
+    if k < 0:
+        scalars[CG_TOL] = wp.max(tol_rel_sq * scalars[CG_RR], tol_abs_sq)
+    elif scalars[CG_PAP + k % 3] <= wp.float64(0.0):
+        done = k  # breakdown (p^T A p <= 0): the update was skipped
+        go = 0
+    rr = scalars[CG_RR + done % 3]
+    scalars[CG_RR_LAST] = rr
+    if rr <= scalars[CG_TOL] or done >= max_iterations:
+        go = 0
+    state[0] = done
+    state[2] = go
+    if outer >= 0:
+        iterations[outer] = done
+
+
+@wp.kernel
+def fem_cg_coarse_dense_kernel(
+    inverse: wp.array(dtype=wp.float64),
+    coarse_rhs: wp.array(dtype=wp.float64),
+    n: int,
+    block: int,
+    tol_rel_sq: wp.float64,
+    tol_abs_sq: wp.float64,
+    max_iterations: int,
+    outer: int,
+    coarse: wp.array(dtype=wp.float64),
+    scalars: wp.array(dtype=wp.float64),
+    state: wp.array(dtype=wp.int32),
+    iterations: wp.array(dtype=int),
+):
+    """``yc = Ac^-1 (P^T r)`` with the explicit inverse (thread ``i`` reads column ``i``),
+    ``(P^T r).yc`` into slot k + 1, and the convergence test (thread 0). Only thread 0 reads the
+    condition (it writes it)."""
+    blk, lane = wp.tid()
+    i = blk * block + lane
+    k = state[1]
+    v = wp.float64(0.0)
+    if i < n:
+        y = wp.float64(0.0)
+        for m in range(n):
+            y += inverse[m * n + i] * coarse_rhs[m]
+        coarse[i] = y
+        v = coarse_rhs[i] * y
+    block_add(scalars, CG_RZC + (k + 1) % 3, v, block)
+    if i == 0 and state[2] != 0:
+        cg_test(scalars, state, k, tol_rel_sq, tol_abs_sq, max_iterations, iterations, outer)
+
+
+@wp.kernel
+def fem_cg_coarse_sweep_kernel(
+    factor_diag: wp.array(dtype=mat66d),
+    factor_off: wp.array(dtype=mat66d),
+    count: int,
+    coarse_rhs: wp.array(dtype=wp.float64),
+    tol_rel_sq: wp.float64,
+    tol_abs_sq: wp.float64,
+    max_iterations: int,
+    outer: int,
+    coarse: wp.array(dtype=wp.float64),
+    scalars: wp.array(dtype=wp.float64),
+    state: wp.array(dtype=wp.int32),
+    iterations: wp.array(dtype=int),
+):
+    """One thread: ``yc = Ac^-1 (P^T r)`` by the factor's sweeps (``count = 0``: block Jacobi alone,
+    the convergence test only), ``(P^T r).yc``, the convergence test."""
+    if state[2] != 0:
+        k = state[1]
+        if count > 0:
+            for m in range(6 * count):
+                coarse[m] = coarse_rhs[m]
+            coarse_sweeps(factor_diag, factor_off, count, coarse, 1, 0)
+            v = wp.float64(0.0)
+            for m in range(6 * count):
+                v += coarse_rhs[m] * coarse[m]
+            scalars[CG_RZC + (k + 1) % 3] = scalars[CG_RZC + (k + 1) % 3] + v
+        cg_test(scalars, state, k, tol_rel_sq, tol_abs_sq, max_iterations, iterations, outer)

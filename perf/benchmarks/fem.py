@@ -23,7 +23,13 @@ Rows:
 
 Each row gives the tet count, CG iterations per step (all outer iterations) and the step's time
 divided by them (``ms_per_cg_iteration``, so the assembly and the preconditioner's update are
-included), for both. (The scipy-CG peer of earlier versions solved the last outer iteration's,
+included), for both. It also gives what a step issues to the device (``_LaunchCounter``, a shim
+around ``wp.launch`` & co. in this file only): ``launches_per_step`` (kernels and memory
+operations: the nodes of the step's CUDA graph, with the CG loop unrolled), ``launches_per_cg_iteration``
+and ``launches_outside_cg_loop_per_step`` (on CUDA, from one capture: ``graph_nodes_*``); and the
+same for the earlier CG (``cg_solver="warp"``, ``LEGACY_CG``: Warp's ``cg`` on CUDA, the host CG on
+CPU) as ``warp_cg_*``, with both timed interleaved (``interleaved_ms_per_step``: CPU time of this
+process on CPU, the wall clock on CUDA; ``speedup_vs_warp_cg``). (The scipy-CG peer of earlier versions solved the last outer iteration's,
 already tiny, right-hand side: a meaningless figure, dropped.) The thesis's bending step took
 87 s per frame.
 
@@ -54,6 +60,8 @@ JACOBI_MAX_TETS_CPU = 40_000
 SEQUENCE = list(range(3, 15)) + list(range(13, 3, -1))  # ping-pong: consecutive frames only
 #: the FEM as it was before the two-level preconditioner (its defaults then)
 BEFORE = dict(preconditioner="jacobi", outer_iterations=3, proximal_relative=1.0e-4, cg_absolute_tolerance_n=1.0)
+#: the CG before the fused one (Warp's cg on CUDA, the host CG on CPU), same settings otherwise
+LEGACY_CG = dict(cg_solver="warp")
 
 
 def _beam_problem(target_tets: int, device: str, config: dict | None = None):
@@ -142,11 +150,157 @@ def _iteration_stats(step, solver, ctx: Context, calls: int = 6, prefix: str = "
     return out
 
 
-def _stats_both(ctx: Context, step, solver, jacobi):
-    """The row's extras: its own iterations, and the block-Jacobi twin's time and iterations."""
+class _LaunchCounter:
+    """Counts what a call issues to the device: kernel launches (``wp.launch``, ``wp.launch_tiled``,
+    replays of recorded ``wp.Launch`` objects) and memory operations (``zero_``, ``fill_``,
+    ``assign``, ``wp.copy``), i.e. the nodes a CUDA graph capture of the same call would hold;
+    those issued inside a ``wp.capture_while`` body are counted apart, with the body's calls.
+    A shim for this benchmark only (the library is untouched): ``with _LaunchCounter() as c: ...``."""
+
+    def __init__(self) -> None:
+        self.kernels = self.memops = self.loop_kernels = self.loop_memops = self.loop_bodies = 0
+        self._depth = 0  # memory ops that call each other count once
+        self._in_loop = 0
+
+    def _hit(self, kind: str) -> None:
+        loop = self._in_loop > 0
+        if kind == "kernel":
+            self.kernels += 1
+            self.loop_kernels += loop
+        else:
+            self.memops += 1
+            self.loop_memops += loop
+
+    def __enter__(self):
+        import warp as wp
+
+        self._saved = {"launch": wp.launch, "launch_tiled": wp.launch_tiled, "copy": wp.copy,
+                       "capture_while": wp.capture_while, "Launch.launch": wp.Launch.launch,
+                       **{f"array.{m}": getattr(wp.array, m) for m in ("zero_", "fill_", "assign")}}
+        sv, me = self._saved, self
+
+        def launch(*a, **k):
+            if not k.get("record_cmd", False):
+                me._hit("kernel")
+            return sv["launch"](*a, **k)
+
+        def launch_tiled(*a, **k):
+            if not k.get("record_cmd", False):
+                me._hit("kernel")
+            return sv["launch_tiled"](*a, **k)
+
+        def replay(obj, *a, **k):
+            me._hit("kernel")
+            return sv["Launch.launch"](obj, *a, **k)
+
+        def memop(name):
+            def op(*a, **k):
+                if me._depth == 0:
+                    me._hit("memop")
+                me._depth += 1
+                try:
+                    return sv[name](*a, **k)
+                finally:
+                    me._depth -= 1
+            return op
+
+        def capture_while(condition, body, *a, **k):
+            def counted(**kw):
+                me.loop_bodies += 1
+                me._in_loop += 1
+                try:
+                    return body(**kw)
+                finally:
+                    me._in_loop -= 1
+            return sv["capture_while"](condition, counted, *a, **k)
+
+        wp.launch, wp.launch_tiled, wp.capture_while = launch, launch_tiled, capture_while
+        wp.copy = memop("copy")
+        wp.Launch.launch = replay
+        for m in ("zero_", "fill_", "assign"):
+            setattr(wp.array, m, memop(f"array.{m}"))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import warp as wp
+
+        sv = self._saved
+        wp.launch, wp.launch_tiled, wp.copy, wp.capture_while = (sv["launch"], sv["launch_tiled"], sv["copy"],
+                                                                 sv["capture_while"])
+        wp.Launch.launch = sv["Launch.launch"]
+        for m in ("zero_", "fill_", "assign"):
+            setattr(wp.array, m, sv[f"array.{m}"])
+
+
+def _launch_counts(step, solver, ctx: Context, calls: int = 6, prefix: str = "") -> dict:
+    """Device operations per step and per CG iteration (``_LaunchCounter``). On CPU: ``calls``
+    steps run directly. Per iteration: those inside the ``capture_while`` body per body call, or
+    (no such loop: the host CG) the slope of a least-squares line through (iterations, operations)
+    over the steps. On CUDA (the step is a graph replay, nothing to count from Python): one capture
+    of the solver's step body, i.e. the graph's nodes (the loop body once; Warp adds one
+    condition-setting kernel node per iteration of a conditional while node)."""
+    import warp as wp
+
+    out = {}
+    if ctx.device == "cpu":
+        per_step, iters = [], []
+        with _LaunchCounter() as total:
+            for _ in range(calls):
+                before = total.kernels + total.memops
+                step()
+                per_step.append(total.kernels + total.memops - before)
+                iters.append(sum(solver.last_cg_iterations()))
+        it = float(np.mean(iters))
+        out[f"{prefix}launches_per_step"] = round(float(np.mean(per_step)), 1)
+        out[f"{prefix}kernel_launches_per_step"] = round(total.kernels / calls, 1)
+        if total.loop_bodies:
+            out[f"{prefix}launches_per_cg_iteration"] = round((total.loop_kernels + total.loop_memops)
+                                                              / total.loop_bodies, 2)
+            out[f"{prefix}launches_outside_cg_loop_per_step"] = round(
+                (total.kernels + total.memops - total.loop_kernels - total.loop_memops) / calls, 1)
+        elif len(set(iters)) > 1:
+            slope, icpt = np.polyfit(np.asarray(iters, float), np.asarray(per_step, float), 1)
+            out[f"{prefix}launches_per_cg_iteration"] = round(float(slope), 2)
+            out[f"{prefix}launches_outside_cg_loop_per_step"] = round(float(icpt), 1)
+        out[f"{prefix}launch_count_cg_iterations_per_step"] = round(it, 1)
+    elif solver._graph_ok:
+        wp.synchronize_device(ctx.device)
+        with _LaunchCounter() as c:
+            with wp.ScopedCapture(device=ctx.device, force_module_load=False):
+                solver._step_body()
+        out[f"{prefix}graph_nodes_outside_cg_loop"] = c.kernels + c.memops - c.loop_kernels - c.loop_memops
+        out[f"{prefix}graph_nodes_per_cg_iteration"] = (c.loop_kernels + c.loop_memops) + (1 if c.loop_bodies else 0)
+    return out
+
+
+def _stats_both(ctx: Context, step, solver, jacobi, legacy=None):
+    """The row's extras: its own iterations and launch counts; the block-Jacobi twin's time and
+    iterations; and the earlier CG (``cg_solver="warp"``) twin's time, iterations and launch counts
+    (``warp_cg_*``), timed interleaved with this row's solver."""
 
     def extra():
         row = _iteration_stats(step, solver, ctx)
+        row.update(_launch_counts(step, solver, ctx))
+        if legacy is not None:
+            l_step, l_solver = legacy
+            for _ in range(2):
+                l_step()  # warm up (and on CUDA capture) the twin
+            row.update(_launch_counts(l_step, l_solver, ctx, prefix="warp_cg_"))
+            mine, theirs = [], []
+            for _ in range(3):  # interleaved: the 2-core CPU's load changes by the second
+                a = _iteration_stats(step, solver, ctx, calls=4)
+                b = _iteration_stats(l_step, l_solver, ctx, calls=4, prefix="warp_cg_")
+                mine.append(a)
+                theirs.append(b)
+            key = "cpu_ms_per_step" if ctx.device == "cpu" else "stats_median_ms"
+            row["interleaved_ms_per_step"] = round(statistics.median(r[key] for r in mine), 3)
+            row["warp_cg_interleaved_ms_per_step"] = round(
+                statistics.median(r["warp_cg_" + ("cpu_ms_per_step" if ctx.device == "cpu" else "median_ms")]
+                                  for r in theirs), 3)
+            row["warp_cg_cg_iterations_per_step"] = round(statistics.mean(
+                r["warp_cg_cg_iterations_per_step"] for r in theirs), 1)
+            row["speedup_vs_warp_cg"] = round(row["warp_cg_interleaved_ms_per_step"] / row["interleaved_ms_per_step"], 2)
+            row["interleaved_timing"] = key
         row["outer_iterations"] = solver.config.outer_iterations
         if ctx.device == "cpu":
             row["load_average_1min"] = round(os.getloadavg()[0], 2)  # the 2-core CPU is shared
@@ -191,10 +345,11 @@ def bench_step(ctx: Context) -> list[tuple[str, Case]]:
     for label, tpl in templates:
         bender, step = _template_problem(tpl, ctx.device)
         j_bender, j_step = _template_problem(tpl, ctx.device, BEFORE)
+        l_bender, l_step = _template_problem(tpl, ctx.device, LEGACY_CG)
         cases.append(("fem.step", Case(
             fn=step, size=f"{label}, {len(tpl.tets)} tets, {len(tpl.tet_vertices)} nodes, slap shot frames 3-14",
             extra={"tets": len(tpl.tets), "thesis_ms": THESIS_MS, "before": BEFORE},
-            extra_fn=_stats_both(ctx, step, bender.solver, (j_step, j_bender.solver)))))
+            extra_fn=_stats_both(ctx, step, bender.solver, (j_step, j_bender.solver), (l_step, l_bender.solver)))))
 
     for target in (QUICK_SIZES if ctx.quick else BEAM_SIZES):
         solver, step, cells = _beam_problem(target, ctx.device)
@@ -202,10 +357,11 @@ def bench_step(ctx: Context) -> list[tuple[str, Case]]:
         if ctx.device != "cpu" or solver.num_tets <= JACOBI_MAX_TETS_CPU:
             j_solver, j_step, _ = _beam_problem(target, ctx.device, BEFORE)
             jacobi = (j_step, j_solver)
+        l_solver, l_step, _ = _beam_problem(target, ctx.device, LEGACY_CG)
         cases.append(("fem.step", Case(
             fn=step, size=f"box beam 1.45 m, {solver.num_tets} tets ({cells[0]}x{cells[1]}x{cells[2]} cells)",
             extra={"tets": solver.num_tets, "thesis_ms": THESIS_MS, "before": BEFORE if jacobi else None},
-            extra_fn=_stats_both(ctx, step, solver, jacobi))))
+            extra_fn=_stats_both(ctx, step, solver, jacobi, (l_step, l_solver)))))
     return cases
 
 

@@ -114,8 +114,15 @@ class FemConfig:
             converged equilibrium at 48 CG iterations per frame, 100 N (default) 4.9 um at 25,
             200 N 9 um at 19, 500 N 20 um at 13; on the wrist shot (seed 1, 40 frames) 10 N 4.3 um
             at 40, 100 N 4.8 um at 20, 300 N 13 um at 13.
-        cg_check_every: on CPU, test the residual every this many iterations (host sync); on CUDA
-            the test runs on the device (conditional graph node) and never syncs.
+        cg_check_every: where the residual test needs the host (CUDA outside a graph, i.e. the
+            differentiable mode's solves; the ``"warp"`` CG on CPU), test it every this many
+            iterations. Captured (``step`` on CUDA) the test is a conditional graph node; on CPU the
+            fused CG reads its device-side condition every iteration (no copy).
+        cg_solver: ``"fused"`` (default): the solver's own CG (:mod:`stickwarp.fem.cg`: three
+            launches per iteration, block Jacobi folded into the update, float64 dot products,
+            device-side convergence test, the same code on CPU and CUDA); ``"warp"``: the earlier
+            path (Warp's ``cg`` on CUDA, ~14 graph nodes per iteration; a host CG on CPU), kept for
+            an A/B comparison on the GPU.
         use_cuda_graph: capture ``step`` in one CUDA graph on CUDA devices.
     """
 
@@ -137,6 +144,7 @@ class FemConfig:
     cg_tolerance: float = 1.0e-5
     cg_absolute_tolerance_n: float = 100.0
     cg_check_every: int = 10
+    cg_solver: str = "fused"
     use_cuda_graph: bool = True
 
     def __post_init__(self) -> None:
@@ -146,6 +154,8 @@ class FemConfig:
             raise ValueError(f"poisson_ratio must be in (-1, 0.5), got {self.poisson_ratio}")
         if self.preconditioner not in ("two_level", "jacobi"):
             raise ValueError(f"preconditioner: expected 'two_level' or 'jacobi', got {self.preconditioner!r}")
+        if self.cg_solver not in ("fused", "warp"):
+            raise ValueError(f"cg_solver: expected 'fused' or 'warp', got {self.cg_solver!r}")
         if self.coarse_refresh not in ("outer", "step"):
             raise ValueError(f"coarse_refresh: expected 'outer' or 'step', got {self.coarse_refresh!r}")
         if not self.coarse_slice_m > 0:

@@ -1,8 +1,9 @@
 """Quasi-static co-rotational FEM solve with point (centreline) constraints, in Warp.
 
 Positions are float64 (differences of float32 coordinates a metre from the origin would carry
-~1e-5 of rounding strain into a 5 mm element, i.e. newtons of noise force at a stick's modulus);
-everything else, CG included, is float32.
+~1e-5 of rounding strain into a 5 mm element, i.e. newtons of noise force at a stick's modulus),
+and so are the coarse level and the CG's dot products; everything else, the CG's vectors included,
+is float32.
 
 Per frame, ``step`` moves the warm start ``x`` rigidly onto the targets (weighted Kabsch, optional)
 and runs ``outer_iterations`` co-rotational iterations:
@@ -22,9 +23,12 @@ and runs ``outer_iterations`` co-rotational iterations:
 
 The fixed point of this iteration is the exact equilibrium of the co-rotated energy plus penalties
 (stiffness warping, Müller & Gross 2004, with the Newton-form residual). ``__init__`` allocates
-everything; ``step`` allocates nothing and on CUDA replays one CUDA graph (Warp's CG with its
-convergence test in a conditional graph node, no host sync). On CPU a host CG on zero-copy views
-of the same arrays replaces Warp's (whose tiled dot products cost ~5 ms a call on CPU).
+everything; ``step`` allocates nothing and on CUDA replays one CUDA graph. The CG is the solver's
+own (:mod:`stickwarp.fem.cg`, ``config.cg_solver = "fused"``): three launches per iteration on
+CUDA (four on CPU), its convergence test on the device (a conditional while node in the graph; on
+CPU a host loop reading the device-side condition in place), the same code on both. The earlier
+CG (``"warp"``: Warp's ``cg`` on CUDA, ~14 graph nodes per iteration; a host CG on zero-copy numpy
+views on CPU) is kept for comparison.
 
 Differentiable mode (``requires_grad=True``): every outer iteration keeps its own rotations, rhs and
 positions; :meth:`FemSolver.solve_with_tape` records the assembly kernels on a ``wp.Tape`` and each
@@ -44,6 +48,7 @@ from stickwarp.device import cuda_graphs_allowed
 import warp.optim.linear as wpl
 
 from stickwarp import kernels  # noqa: F401  (makes stickwarp.kernels importable)
+from stickwarp.fem.cg import CgWorkspace, FusedCG
 from stickwarp.fem.config import FemConfig
 from stickwarp.fem.mesh import locate_points, youngs_modulus_for_bending_stiffness
 from stickwarp.fem.precond import TwoLevelPreconditioner
@@ -174,11 +179,38 @@ class FemSolver:
         self._two_level = (TwoLevelPreconditioner(self, cfg.coarse_slice_m) if cfg.preconditioner == "two_level"
                            else None)
 
-        # --- CG functors, allocated once; the operator is matrix-free
+        self._graph_ok = dev.is_cuda and cfg.use_cuda_graph and cuda_graphs_allowed()
+        self.cg_iterations = wp.zeros(max(1, cfg.outer_iterations), dtype=int, device=dev)
+        self._fused_cg = cfg.cg_solver == "fused"
+        if requires_grad:
+            self._lam = wp.zeros(V, dtype=wp.vec3, device=dev)
+            self._adj_rhs = wp.zeros(V, dtype=wp.vec3, device=dev)
+            self._bil_dx = wp.zeros(V, dtype=wp.vec3, device=dev)
+            self._bil_tmp = wp.zeros(V, dtype=wp.vec3, device=dev, requires_grad=True)
+            self._bil_out = wp.zeros(1, dtype=float, device=dev, requires_grad=True)
+            self._minus_one = wp.array([-1.0], dtype=float, device=dev)
+            self._rot_tmp = wp.zeros(T, dtype=wp.mat33, device=dev)
+            self._scratch_rhs = wp.zeros(V, dtype=wp.vec3, device=dev)
+        if self._fused_cg:
+            # the solver's own CG (stickwarp.fem.cg), its launches recorded per (b, x, rotations)
+            self._cg_work = CgWorkspace(self)
+            self._cg_dummy66 = wp.zeros(1, dtype=K.mat66d, device=dev)
+            self._adj_iterations = wp.zeros(1, dtype=int, device=dev)
+            self._cg_solves: dict[tuple, FusedCG] = {}
+            self._cg_on_device = True
+        else:
+            self._init_warp_cg()
+        self._rigid_R = wp.zeros(1, dtype=wp.mat33, device=dev)
+        self._rigid_t = wp.zeros(1, dtype=wp.vec3, device=dev)
+        self._cg_iters_host = [0] * cfg.outer_iterations
+        self._graph = None
+
+    def _init_warp_cg(self) -> None:
+        """The earlier CG (``config.cg_solver == "warp"``): Warp's ``cg`` on CUDA, a host CG on CPU."""
+        cfg, dev, V = self.config, self.device, self.num_nodes
         n = 3 * V
         self.operator = wpl.LinearOperator((n, n), wp.float32, dev, self._matvec)
         self.preconditioner = wpl.LinearOperator((n, n), wp.float32, dev, self._precond_mv)
-        self._graph_ok = dev.is_cuda and cfg.use_cuda_graph and cuda_graphs_allowed()
         check_every = 0 if self._graph_ok else max(1, cfg.cg_check_every)
         use_cond = self._graph_ok and wp.is_conditional_graph_supported()
         self._cg_on_device = self._graph_ok
@@ -192,26 +224,13 @@ class FemSolver:
             # arrays, with the Warp operator and preconditioner, is an order of magnitude faster.
             self._cg_r, self._cg_z, self._cg_p, self._cg_Ap = (wp.zeros(V, dtype=wp.vec3, device=dev) for _ in range(4))
             self._cg = self._cg_host
-        if requires_grad:
-            self._lam = wp.zeros(V, dtype=wp.vec3, device=dev)
-            self._adj_rhs = wp.zeros(V, dtype=wp.vec3, device=dev)
+        if self.requires_grad:
             if dev.is_cuda:
                 self._cg_adj = wpl.cg(self.operator, self._adj_rhs, self._lam, tol=cfg.cg_tolerance, atol=0.0,
                                       maxiter=cfg.cg_max_iterations, M=self.preconditioner,
                                       check_every=max(1, cfg.cg_check_every), use_cuda_graph=False, run=False)
             else:
                 self._cg_adj = self._cg_host
-            self._bil_dx = wp.zeros(V, dtype=wp.vec3, device=dev)
-            self._bil_tmp = wp.zeros(V, dtype=wp.vec3, device=dev, requires_grad=True)
-            self._bil_out = wp.zeros(1, dtype=float, device=dev, requires_grad=True)
-            self._minus_one = wp.array([-1.0], dtype=float, device=dev)
-            self._rot_tmp = wp.zeros(T, dtype=wp.mat33, device=dev)
-            self._scratch_rhs = wp.zeros(V, dtype=wp.vec3, device=dev)
-        self._rigid_R = wp.zeros(1, dtype=wp.mat33, device=dev)
-        self._rigid_t = wp.zeros(1, dtype=wp.vec3, device=dev)
-        self.cg_iterations = wp.zeros(max(1, cfg.outer_iterations), dtype=int, device=dev)
-        self._cg_iters_host = [0] * cfg.outer_iterations
-        self._graph = None
 
     # ------------------------------------------------------------------------------------------
     def _matvec(self, x, y, z, alpha, beta):
@@ -343,9 +362,26 @@ class FemSolver:
         if self._two_level is not None and (k == 0 or self.config.coarse_refresh == "outer"):
             self._two_level.update(x_in, rot)
 
+    def _fused_solve(self, b: wp.array, x: wp.array, rot: wp.array, *, adjoint: bool, outer: int) -> FusedCG:
+        """The fused CG solve ``A(rot) x = b`` (launches recorded once per combination of arrays)."""
+        cfg = self.config
+        key = (b.ptr, x.ptr, rot.ptr, adjoint, outer)
+        solve = self._cg_solves.get(key)
+        if solve is None:
+            solve = FusedCG(self, b, x, rot, tol=cfg.cg_tolerance,
+                            atol=0.0 if adjoint else cfg.cg_absolute_tolerance_n,
+                            max_iterations=cfg.cg_max_iterations, check_every=cfg.cg_check_every,
+                            iterations=self._adj_iterations if adjoint else self.cg_iterations,
+                            outer=0 if adjoint else outer)
+            self._cg_solves[key] = solve
+        return solve
+
     def _solve(self, k: int, x_in: wp.array, rot: wp.array, rhs: wp.array, dx: wp.array) -> None:
         self._update_preconditioner(k, x_in, rot)
         self._op_rot = rot
+        if self._fused_cg:
+            self._fused_solve(rhs, dx, rot, adjoint=False, outer=k)()  # starts from dx = 0
+            return
         dx.zero_()
         result = self._cg(b=rhs, x=dx)
         if self._cg_on_device:
@@ -446,9 +482,12 @@ class FemSolver:
             # block-Jacobi diagonal of this iteration's matrix (the shared buffer holds the last one)
             self._assemble_diag_only(x_in, rot)
             wp.copy(self._adj_rhs, dx.grad)
-            self._lam.zero_()
             self._op_rot = rot
-            self._cg_adj(b=self._adj_rhs, x=self._lam)
+            if self._fused_cg:
+                self._fused_solve(self._adj_rhs, self._lam, rot, adjoint=True, outer=0)()
+            else:
+                self._lam.zero_()
+                self._cg_adj(b=self._adj_rhs, x=self._lam)
             wp.launch(K.fem_accumulate_vec3_kernel, dim=self.num_nodes, device=dev, inputs=[self._lam],
                       outputs=[rhs.grad], record_tape=False)
             wp.copy(self._bil_dx, dx)

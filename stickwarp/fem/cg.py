@@ -1,0 +1,157 @@
+"""The FEM's preconditioned CG, fused: three launches per iteration on CUDA (four on CPU) and no
+host sync.
+
+Per iteration (kernels in :mod:`stickwarp.kernels.fem`, "Fused preconditioned CG"):
+
+1. ``fem_cg_matvec_kernel``: ``q = A p'`` matrix-free (elements, penalties, proximal term in one
+   launch) and ``p'^T A p'``, with the new search direction ``p' = z + beta p`` formed where it is
+   read (``z = D^-1 r + P yc``: the block-Jacobi part stored, the coarse part from ``yc``);
+2. ``fem_cg_update_kernel``: ``p = p'``, ``x += alpha p``, ``r -= alpha q``, the block-Jacobi part of
+   ``z``, ``r.r``, ``r.z`` and the coarse restriction ``P^T r`` (block Jacobi folded in);
+3. the coarse kernel: ``yc = Ac^-1 P^T r`` (on CUDA the product with the explicit inverse, 6n
+   threads; on CPU one thread's sweeps; block Jacobi alone: none), ``(P^T r).yc`` (the coarse part
+   of ``r.z``), and in its thread 0 the convergence test, which sets the loop's condition.
+
+On CPU a per-node launch stores ``p'`` ahead of the matvec instead (forming it four times a node
+in the matvec cost more than the matvec; on CUDA the arithmetic is free and a launch is not).
+Dot products are float64, summed per block (one atomic a block on CUDA), in rotating slots so that
+nothing is cleared or copied between iterations. A solve is one memset and two launches (the setup:
+``r = b``, ``x = 0``; the first coarse solve and test), then the loop: ``wp.capture_while`` on the
+condition, i.e. a conditional while node when captured in a CUDA graph (plus Warp's one
+condition-setting kernel per iteration) and a host loop that reads the condition in place on
+CPU (no copy, CPU launches are synchronous). Outside a capture on CUDA (the differentiable mode's
+solves) the host tests every ``cg_check_every`` iterations; the kernels are no-ops once the
+condition is 0, so the extra iterations cost launches only, as does the fixed schedule of
+``cg_max_iterations`` iterations captured where conditional graph nodes are not supported.
+
+The iteration is textbook PCG from ``x = 0`` with the stopping rule of :meth:`FemSolver._cg_host`
+(``|r| <= max(tol |b|, atol)`` after an update, at most ``maxiter`` updates, stop when
+``p^T A p <= 0``); ``p^T A p`` is summed as the elements' ``V sigma : eps`` (non-negative).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from stickwarp.kernels import fem as K
+
+__all__ = ["FusedCG", "CgWorkspace"]
+
+
+class CgWorkspace:
+    """The buffers that the solver's fused CG solves share (allocated once per solver)."""
+
+    def __init__(self, solver) -> None:
+        s = solver
+        dev = s.device
+        V = s.num_nodes
+        self.device = dev
+        self.block = 256 if dev.is_cuda else 1  # CPU "blocks" hold one thread (plain atomics)
+        # CPU: p' = z + beta p stored by a per-node launch before the matvec (forming it per element,
+        # four times a node, made the matvec 2.2x slower: 2.4 against 1.1 ms at 25.9k tets); CUDA:
+        # formed per element (one launch fewer per iteration; the arithmetic is hidden by latency)
+        self.stored_direction = int(dev.is_cpu)
+        pc = s._two_level
+        self.use_coarse = int(pc is not None)
+        m = 6 * pc.num_slices if pc is not None else 1
+        self.coarse_size = m
+        self.r, self.z, self.p, self.q = (wp.zeros(V, dtype=wp.vec3, device=dev) for _ in range(4))
+        # scalars and the coarse right-hand side in one buffer: one memset clears both
+        self.work = wp.zeros(K.CG_SCALARS + m, dtype=wp.float64, device=dev)
+        self.scalars = self.work[: K.CG_SCALARS]
+        self.coarse_rhs = self.work[K.CG_SCALARS:]
+        self.coarse = wp.zeros(m, dtype=wp.float64, device=dev)
+        self.state = wp.zeros(3, dtype=wp.int32, device=dev)
+        self.condition = self.state[2:3]
+        if pc is not None:
+            self.aggregate, self.offset = pc.aggregate, pc.offset
+        else:
+            self.aggregate = wp.zeros(1, dtype=int, device=dev)
+            self.offset = wp.zeros(1, dtype=wp.vec3d, device=dev)
+        self.conditional = dev.is_cuda and wp.is_conditional_graph_supported()
+
+
+class FusedCG:
+    """One configured solve ``A x = b`` of a :class:`~stickwarp.fem.FemSolver` (from ``x = 0``),
+    its launches recorded once; ``__call__`` runs it (capturable in a CUDA graph).
+
+    Args:
+        solver: the solver (operator arrays, block-Jacobi inverse ``inv_diag``, two-level
+            preconditioner) and its :class:`CgWorkspace` ``solver._cg_work``.
+        b: (V,) vec3 right-hand side. x: (V,) vec3 solution (overwritten).
+        rotation: (T,) mat33 element rotations of the operator.
+        atol: absolute tolerance (N) on ``|r|``; ``tol`` relative to ``|b|``.
+        iterations: (n,) int array receiving the iteration count at ``outer`` (``outer < 0``: none).
+    """
+
+    def __init__(self, solver, b: wp.array, x: wp.array, rotation: wp.array, *, tol: float, atol: float,
+                 max_iterations: int, check_every: int, iterations: wp.array, outer: int) -> None:
+        s, w = solver, solver._cg_work
+        dev = s.device
+        self.work = w
+        self.max_iterations = int(max_iterations)
+        self.check_every = max(1, int(check_every))
+        B = w.block
+        V, T, S = s.num_nodes, s.num_tets, s.num_constraints
+
+        def tiled(kernel, n, inputs):
+            return wp.launch_tiled(kernel, dim=[(n + B - 1) // B], block_dim=B, device=dev, inputs=inputs,
+                                   record_cmd=True, record_tape=False)
+
+        self._setup = tiled(K.fem_cg_setup_kernel, V,
+                            [b, s.inv_diag, w.aggregate, w.offset, w.use_coarse, V, B,
+                             x, w.r, w.z, w.p, w.q, w.coarse_rhs, w.scalars, w.state])
+        self._direction = (wp.launch(K.fem_cg_direction_kernel, dim=V, device=dev,
+                                     inputs=[w.coarse, w.aggregate, w.offset, w.use_coarse, w.z, w.p, w.scalars,
+                                             w.state], record_cmd=True, record_tape=False)
+                           if w.stored_direction else None)
+        self._matvec = tiled(K.fem_cg_matvec_kernel, max(V, T, S, w.coarse_size),
+                             [w.z, w.p, w.coarse, w.aggregate, w.offset, w.use_coarse, w.stored_direction,
+                              s.tets, s.Dm_inv, s.volume, s.material, rotation, T,
+                              s.con_nodes, s.con_bary, s.constraint_stiffness, s.constraint_projection, S,
+                              s.proximal, V, B, w.q, w.coarse_rhs, w.scalars, w.state])
+        self._update = tiled(K.fem_cg_update_kernel, V,
+                             [s.inv_diag, w.coarse, w.aggregate, w.offset, w.use_coarse, w.stored_direction, V, B,
+                              x, w.r, w.z, w.p, w.q, w.coarse_rhs, w.scalars, w.state])
+        test = [wp.float64(tol * tol), wp.float64(atol * atol), self.max_iterations, int(outer)]
+        pc = s._two_level
+        if pc is not None and pc.explicit_inverse:
+            n = 6 * pc.num_slices
+            self._coarse = tiled(K.fem_cg_coarse_dense_kernel, n,
+                                 [pc.inverse, w.coarse_rhs, n, B, *test, w.coarse, w.scalars, w.state, iterations])
+        else:
+            count = pc.num_slices if pc is not None else 0
+            fd, fo = (pc.factor_diag, pc.factor_off) if pc is not None else (s._cg_dummy66, s._cg_dummy66)
+            self._coarse = wp.launch(K.fem_cg_coarse_sweep_kernel, dim=1, device=dev,
+                                     inputs=[fd, fo, count, w.coarse_rhs, *test, w.coarse, w.scalars, w.state,
+                                             iterations], record_cmd=True, record_tape=False)
+
+    def _body(self) -> None:
+        if self._direction is not None:
+            self._direction.launch()
+        self._matvec.launch()
+        self._update.launch()
+        self._coarse.launch()
+
+    def __call__(self) -> None:
+        w = self.work
+        w.work.zero_()
+        self._setup.launch()
+        self._coarse.launch()
+        dev = w.device
+        if dev.is_cpu:
+            wp.capture_while(w.condition, self._body)  # a host loop reading the condition in place
+        elif dev.is_capturing:
+            if w.conditional:
+                wp.capture_while(w.condition, self._body)
+            else:  # a fixed schedule; the iterations past convergence are no-ops
+                for _ in range(self.max_iterations):
+                    self._body()
+        else:
+            done = 0
+            while done < self.max_iterations:
+                for _ in range(min(self.check_every, self.max_iterations - done)):
+                    self._body()
+                done += self.check_every
+                if not int(w.condition.numpy()[0]):
+                    break
