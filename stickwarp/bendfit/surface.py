@@ -1,0 +1,379 @@
+"""The bent template fitted to the cloud itself: pose and piecewise-linear bend from the surface.
+
+The skeleton-and-curve route (thesis 4.4.3) reduces the stick's points to a centreline before the
+bend is fitted, and what the reduction loses (glove points pulling the skeleton, the curve's start
+following the pose where the top glove hides the shaft, a pose that slides along the shaft) comes
+back as degrees. Here the bend model of :mod:`stickwarp.bendfit.model` - curvature piecewise
+linear in arc length, two bending components, shared knots - bends the template's *surface*, and
+its parameters and the rigid pose are fitted together to the cloud's points on the camera-facing
+surface (issue 8, "fitting directly to the points").
+
+Template frame (CONTRIBUTING): the shaft along +z from the butt (z = 0) to the heel (z = L). A
+vertex at ``z`` with section offset ``o = (x, y, z - s)``, ``s = min(max(z, 0), L)``, goes to
+
+    ``c(s) + Q(s) o``,  ``Q(s) = Rot((w_1(s), w_2(s), 0))``,  ``c(s) = integral_0^s Q(u) e_z du``
+
+with ``w_i`` the exact integrals of the curvature components
+(:func:`stickwarp.bendfit.model.curvature_integral`): plane sections stay plane, the blade (past
+the heel) moves with the heel's section. Then the world pose ``x -> R x + t``. A planar bend is
+exact; a bend leaving its plane is the first-order model, as in the curve fit.
+
+Unknowns (14): the pose's increment (rotation vector about the template's world centroid, then a
+translation, 6) and the bend (:data:`BEND`: ``a, b, c`` of each component, 6, and the knots
+``s_t, s_b``, 2). The data term is the point-to-plane residual of each camera-facing vertex and
+its nearest cloud point, Tukey-weighted, with the occluder rule of
+:func:`stickwarp.pipeline.refine.refine_visible` (a cloud point in front of the vertex along the
+camera ray is a glove or an arm); damped Gauss-Newton with forward-mode Jacobians
+(``torch.func.jacfwd``), a fixed iteration count, weak priors on the knots and the curvature.
+
+Functional core: :func:`deform_template` (the model), :func:`fit_to_vertices` (the model's
+parameters of a given bent surface, e.g. the curve route's, as a start), :func:`fit_surface_bend`
+(the fit to the cloud), :func:`centreline` (for the FEM).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from stickwarp.bendfit import model as M
+
+__all__ = ["N_BEND", "SurfaceFit", "deform_template", "fit_to_vertices", "fit_surface_bend", "centreline",
+           "surface_normals"]
+
+#: bend parameters: ``kappa_1 (a, b, c)``, ``kappa_2 (a, b, c)``, ``(s_t, s_b)``; units 1/m, 1/m^2, m
+N_BEND = 8
+_KAPPA = slice(0, 6)
+_KNOTS = slice(6, 8)
+
+
+@dataclass
+class SurfaceFit:
+    """The fitted pose and bend (float64 tensors on the fit's device).
+
+    Attributes:
+        rotation: (3, 3) template -> world rotation of the butt's section.
+        translation: (3,) metres.
+        bend: (8,) bend parameters (:data:`N_BEND`), template frame.
+        vertices: (V, 3) the bent, posed template surface, world metres.
+        inliers: () number of vertices with a positive weight in the last iteration.
+        residual_rms_m: () weighted RMS of the inliers' point-to-plane residuals, metres.
+    """
+
+    rotation: torch.Tensor
+    translation: torch.Tensor
+    bend: torch.Tensor
+    vertices: torch.Tensor
+    inliers: torch.Tensor
+    residual_rms_m: torch.Tensor
+
+
+def _table(length_m: float, samples: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.linspace(0.0, float(length_m), samples, dtype=dtype, device=device)
+
+
+def _sections(bend: torch.Tensor, s: torch.Tensor, reference_m: float) -> torch.Tensor:
+    """Section rotations (..., S, 3, 3) at arc lengths ``s`` (S,) of bend parameters (..., 8)."""
+    kappa = bend[..., _KAPPA].reshape(*bend.shape[:-1], 2, 3)
+    w = M.curvature_integral(s, bend[..., _KNOTS], kappa, reference_m)  # (..., 2, S)
+    v = torch.stack([w[..., 0, :], w[..., 1, :], torch.zeros_like(w[..., 0, :])], -1)
+    return M.rotation_vector_matrix(v)
+
+
+def deform_template(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, reference_m: float = 0.6,
+                    table_samples: int = 129, arc_m: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The template surface bent by ``bend``, in the template frame.
+
+    Args:
+        rest: (V, 3) rest vertices, template frame, metres (shaft along +z, butt at z = 0).
+        bend: (8,) bend parameters (:data:`N_BEND`).
+        length_m: the heel's arc length L, metres.
+        reference_m: the curvature's reference arc length (the ``b`` term's origin), metres.
+        table_samples: samples of the centreline's integral from 0 to L.
+        arc_m: (V,) each vertex's arc length, metres (``None``: ``clamp(z, 0, L)``). The blade and
+            hosel vertices beside the shaft's end move with the heel's section: pass
+            :attr:`stickwarp.synth.scene.StickGeometry.arc_s` (the generator's rule).
+
+    Returns:
+        ``(vertices (V, 3), sections (V, 3, 3))``: bent vertices and each vertex's section rotation.
+
+    Example:
+        >>> import torch
+        >>> rest = torch.tensor([[0.01, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+        >>> v, _ = deform_template(rest, torch.zeros(8, dtype=torch.float64), length_m=1.45)
+        >>> bool(torch.allclose(v, rest))
+        True
+    """
+    s_tab = _table(length_m, table_samples, rest.dtype, rest.device)
+    Q_tab = _sections(bend, s_tab, reference_m)
+    tangents = Q_tab[..., :, 2]
+    ds = s_tab[1] - s_tab[0]
+    steps = 0.5 * ds * (tangents[1:] + tangents[:-1])
+    c_tab = torch.cat([torch.zeros_like(steps[:1]), torch.cumsum(steps, 0)], 0)
+    s = rest[:, 2].clamp(0.0, float(length_m)) if arc_m is None else arc_m.to(rest.dtype)
+    f = s / ds
+    i = f.floor().long().clamp(0, table_samples - 2)
+    f = (f - i)[:, None]
+    # the centreline between table samples: along the exact tangent of the sample below, with the
+    # chord's correction (second order in the sample spacing)
+    c = c_tab[i] + f * (c_tab[i + 1] - c_tab[i])
+    Q = _sections(bend, s, reference_m)
+    off = torch.stack([rest[:, 0], rest[:, 1], rest[:, 2] - s], -1)
+    return c + (Q @ off[..., None])[..., 0], Q
+
+
+def centreline(fit: SurfaceFit, s: torch.Tensor, *, length_m: float, reference_m: float = 0.6,
+               table_samples: int = 129) -> torch.Tensor:
+    """World centreline points (S, 3) float64 of a fit at arc lengths ``s`` (S,) in [0, L], metres."""
+    on_axis = torch.stack([torch.zeros_like(s), torch.zeros_like(s), s], -1).to(fit.bend.dtype)
+    c, _ = deform_template(on_axis, fit.bend, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
+    return c @ fit.rotation.T + fit.translation
+
+
+def surface_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """Area-weighted unit vertex normals (V, 3) of a triangle mesh (faces (F, 3) long)."""
+    v = vertices
+    fn = torch.linalg.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]], dim=-1)
+    n = torch.zeros_like(v)
+    for k in range(3):
+        n.index_add_(0, faces[:, k], fn)
+    return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+
+
+def _exp_so3(w: torch.Tensor) -> torch.Tensor:
+    return M.rotation_vector_matrix(w)
+
+
+def _posed(rest: torch.Tensor, R: torch.Tensor, t: torch.Tensor, centre: torch.Tensor, bend: torch.Tensor,
+           delta: torch.Tensor, length_m: float, reference_m: float, table_samples: int,
+           arc_m: torch.Tensor | None = None) -> torch.Tensor:
+    """World vertices for the increment ``delta`` (14,): rotation about ``centre``, translation, bend."""
+    v, _ = deform_template(rest, bend + delta[6:], length_m=length_m, reference_m=reference_m,
+                           table_samples=table_samples, arc_m=arc_m)
+    x = v @ R.T + t - centre
+    return x @ _exp_so3(delta[:3]).T + centre + delta[3:6]
+
+
+def _fold(R: torch.Tensor, t: torch.Tensor, centre: torch.Tensor, delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    dR = _exp_so3(delta[:3])
+    return dR @ R, dR @ (t - centre) + centre + delta[3:6]
+
+
+def _bend_prior(bend0: torch.Tensor, *, knot_sd_m: float, curvature_sd_per_m: float, slope_sd_per_m2: float
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean (8,), inverse variances (8,)) of the weak Gaussian prior on the bend."""
+    dt, dev = bend0.dtype, bend0.device
+    mean = torch.cat([torch.zeros(6, dtype=dt, device=dev), bend0[_KNOTS]])
+    sd = torch.tensor([curvature_sd_per_m, slope_sd_per_m2, slope_sd_per_m2] * 2 + [knot_sd_m] * 2, dtype=dt, device=dev)
+    return mean, 1.0 / (sd * sd)
+
+
+def _clamp_knots(bend: torch.Tensor, length_m: float, min_gap_m: float) -> torch.Tensor:
+    st = bend[6].clamp(0.0, length_m - 2 * min_gap_m)
+    sb = torch.maximum(bend[7], st + min_gap_m).clamp(max=length_m)
+    return torch.cat([bend[:6], st.reshape(1), sb.reshape(1)])
+
+
+def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor,
+                    bend: torch.Tensor | None = None, *, length_m: float, weights: torch.Tensor | None = None,
+                    iterations: int = 6, reference_m: float = 0.6, table_samples: int = 129,
+                    knot_sd_m: float = 0.3, min_gap_m: float = 0.05, arc_m: torch.Tensor | None = None,
+                    bottom_knot_candidates_m: tuple[float, ...] = (0.40, 0.45, 0.50, 0.55, 0.60, 0.65, 0.70, 0.75, 0.80),
+                    candidate_iterations: int = 4) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The pose and bend whose bent template best matches ``target`` vertex by vertex (least squares).
+
+    Turns a bent surface of another model (the curve route's plane-section skin, the FEM's) into
+    this model's parameters: the start of :func:`fit_surface_bend`.
+
+    Args:
+        rest: (V, 3) rest template, template frame, metres. target: (V, 3) bent surface, world metres.
+        rotation, translation: (3, 3), (3,) start pose (template -> world).
+        bend: (8,) start bend (``None``: straight, knots at 0.05 and 0.55 m).
+        weights: (V,) per-vertex weights (``None``: all 1).
+        arc_m: (V,) the vertices' arc lengths (:func:`deform_template`).
+        bottom_knot_candidates_m: without a start bend, each of these bottom knots is fitted for
+            ``candidate_iterations`` and the best continues: the cost has a minimum per knot (the
+            hinge's slopes trade against the knot; from 0.55 m a true knot at 0.68 m stopped at 0.65 m,
+            0.3 deg off in A-B).
+
+    Returns:
+        ``(rotation (3, 3), translation (3,), bend (8,))`` float64.
+    """
+    if bend is None and bottom_knot_candidates_m:
+        best = None
+        for sb in bottom_knot_candidates_m:
+            start = torch.tensor([0.0] * 6 + [0.05, float(sb)], dtype=torch.float64, device=rest.device)
+            R, t, b = fit_to_vertices(rest, target, rotation, translation, start, length_m=length_m, weights=weights,
+                                      iterations=candidate_iterations, reference_m=reference_m,
+                                      table_samples=table_samples, knot_sd_m=knot_sd_m, min_gap_m=min_gap_m, arc_m=arc_m)
+            v, _ = deform_template(rest.to(torch.float64), b, length_m=length_m, reference_m=reference_m,
+                                   table_samples=table_samples, arc_m=arc_m)
+            e = (v @ R.T + t - target.to(rest.device, torch.float64)).square().sum(-1)
+            cost = float((e if weights is None else e * weights.to(e)).sum())
+            if best is None or cost < best[0]:
+                best = (cost, R, t, b)
+        _, rotation, translation, bend = best
+    dt, dev = torch.float64, rest.device
+    rest = rest.to(dt)
+    target = target.to(dev, dt)
+    R, t = rotation.to(dev, dt), translation.to(dev, dt)
+    b = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=dt, device=dev) if bend is None else bend.to(dev, dt)
+    w = torch.ones(rest.shape[0], dtype=dt, device=dev) if weights is None else weights.to(dev, dt)
+    mean, inv_var = _bend_prior(b, knot_sd_m=knot_sd_m, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
+    prior_w = 1e-6 * w.sum()  # a whisper: keeps unidentified knots (a straight stick) where they are
+    zero = torch.zeros(14, dtype=dt, device=dev)
+    for _ in range(iterations):
+        centre = (rest @ R.T + t).mean(0)
+
+        def residual(delta: torch.Tensor) -> torch.Tensor:
+            return (_posed(rest, R, t, centre, b, delta, length_m, reference_m, table_samples, arc_m)
+                    - target).reshape(-1)
+
+        r = residual(zero)
+        J = torch.func.jacfwd(residual)(zero)
+        ww = w.repeat_interleave(3)
+        A = (J * ww[:, None]).T @ J
+        g = (J * (ww * r)[:, None]).sum(0)
+        prior = torch.cat([torch.zeros(6, dtype=dt, device=dev), prior_w * inv_var])
+        g = g + torch.cat([torch.zeros(6, dtype=dt, device=dev), prior_w * inv_var * (b - mean)])
+        A = A + torch.diag(prior + 1e-9 * torch.diagonal(A).clamp_min(1e-12))
+        delta = -torch.linalg.solve(A, g)
+        R, t = _fold(R, t, centre, delta)
+        b = _clamp_knots(b + delta[6:], length_m, min_gap_m)
+    return R, t, b
+
+
+def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, rotation: torch.Tensor,
+                     translation: torch.Tensor, bend: torch.Tensor, viewpoint: torch.Tensor, *, length_m: float,
+                     radii_m: tuple[float, ...] = (0.02, 0.015, 0.012, 0.01), iterations_per_radius: int = 3,
+                     occluder_m: float = 0.008, crop_m: float = 0.05, exclude_below_m: float | None = 0.15,
+                     damping: float = 1e-3, knot_sd_m: float = 0.15, curvature_sd_per_m: float = 2.0,
+                     slope_sd_per_m2: float = 10.0, prior_scale_m: float = 0.002, reference_m: float = 0.6,
+                     table_samples: int = 129, min_gap_m: float = 0.05, association: str = "nearest", second_component_scale: float = 1.0,
+                     pixel_rad: float = 0.003, arc_m: torch.Tensor | None = None) -> SurfaceFit:
+    """Pose and bend of the template fitted to a one-sided, cluttered cloud (see the module doc).
+
+    Args:
+        points: (N, 3) cloud, world metres (the motion-pruned points).
+        rest: (V, 3) rest template surface, template frame, metres; rest_normals: (V, 3) its outward
+            unit normals.
+        rotation, translation: (3, 3), (3,) start pose (template -> world); bend: (8,) start bend.
+        viewpoint: (3,) the camera centre, world metres (which side of the stick the cloud sees).
+        length_m: the heel's arc length, metres.
+        radii_m: per pass, the pairing distance and Tukey cut-off, metres.
+        iterations_per_radius: Gauss-Newton iterations per pass.
+        occluder_m: a cloud point this far in front of its vertex along the camera ray is an
+            occluder (glove, arm), metres.
+        crop_m: cloud points further than this from the start surface take no part, metres.
+        exclude_below_m: vertices with rest z under this take no part (the top hand's glove wraps
+            the butt); ``None``: all.
+        damping: Levenberg-Marquardt damping relative to the normal matrix's diagonal.
+        association: ``nearest`` (each camera-facing vertex pairs with its nearest cloud point, as
+            :func:`stickwarp.pipeline.refine.refine_visible`) or ``projective`` (each cloud point
+            with the camera-facing vertex nearest its camera ray, within ``pixel_rad`` radians: the
+            ray's hit, where the depth noise lies).
+        second_component_scale: the second bending component's priors are this times tighter
+            (``< 1``: a bend mostly in the first component's plane; 1: no preference).
+        arc_m: (V,) the vertices' arc lengths (:func:`deform_template`).
+        knot_sd_m, curvature_sd_per_m, slope_sd_per_m2: standard deviations of the weak priors (knots
+            toward their start, curvature and its slopes toward zero), each scaled so that one sd
+            costs as much as every weighted pair off by ``prior_scale_m``.
+
+    Returns:
+        :class:`SurfaceFit`.
+    """
+    if points.ndim != 2 or points.shape[-1] != 3 or rest.ndim != 2 or rest.shape[-1] != 3:
+        raise ValueError(f"fit_surface_bend: expected (N, 3) points and (V, 3) rest vertices, got "
+                         f"{tuple(points.shape)}, {tuple(rest.shape)}")
+    if bend.shape != (N_BEND,):
+        raise ValueError(f"fit_surface_bend: expected a ({N_BEND},) bend, got {tuple(bend.shape)}")
+    from stickwarp.pipeline.refine import _within
+
+    dt, dev = torch.float64, rest.device
+    rest = rest.to(dt)
+    n_rest = rest_normals.to(dev, dt)
+    R, t = rotation.to(dev, dt), translation.to(dev, dt)
+    b = bend.to(dev, dt)
+    eye = viewpoint.to(dev, dt).reshape(3)
+    p = points.to(dev, dt)
+    usable = torch.ones(rest.shape[0], dtype=torch.bool, device=dev)
+    if exclude_below_m is not None:
+        usable = rest[:, 2] >= exclude_below_m
+    zero = torch.zeros(14, dtype=dt, device=dev)
+    arc = None if arc_m is None else arc_m.to(dev, dt)
+    v_start, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
+                                 arc_m=arc)
+    v_start = v_start @ R.T + t
+    if p.shape[0]:
+        p = p[_within(p, v_start, crop_m, 4096)]
+    mean, inv_var = _bend_prior(b, knot_sd_m=knot_sd_m, curvature_sd_per_m=curvature_sd_per_m,
+                                slope_sd_per_m2=slope_sd_per_m2)
+    if second_component_scale != 1.0:  # the bend out of the load's plane: held closer to zero
+        inv_var = torch.cat([inv_var[:3], inv_var[3:6] / second_component_scale ** 2, inv_var[6:]])
+    inliers = torch.zeros((), dtype=dt, device=dev)
+    rms = torch.full((), float("nan"), dtype=dt, device=dev)
+    if p.shape[0] >= 10:
+        for radius in radii_m:
+            for _ in range(iterations_per_radius):
+                vb, Q = deform_template(rest, b, length_m=length_m, reference_m=reference_m,
+                                        table_samples=table_samples, arc_m=arc)
+                v = vb @ R.T + t
+                n = ((R @ Q) @ n_rest[..., None])[..., 0]
+                ray = v - eye
+                ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+                facing = usable & ((n * ray).sum(-1) < 0.0)
+                if association == "projective":
+                    # cloud -> template along the camera rays: each point pairs with the facing vertex
+                    # nearest its ray (the ray's hit, approximately), the depth noise is along the ray
+                    fv = facing.nonzero()[:, 0]
+                    if fv.numel() == 0:
+                        break
+                    dp = p - eye
+                    dp = dp / dp.norm(dim=-1, keepdim=True)
+                    ang, jj = torch.cdist(dp, ray[fv]).min(dim=1)
+                    fi = fv[jj]
+                    q = p
+                    vf, nf, rf = v[fi], n[fi], ray[fi]
+                    dist = (q - vf).norm(dim=-1)
+                    front = ((q - vf) * rf).sum(-1) < -occluder_m
+                    r = ((vf - q) * nf).sum(-1)
+                    u = r / radius
+                    ok = ~front & (ang < pixel_rad) & (u.abs() < 1.0)
+                else:
+                    fi = facing.nonzero()[:, 0]
+                    if fi.numel() == 0:
+                        break
+                    dist, j = torch.cdist(v[fi], p).min(dim=1)
+                    q = p[j]
+                    vf, nf, rf = v[fi], n[fi], ray[fi]
+                    front = ((q - vf) * rf).sum(-1) < -occluder_m
+                    r = ((vf - q) * nf).sum(-1)
+                    u = r / radius
+                    ok = ~front & (dist < radius) & (u.abs() < 1.0)
+                w = torch.where(ok, (1.0 - u * u) ** 2, torch.zeros_like(u))
+                centre = v.mean(0)
+
+                def residual(delta: torch.Tensor) -> torch.Tensor:
+                    x = _posed(rest[fi], R, t, centre, b, delta, length_m, reference_m, table_samples,
+                               None if arc is None else arc[fi])
+                    return ((x - q) * nf).sum(-1)
+
+                J = torch.func.jacfwd(residual)(zero)
+                A = (J * w[:, None]).T @ J
+                g = (J * (w * r)[:, None]).sum(0)
+                k = w.sum() * prior_scale_m ** 2
+                prior = torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var])
+                g = g + torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var * (b - mean)])
+                diag = torch.diagonal(A)
+                lam = damping * diag[:6].sum().clamp_min(1e-12) / 6.0 + 1e-12
+                lm = torch.cat([lam.expand(6), damping * diag[6:] + 1e-12])
+                delta = -torch.linalg.solve(A + torch.diag(prior + lm), g)
+                R, t = _fold(R, t, centre, delta)
+                b = _clamp_knots(b + delta[6:], length_m, min_gap_m)
+                inliers = (w > 0).sum().to(dt)
+                rms = torch.sqrt((w * r * r).sum() / w.sum().clamp_min(1e-12))
+    vb, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
+                            arc_m=arc)
+    return SurfaceFit(R, t, b, vb @ R.T + t, inliers, rms)

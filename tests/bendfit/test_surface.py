@@ -1,0 +1,113 @@
+"""The surface bend fit (stickwarp.bendfit.surface) against the generator's analytic bends."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from stickwarp.bendfit import surface as S
+from stickwarp.measure import bend_angles_deg
+
+
+def _state(profile: str, shot: str = "slap", seed: int = 0):
+    from stickwarp.synth import ShotModel, SynthConfig
+
+    cfg = SynthConfig(load_profile=profile, occlusion=False, clutter=False)
+    m = ShotModel(shot, seed, config=cfg)
+    return m, m.state(int(round(m.draw.peak_time_s * cfg.fps)))
+
+
+def _angles(fit_R, fit_t, bend, markers: dict, L: float, pairs) -> dict:
+    names = list(markers)
+    rest = torch.as_tensor(np.concatenate([np.asarray(markers[n], np.float64).reshape(3, 3) for n in names]))
+    v, _ = S.deform_template(rest, bend, length_m=L)
+    v = v @ fit_R.T + fit_t
+    got = bend_angles_deg({n: v[3 * k:3 * k + 3] for k, n in enumerate(names)},
+                          {n: rest[3 * k:3 * k + 3] for k, n in enumerate(names)}, pairs)
+    return {k: float(x) for k, x in got.items()}
+
+
+def test_straight_is_identity_and_constant_curvature_is_an_arc(device):
+    rest = torch.tensor([[0.0, 0.0, z] for z in np.linspace(0.0, 1.45, 30)], dtype=torch.float64, device=device)
+    zero = torch.zeros(8, dtype=torch.float64, device=device)
+    v, Q = S.deform_template(rest, zero, length_m=1.45)
+    assert torch.allclose(v, rest) and torch.allclose(Q, torch.eye(3, dtype=torch.float64, device=device).expand_as(Q))
+    k = 0.4  # 1/m about x from the butt (top knot at 0): an arc of radius 2.5 m in the y-z plane
+    bend = torch.tensor([k, 0, 0, 0, 0, 0, 0.0, 1.0], dtype=torch.float64, device=device)
+    v, _ = S.deform_template(rest, bend, length_m=1.45, table_samples=513)
+    centre = torch.tensor([0.0, -1.0 / k, 0.0], dtype=torch.float64, device=device)
+    radius = (v - centre).norm(dim=1)
+    assert torch.allclose(radius, torch.full_like(radius, 1.0 / k), atol=2e-6)
+
+
+@pytest.mark.parametrize("profile", ["three_point", "cantilever"])
+def test_model_parameters_of_the_true_bend(profile, device):
+    """The generator's bent surface is this model's: fitted vertex by vertex, 0.2 mm and 0.05 deg."""
+    m, st = _state(profile)
+    g = m.stick
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    target = torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
+    R, t, b = S.fit_to_vertices(rest, target, pose[:3, :3], pose[:3, 3], length_m=g.heel_s_m, iterations=10, arc_m=arc)
+    v, _ = S.deform_template(rest, b, length_m=g.heel_s_m, arc_m=arc)
+    assert float(((v @ R.T + t) - target).norm(dim=1).max()) < 2e-4
+    got = _angles(R, t, b, g.markers, g.heel_s_m, m.pairs)
+    for key, true in st.angles_deg.items():
+        assert abs(got[key] - true) < 0.05, (key, got[key], true)
+
+
+def test_fit_to_a_noisy_one_sided_cloud_with_clutter(device):
+    """Depth noise along the camera rays, the back side unseen, clutter: the bend from a start 20 %
+    short of it and 1 deg / 5 mm off, within 0.6 deg; the same start without the fit is > 3 deg off."""
+    m, st = _state("three_point")
+    g = m.stick
+    L = g.heel_s_m
+    rng = np.random.default_rng(3)
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    faces = torch.as_tensor(np.asarray(g.faces, np.int64), device=device)
+    normals = S.surface_normals(rest, faces)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R0, t0, b_true = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
+                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10)
+    verts = np.asarray(st.stick_vertices, np.float64)
+    eye = verts.mean(0) + 3.4 * np.array([0.0, -1.0, 0.25]) / math.hypot(1.0, 0.25)
+    v_true, Q = S.deform_template(rest, b_true, length_m=L)
+    n_world = (((R0 @ Q) @ normals[..., None])[..., 0]).cpu().numpy()
+    ray = verts - eye
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    seen = np.nonzero((n_world * ray).sum(1) < -0.2)[0]
+    seen = rng.choice(seen, size=min(400, len(seen)), replace=False)
+    depth = np.linalg.norm(verts[seen] - eye, axis=1) + rng.normal(0.0, 0.003, len(seen))
+    points = eye + depth[:, None] * ray[seen]
+    clutter = verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
+    cloud = torch.as_tensor(np.concatenate([points, clutter]), device=device)
+    # the start: bend 20 % short, turned by 1 deg about the shaft's normal, moved 5 mm
+    b0 = b_true.clone()
+    b0[:6] *= 0.8
+    turn = S._exp_so3(torch.tensor([math.radians(1.0), 0.0, 0.0], dtype=torch.float64, device=device))
+    R1 = turn @ R0
+    t1 = t0 + torch.tensor([0.005, 0.0, -0.003], dtype=torch.float64, device=device)
+    truth = st.angles_deg
+    start = _angles(R1, t1, b0, g.markers, L, m.pairs)
+    assert max(abs(start[k] - truth[k]) for k in truth) > 3.0
+    fit = S.fit_surface_bend(cloud, rest, normals, R1, t1, b0, torch.as_tensor(eye, device=device), length_m=L,
+                             exclude_below_m=None)
+    got = _angles(fit.rotation, fit.translation, fit.bend, g.markers, L, m.pairs)
+    for key, true in truth.items():
+        assert abs(got[key] - true) < 0.6, (key, got[key], true)
+    assert float(fit.inliers) > 200
+    assert float(fit.residual_rms_m) < 0.004
+
+
+def test_shape_errors_name_the_argument():
+    z = torch.zeros(8, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"\(N, 3\) points"):
+        S.fit_surface_bend(torch.zeros(5, 2), torch.zeros(4, 3), torch.zeros(4, 3), torch.eye(3), torch.zeros(3), z,
+                           torch.zeros(3), length_m=1.45)
+    with pytest.raises(ValueError, match=r"\(8,\) bend"):
+        S.fit_surface_bend(torch.zeros(5, 3), torch.zeros(4, 3), torch.zeros(4, 3), torch.eye(3), torch.zeros(3),
+                           torch.zeros(7), torch.zeros(3), length_m=1.45)
