@@ -686,8 +686,17 @@ def fem_coarse_centroid_kernel(
     agg_offsets: wp.array(dtype=int),
     agg_nodes: wp.array(dtype=int),
     centroid: wp.array(dtype=wp.vec3d),
+    coarse_diag: wp.array(dtype=mat66d),
+    coarse_off: wp.array(dtype=mat66d),
+    coarse_rhs: wp.array(dtype=wp.float64),
 ):
+    """Slice ``j``'s centroid; also clears its blocks of the coarse matrix (assembled next by
+    atomics) and of the restriction buffer (three memsets fewer)."""
     j = wp.tid()
+    coarse_diag[j] = mat66d()
+    coarse_off[j] = mat66d()
+    for m in range(6):
+        coarse_rhs[6 * j + m] = wp.float64(0.0)
     c = wp.vec3d()
     start = agg_offsets[j]
     stop = agg_offsets[j + 1]

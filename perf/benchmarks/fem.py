@@ -59,7 +59,8 @@ QUICK_SIZES = [2_000, 8_000, 16_000]
 JACOBI_MAX_TETS_CPU = 40_000
 SEQUENCE = list(range(3, 15)) + list(range(13, 3, -1))  # ping-pong: consecutive frames only
 #: the FEM as it was before the two-level preconditioner (its defaults then)
-BEFORE = dict(preconditioner="jacobi", outer_iterations=3, proximal_relative=1.0e-4, cg_absolute_tolerance_n=1.0)
+BEFORE = dict(preconditioner="jacobi", outer_iterations=3, proximal_relative=1.0e-4, cg_absolute_tolerance_n=1.0,
+              cg_solver="warp")
 #: the CG before the fused one (Warp's cg on CUDA, the host CG on CPU), same settings otherwise
 LEGACY_CG = dict(cg_solver="warp")
 

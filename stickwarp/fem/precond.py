@@ -80,13 +80,13 @@ class TwoLevelPreconditioner:
         """Rebuilds the coarse matrix and its factor at positions ``x`` (V,) vec3d with the element
         rotations ``rotation`` (T,) (the block-Jacobi inverse is the solver's ``inv_diag``)."""
         s, dev, n = self.solver, self.device, self.num_slices
+        # the centroids; the coarse matrix and ``coarse_rhs`` (kept zero between applications by
+        # ``apply``) cleared by the same launch
         wp.launch(K.fem_coarse_centroid_kernel, dim=n, device=dev,
-                  inputs=[x, self.agg_offsets, self.agg_nodes], outputs=[self.centroid], record_tape=False)
+                  inputs=[x, self.agg_offsets, self.agg_nodes],
+                  outputs=[self.centroid, self.coarse_diag, self.coarse_off, self.coarse_rhs], record_tape=False)
         wp.launch(K.fem_coarse_offset_kernel, dim=s.num_nodes, device=dev,
                   inputs=[x, self.aggregate, self.centroid], outputs=[self.offset], record_tape=False)
-        self.coarse_diag.zero_()
-        self.coarse_off.zero_()
-        self.coarse_rhs.zero_()  # (kept zero between applications by ``apply``)
         wp.launch(K.fem_coarse_element_kernel, dim=s.num_tets, device=dev,
                   inputs=[s.tets, s.Dm_inv, s.volume, s.material, rotation, self.aggregate, self.offset],
                   outputs=[self.coarse_diag, self.coarse_off], record_tape=False)
