@@ -1133,8 +1133,7 @@ def fem_cg_setup_kernel(
 ):
     """CG from ``x = 0``: ``r = b``, ``zj = D^-1 r``, ``r.r`` and ``r.zj`` into slot 0, ``P^T r``
     (``scalars`` and ``coarse_rhs`` cleared before)."""
-    blk, lane = wp.tid()
-    i = blk * block + lane
+    i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
     rr = wp.float64(0.0)
     rz = wp.float64(0.0)
     if i < num_nodes:
@@ -1189,8 +1188,7 @@ def fem_cg_matvec_kernel(
     ``max(T, S, V, len(coarse_rhs))`` threads) and ``p'^T A p'`` (summed per element as
     ``V sigma : eps``, non-negative by construction) for ``p' = z + beta p``; clears
     ``coarse_rhs`` (read by the last coarse solve) and the scalar slots of iteration k + 1."""
-    blk, lane = wp.tid()
-    i = blk * block + lane
+    i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
     k = state[0]
     energy = wp.float64(0.0)
     if state[2] != 0:
@@ -1261,8 +1259,7 @@ def fem_cg_update_kernel(
 ):
     """``p = p'``, ``alpha = rz / p^T A p``, ``x += alpha p``, ``r -= alpha q`` (then ``q = 0``),
     ``zj = D^-1 r``; ``r.r``, ``r.zj`` into slot k + 1 and ``P^T r`` into ``coarse_rhs``."""
-    blk, lane = wp.tid()
-    i = blk * block + lane
+    i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
     k = state[0]
     rr = wp.float64(0.0)
     rz = wp.float64(0.0)
@@ -1329,8 +1326,7 @@ def fem_cg_coarse_dense_kernel(
     """``yc = Ac^-1 (P^T r)`` with the explicit inverse (thread ``i`` reads column ``i``),
     ``(P^T r).yc`` into slot k + 1, and the convergence test (thread 0). Only thread 0 reads the
     condition (it writes it)."""
-    blk, lane = wp.tid()
-    i = blk * block + lane
+    i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
     k = state[1]
     v = wp.float64(0.0)
     if i < n:

@@ -99,6 +99,7 @@ def _beam_problem(target_tets: int, device: str, config: dict | None = None):
         state[0] = 1 - state[0]
         solver.step(targets[state[0]])
 
+    step.position, step.period = state, 2  # which of the two curves was last (aligns a twin)
     return solver, step, (n, ny, nz)
 
 
@@ -125,6 +126,7 @@ def _template_problem(template, device: str, config: dict | None = None):
         bender.move_rigidly(*_delta(states[a].pose, states[b].pose))  # what ICP gives the pipeline
         bender.bend(curves[b])
 
+    step.position, step.period = k, len(SEQUENCE)  # where in SEQUENCE the last frame was (aligns a twin)
     bender.bend(curves[SEQUENCE[0]])
     return bender, step
 
@@ -274,6 +276,46 @@ def _launch_counts(step, solver, ctx: Context, calls: int = 6, prefix: str = "")
     return out
 
 
+def _warp_cg_cuda_path_counts(step, solver, ctx: Context) -> dict:
+    """On CPU: the launch counts of the earlier CG's CUDA code path (Warp's ``cg`` with its
+    device-side test, ``check_every=0``, which on CPU runs a host loop over the same launches),
+    by swapping it into the ``cg_solver="warp"`` twin (its host CG is done with by then). On CUDA
+    a step's graph holds per iteration 2 nodes more for the two tiled dots' second pass (3V > 512),
+    1 fewer for the coarse solve (one dense product instead of a copy and the sweeps) and 1 more
+    for the while node's condition kernel: ``warp_cg_cuda_graph_nodes_per_cg_iteration``."""
+    import warp.optim.linear as wpl
+
+    cfg = solver.config
+    solver._cg = wpl.cg(solver.operator, solver._rhs[0], solver._dx[0], tol=cfg.cg_tolerance,
+                        atol=cfg.cg_absolute_tolerance_n, maxiter=cfg.cg_max_iterations, M=solver.preconditioner,
+                        check_every=0, use_graph=False, run=False)
+    solver._cg_on_device = True
+    for _ in range(2):
+        step()
+    out = _launch_counts(step, solver, ctx, calls=4, prefix="warp_cg_cuda_code_path_")
+    per_it = out.get("warp_cg_cuda_code_path_launches_per_cg_iteration")
+    if per_it is not None:
+        dots = 2 if 3 * solver.num_nodes > 512 else 0
+        coarse = -1 if solver._two_level is not None else 0
+        out["warp_cg_cuda_graph_nodes_per_cg_iteration"] = per_it + dots + coarse + 1
+    return out
+
+
+INTERLEAVED = 12
+
+
+def _timed_call(step, solver, ctx: Context) -> tuple[float, int]:
+    """(ms, CG iterations) of one step: this process's CPU time on CPU, the wall clock on CUDA."""
+    from harness import synchronize
+
+    synchronize(ctx.device)
+    start, start_cpu = time.perf_counter(), time.process_time()
+    step()
+    synchronize(ctx.device)
+    ms = (time.process_time() - start_cpu if ctx.device == "cpu" else time.perf_counter() - start) * 1e3
+    return ms, sum(solver.last_cg_iterations())
+
+
 def _stats_both(ctx: Context, step, solver, jacobi, legacy=None):
     """The row's extras: its own iterations and launch counts; the block-Jacobi twin's time and
     iterations; and the earlier CG (``cg_solver="warp"``) twin's time, iterations and launch counts
@@ -282,26 +324,36 @@ def _stats_both(ctx: Context, step, solver, jacobi, legacy=None):
     def extra():
         row = _iteration_stats(step, solver, ctx)
         row.update(_launch_counts(step, solver, ctx))
+        if ctx.device == "cpu" and solver._fused_cg and "launches_per_cg_iteration" in row:
+            # on CUDA: the search direction is formed in the matvec (no launch of its own), and the
+            # while node adds its condition kernel
+            row["cuda_graph_nodes_per_cg_iteration"] = (row["launches_per_cg_iteration"]
+                                                        - solver._cg_work.stored_direction + 1)
         if legacy is not None:
             l_step, l_solver = legacy
             for _ in range(2):
                 l_step()  # warm up (and on CUDA capture) the twin
             row.update(_launch_counts(l_step, l_solver, ctx, prefix="warp_cg_"))
+            # interleaved call by call on the same frames (the 2-core CPU's load changes by the
+            # second, and the CG iterations by the frame): the twin steps on to this row's frame
+            # (consecutive frames: its pose and warm start stay consistent), then both take
+            # INTERLEAVED frames in turn
+            while l_step.position[0] % l_step.period != step.position[0] % step.period:
+                l_step()
             mine, theirs = [], []
-            for _ in range(3):  # interleaved: the 2-core CPU's load changes by the second
-                a = _iteration_stats(step, solver, ctx, calls=4)
-                b = _iteration_stats(l_step, l_solver, ctx, calls=4, prefix="warp_cg_")
-                mine.append(a)
-                theirs.append(b)
-            key = "cpu_ms_per_step" if ctx.device == "cpu" else "stats_median_ms"
-            row["interleaved_ms_per_step"] = round(statistics.median(r[key] for r in mine), 3)
-            row["warp_cg_interleaved_ms_per_step"] = round(
-                statistics.median(r["warp_cg_" + ("cpu_ms_per_step" if ctx.device == "cpu" else "median_ms")]
-                                  for r in theirs), 3)
-            row["warp_cg_cg_iterations_per_step"] = round(statistics.mean(
-                r["warp_cg_cg_iterations_per_step"] for r in theirs), 1)
+            for _ in range(INTERLEAVED):
+                mine.append(_timed_call(step, solver, ctx))
+                theirs.append(_timed_call(l_step, l_solver, ctx))
+            for pre, calls in (("", mine), ("warp_cg_", theirs)):
+                ms, its = sum(c[0] for c in calls), sum(c[1] for c in calls)
+                row[f"{pre}interleaved_ms_per_step"] = round(ms / len(calls), 3)
+                row[f"{pre}interleaved_cg_iterations_per_step"] = round(its / len(calls), 1)
+                row[f"{pre}interleaved_ms_per_cg_iteration"] = round(ms / max(its, 1), 4)
             row["speedup_vs_warp_cg"] = round(row["warp_cg_interleaved_ms_per_step"] / row["interleaved_ms_per_step"], 2)
-            row["interleaved_timing"] = key
+            row["interleaved_timing"] = (f"mean of {INTERLEAVED} frames each, the same frames, call by call in turn; "
+                                         + ("this process's CPU time" if ctx.device == "cpu" else "wall clock"))
+            if ctx.device == "cpu":
+                row.update(_warp_cg_cuda_path_counts(l_step, l_solver, ctx))
         row["outer_iterations"] = solver.config.outer_iterations
         if ctx.device == "cpu":
             row["load_average_1min"] = round(os.getloadavg()[0], 2)  # the 2-core CPU is shared
@@ -384,7 +436,79 @@ def bench_precond(ctx: Context) -> list[tuple[str, Case]]:
                                                  extra={"tets": len(tpl.tets)})))
         cases.append(("fem.matvec", Case(fn=lambda s=s, r=r, z=z: s._matvec(r, z, z, 1.0, 0.0), size=size,
                                          extra={"tets": len(tpl.tets), "kind": "matrix-free"})))
+        cases.append(("fem.precond.factor", Case(fn=lambda pc=pc: _coarse_factor(pc), size=size,
+                                                 extra={"tets": len(tpl.tets), "explicit_inverse": pc.explicit_inverse,
+                                                        "what": "the block Cholesky (one thread) and, on CUDA, the "
+                                                                "explicit inverse (6n threads)"})))
+        cases.append(("fem.cg.iteration", _cg_iteration_case(ctx, s, size, len(tpl.tets))))
+        host = _bend_without_solve(tpl, ctx.device)
+        cases.append(("fem.step.host", Case(fn=host, size=size, extra={
+            "tets": len(tpl.tets), "what": "TemplateBender.bend without its FemSolver.step (curve resampling and "
+                                           "stiffness masks in torch, copies, twist and predictor kernels, embedding)"})))
     return cases
+
+
+def _coarse_factor(pc) -> None:
+    import warp as wp
+
+    from stickwarp.kernels import fem as K
+
+    n = pc.num_slices
+    wp.launch(K.fem_coarse_factor_kernel, dim=1, device=pc.device, inputs=[pc.coarse_diag, pc.coarse_off, n],
+              outputs=[pc.factor_diag, pc.factor_off])
+    if pc.explicit_inverse:
+        wp.launch(K.fem_coarse_inverse_kernel, dim=6 * n, device=pc.device, inputs=[pc.factor_diag, pc.factor_off, n],
+                  outputs=[pc.inverse])
+
+
+CG_UNROLL = 10
+
+
+def _cg_iteration_case(ctx: Context, solver, size: str, tets: int) -> Case:
+    """One fused CG iteration (matvec, update, coarse solve + test), the mean of ``CG_UNROLL`` in a
+    row: on CUDA a graph of them (what an iteration costs inside the step's graph, less the while
+    node's condition kernel), on CPU launched directly. The stopping test is disabled (tolerance
+    -1) so that every iteration does its work; the system is the last step's."""
+    import warp as wp
+
+    from stickwarp.kernels import fem as K
+
+    (solve,) = solver._cg_solves.values()
+    w = solver._cg_work
+
+    def arm():
+        # restart the solve with a negative tolerance so it never stops within the unrolled run
+        w.work.zero_()
+        solve._setup.launch()
+        tol = w.scalars[K.CG_TOL : K.CG_TOL + 1]
+        solve._coarse.launch()
+        tol.fill_(-1.0)
+        w.state.assign(np.array([0, 0, 1], dtype=np.int32))
+
+    graph = [None]
+
+    def run():
+        arm()
+        if ctx.device.startswith("cuda") and solver._graph_ok:
+            if graph[0] is None:
+                with wp.ScopedCapture(device=ctx.device, force_module_load=False) as cap:
+                    for _ in range(CG_UNROLL):
+                        solve._body()
+                graph[0] = cap.graph
+            wp.capture_launch(graph[0])
+        else:
+            for _ in range(CG_UNROLL):
+                solve._body()
+
+    return Case(fn=run, size=size, extra={"tets": tets, "iterations_per_run": CG_UNROLL,
+                                          "what": f"{CG_UNROLL} fused CG iterations (divide by it) + a restart "
+                                                  "(memset, setup, coarse solve, 2 small copies)"})
+
+
+def _bend_without_solve(template, device: str):
+    bender, step = _template_problem(template, device)
+    bender.solver.step = lambda targets=None: bender.solver.x  # everything of bend() but the solve
+    return step
 
 
 def _delta(T_from: np.ndarray, T_to: np.ndarray):

@@ -95,8 +95,10 @@ class FusedCG:
         V, T, S = s.num_nodes, s.num_tets, s.num_constraints
 
         def tiled(kernel, n, inputs):
-            return wp.launch_tiled(kernel, dim=[(n + B - 1) // B], block_dim=B, device=dev, inputs=inputs,
-                                   record_cmd=True, record_tape=False)
+            # 1-D over whole blocks (a 2-D launch_tiled grid cost the CPU ~11 ns a thread: 0.3 ms a
+            # matvec at 25.9k tets)
+            return wp.launch(kernel, dim=(n + B - 1) // B * B, block_dim=B, device=dev, inputs=inputs,
+                             record_cmd=True, record_tape=False)
 
         self._setup = tiled(K.fem_cg_setup_kernel, V,
                             [b, s.inv_diag, w.aggregate, w.offset, w.use_coarse, V, B,
