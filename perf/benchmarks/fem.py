@@ -272,7 +272,9 @@ def _launch_counts(step, solver, ctx: Context, calls: int = 6, prefix: str = "")
             with wp.ScopedCapture(device=ctx.device, force_module_load=False):
                 solver._step_body()
         out[f"{prefix}graph_nodes_outside_cg_loop"] = c.kernels + c.memops - c.loop_kernels - c.loop_memops
-        out[f"{prefix}graph_nodes_per_cg_iteration"] = (c.loop_kernels + c.loop_memops) + (1 if c.loop_bodies else 0)
+        # the loop's body once, plus the while node's condition kernel, over the iterations a trip
+        unroll = solver._cg_work.unroll if solver._fused_cg else 1
+        out[f"{prefix}graph_nodes_per_cg_iteration"] = ((c.loop_kernels + c.loop_memops) + (1 if c.loop_bodies else 0)) / unroll
     return out
 
 
@@ -326,9 +328,9 @@ def _stats_both(ctx: Context, step, solver, jacobi, legacy=None):
         row.update(_launch_counts(step, solver, ctx))
         if ctx.device == "cpu" and solver._fused_cg and "launches_per_cg_iteration" in row:
             # on CUDA: the search direction is formed in the matvec (no launch of its own), and the
-            # while node adds its condition kernel
+            # while node adds its condition kernel once a trip of 4 iterations (CgWorkspace.unroll)
             row["cuda_graph_nodes_per_cg_iteration"] = (row["launches_per_cg_iteration"]
-                                                        - solver._cg_work.stored_direction + 1)
+                                                        - solver._cg_work.stored_direction + 1 / 4)
         if legacy is not None:
             l_step, l_solver = legacy
             for _ in range(2):
@@ -493,12 +495,12 @@ def _cg_iteration_case(ctx: Context, solver, size: str, tets: int) -> Case:
             if graph[0] is None:
                 with wp.ScopedCapture(device=ctx.device, force_module_load=False) as cap:
                     for _ in range(CG_UNROLL):
-                        solve._body()
+                        solve._iteration()
                 graph[0] = cap.graph
             wp.capture_launch(graph[0])
         else:
             for _ in range(CG_UNROLL):
-                solve._body()
+                solve._iteration()
 
     return Case(fn=run, size=size, extra={"tets": tets, "iterations_per_run": CG_UNROLL,
                                           "what": f"{CG_UNROLL} fused CG iterations (divide by it) + a restart "

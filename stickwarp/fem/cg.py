@@ -18,8 +18,8 @@ Dot products are float64, summed per block (one atomic a block on CUDA), in rota
 nothing is cleared or copied between iterations. A solve is one memset and two launches (the setup:
 ``r = b``, ``x = 0``; the first coarse solve and test), then the loop: ``wp.capture_while`` on the
 condition, i.e. a conditional while node when captured in a CUDA graph (plus Warp's one
-condition-setting kernel per iteration) and a host loop that reads the condition in place on
-CPU (no copy, CPU launches are synchronous). Outside a capture on CUDA (the differentiable mode's
+condition-setting kernel per trip, and a trip is 4 iterations on CUDA) and a host loop that
+reads the condition in place on CPU (no copy, CPU launches are synchronous). Outside a capture on CUDA (the differentiable mode's
 solves) the host tests every ``cg_check_every`` iterations; the kernels are no-ops once the
 condition is 0, so the extra iterations cost launches only, as does the fixed schedule of
 ``cg_max_iterations`` iterations captured where conditional graph nodes are not supported.
@@ -51,6 +51,10 @@ class CgWorkspace:
         # four times a node, made the matvec 2.2x slower: 2.4 against 1.1 ms at 25.9k tets); CUDA:
         # formed per element (one launch fewer per iteration; the arithmetic is hidden by latency)
         self.stored_direction = int(dev.is_cpu)
+        # CG iterations per trip of the loop: Warp's while node adds a condition-setting kernel per
+        # trip, so on CUDA 4 iterations a trip give 3.25 nodes an iteration instead of 4, for at
+        # most 3 no-op iterations (early-exiting kernels) at the end; on CPU the test is free
+        self.unroll = 4 if dev.is_cuda else 1
         pc = s._two_level
         self.use_coarse = int(pc is not None)
         m = 6 * pc.num_slices if pc is not None else 1
@@ -91,6 +95,7 @@ class FusedCG:
         self.work = w
         self.max_iterations = int(max_iterations)
         self.check_every = max(1, int(check_every))
+        self.unroll = w.unroll
         B = w.block
         V, T, S = s.num_nodes, s.num_tets, s.num_constraints
 
@@ -128,12 +133,17 @@ class FusedCG:
                                      inputs=[fd, fo, count, w.coarse_rhs, *test, w.coarse, w.scalars, w.state,
                                              iterations], record_cmd=True, record_tape=False)
 
-    def _body(self) -> None:
+    def _iteration(self) -> None:
         if self._direction is not None:
             self._direction.launch()
         self._matvec.launch()
         self._update.launch()
         self._coarse.launch()
+
+    def _body(self) -> None:
+        """One trip of the loop: ``unroll`` iterations (no-ops once converged)."""
+        for _ in range(self.unroll):
+            self._iteration()
 
     def __call__(self) -> None:
         w = self.work
@@ -148,12 +158,12 @@ class FusedCG:
                 wp.capture_while(w.condition, self._body)
             else:  # a fixed schedule; the iterations past convergence are no-ops
                 for _ in range(self.max_iterations):
-                    self._body()
+                    self._iteration()
         else:
             done = 0
             while done < self.max_iterations:
                 for _ in range(min(self.check_every, self.max_iterations - done)):
-                    self._body()
+                    self._iteration()
                 done += self.check_every
                 if not int(w.condition.numpy()[0]):
                     break

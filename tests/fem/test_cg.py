@@ -125,7 +125,12 @@ def test_iterations_past_convergence_are_noops(device):
     its = solver.last_cg_iterations()
     assert int(solver._cg_work.condition.numpy()[0]) == 0
     for _ in range(3):
-        solve._body()
+        solve._iteration()
+    np.testing.assert_array_equal(solver._dx[0].numpy(), dx)
+    assert solver.last_cg_iterations() == its
+    # a loop of 4 iterations a trip (CUDA's choice) ends on the same solution and count
+    solve.unroll = 4
+    solve()
     np.testing.assert_array_equal(solver._dx[0].numpy(), dx)
     assert solver.last_cg_iterations() == its
     # the same solve with the host test every 7 iterations (as on CUDA outside a graph) agrees
@@ -136,7 +141,7 @@ def test_iterations_past_convergence_are_noops(device):
     done = 0
     while int(w.condition.numpy()[0]) and done < 1000:
         for _ in range(7):
-            solve._body()
+            solve._iteration()
         done += 7
     np.testing.assert_array_equal(solver._dx[0].numpy(), dx)
     assert solver.last_cg_iterations() == its
@@ -155,7 +160,7 @@ def test_launches_per_cg_iteration(device):
 
     wp.Launch.launch = counted
     try:
-        solve._body()
+        solve._iteration()
     finally:
         wp.Launch.launch = replay
     # matvec, update, coarse solve + test; on CPU the search direction is a launch of its own
