@@ -556,3 +556,36 @@ def bench_beam(ctx: Context) -> list[tuple[str, Value]]:
                                        extra={"tets": r.tets, "cg_iterations": r.cg_iterations,
                                               "seconds": round(r.seconds, 3)})))
     return rows
+
+
+@benchmark("fem.step.kernels")
+def bench_step_kernels(ctx: Context) -> list[tuple[str, Value]]:
+    """CUDA only: where one FEM step's GPU time goes, per kernel (Warp's activity timing of the
+    step's launches run directly, not as the graph: a kernel's time is its own, without the graph's
+    node overhead; the CG loop tests the host every ``cg_check_every`` iterations). The pipeline
+    template and the recommended stick, after the usual warm-up frames; one frame each."""
+    import warp as wp
+
+    if not ctx.device.startswith("cuda"):
+        return []
+    rows = []
+    for label, tpl in _templates():
+        bender, step = _template_problem(tpl, ctx.device)
+        for _ in range(3):
+            step()
+        solver = bender.solver
+        wp.synchronize_device(ctx.device)
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMSET | wp.TIMING_MEMCPY)
+        solver._step_body()
+        results = wp.timing_end()
+        per, count = {}, {}
+        for r in results:
+            per[r.name] = per.get(r.name, 0.0) + r.elapsed
+            count[r.name] = count.get(r.name, 0) + 1
+        top = dict(sorted(((k, round(v, 4)) for k, v in per.items()), key=lambda kv: -kv[1]))
+        rows.append(("fem.step.kernels", Value(
+            value=round(sum(per.values()), 4), unit="ms of GPU time, all kernels and memory operations of one step",
+            size=f"{label}, {len(tpl.tets)} tets", extra={"tets": len(tpl.tets),
+                                                            "cg_iterations": sum(solver.last_cg_iterations()),
+                                                            "ms_by_kernel": top, "launches_by_kernel": count})))
+    return rows
