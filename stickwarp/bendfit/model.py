@@ -180,7 +180,14 @@ def transport_frames(tangents: torch.Tensor, start: torch.Tensor) -> torch.Tenso
 
     first = minimal(start[:, 2], tangents[0]) @ start
     steps = minimal(tangents[:-1], tangents[1:])  # (S-1, 3, 3)
-    out = [first]
-    for R in steps:  # evaluation helper, not in the frame loop
-        out.append(R @ out[-1])
-    return torch.stack(out)
+    # out[k] = steps[k-1] ... steps[0] first: an inclusive scan of the matrix products in
+    # ceil(log2 S) batched steps (Hillis-Steele) instead of S-1 dependent 3x3 products (the
+    # pipeline's skinning calls this three times a frame with S = 257; on a GPU every product was
+    # a launch). The products are grouped differently from the sequential loop: the frames agree
+    # with it to ~1e-15 (tests/bendfit: transport_frames against the loop).
+    out = torch.cat([first[None], steps])
+    shift = 1
+    while shift < out.shape[0]:
+        out = torch.cat([out[:shift], out[shift:] @ out[:-shift]])
+        shift *= 2
+    return out

@@ -268,3 +268,30 @@ def test_warp_fit_matches_reference_across_options(options, device):
         fast.fit(*args)
         ref.fit(*args)
         _assert_same_fit(fast, ref)
+
+
+@pytest.mark.parametrize("samples", [1, 2, 3, 17, 257])
+def test_transport_frames_matches_sequential_loop(samples, device):
+    """The log-step scan of :func:`transport_frames` against the sequential product it replaced
+    (each frame the minimal rotation between consecutive tangents times the previous one), on a
+    curve that leaves its plane."""
+    gen = torch.Generator().manual_seed(samples)
+    s = torch.linspace(0.0, 1.4, samples, dtype=torch.float64)
+    t = torch.stack([0.3 * torch.sin(2.0 * s), 0.2 * s ** 2, torch.ones_like(s)], -1)
+    t = t + 0.01 * torch.randn(t.shape, generator=gen, dtype=torch.float64)
+    t = (t / t.norm(dim=-1, keepdim=True)).to(device)
+    start = M.rotation_vector_matrix(torch.tensor([0.1, -0.2, 0.7], dtype=torch.float64)).to(device)
+
+    def minimal(a, b):
+        axis = torch.linalg.cross(a, b, dim=-1)
+        angle = torch.atan2(axis.norm(dim=-1), (a * b).sum(-1))
+        return M.rotation_vector_matrix(axis / axis.norm(dim=-1).clamp_min(1e-30)[..., None] * angle[..., None])
+
+    ref = [minimal(start[:, 2], t[0]) @ start]
+    for k in range(1, samples):
+        ref.append(minimal(t[k - 1], t[k]) @ ref[-1])
+    ref = torch.stack(ref)
+    Q = M.transport_frames(t, start)
+    assert Q.shape == (samples, 3, 3)
+    assert (Q - ref).abs().max().item() < 1e-12
+    assert torch.allclose(Q[:, :, 2], t, atol=1e-12)  # each section's axis on its tangent
