@@ -161,8 +161,11 @@ class ICP:
             wp.copy(self.transform, self.init)
             self.result.zero_()
             return
-        # the grid is built over the first m points of the fixed buffer, so captured kernels stay valid
-        self.grid.build(self.target[:m], 0.5 * self.max_distance_m)
+        # the grid is built over the first m points of the fixed buffer, so captured kernels stay valid.
+        # Cells of max_distance: the search visits every point within its radius whatever the cell
+        # (ties go to the lower index), so the cell only sets the cost; on CPU, on captured pipeline
+        # runs, a whole max_distance took 2/3 of the time of half of it (1/4: 5x, more cells to walk)
+        self.grid.build(self.target[:m], self.max_distance_m)
         if self._use_graph:
             if self._graph is None:
                 with wp.ScopedCapture(device=d) as capture:
