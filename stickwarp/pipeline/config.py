@@ -170,9 +170,10 @@ def _stage_configs() -> dict[str, type]:
     from stickwarp.fem.config import FemConfig
     from stickwarp.motion.config import MotionConfig
     from stickwarp.skeleton.config import SkeletonConfig
+    from stickwarp.stereo.config import StereoConfig
 
     return {"run": RunConfig, "motion": MotionConfig, "align": AlignConfig, "skeleton": SkeletonConfig,
-            "curve": CurveConfig, "bendfit": BendFitConfig, "fem": FemConfig}
+            "curve": CurveConfig, "bendfit": BendFitConfig, "fem": FemConfig, "stereo": StereoConfig}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +187,7 @@ class PipelineConfig:
     curve: Any = None
     bendfit: Any = None
     fem: Any = None
+    stereo: Any = None  # last: positional construction of the others keeps working
 
     def __post_init__(self) -> None:
         for name, cls in _stage_configs().items():

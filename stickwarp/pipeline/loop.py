@@ -2,7 +2,10 @@
 
 The loop owns reading ahead (a background decoder thread), the order of the stages, timing per
 stage, failure handling and writing; the stages (``stickwarp.pipeline.stages``) do no I/O.
-Memory is constant in the number of frames: one frame in flight plus the reader's queue.
+A frame without a cloud file is reconstructed from its stereo pair (:mod:`stickwarp.stereo`, CPU
+work in OpenCV) by one more background thread between the reader and the loop.
+Memory is constant in the number of frames: one frame in flight plus the reader's and the stereo
+thread's queues.
 """
 
 from __future__ import annotations
@@ -14,7 +17,9 @@ import os
 import tempfile
 import time
 import traceback
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -161,6 +166,71 @@ class _ImageCache:
         return self.images[fd.index]
 
 
+@dataclass
+class _StereoFrameData(FrameData):
+    """A frame that had no cloud file, after the stereo thread: ``cloud`` reconstructed, or ``stereo_error``."""
+
+    stereo_points: int = 0
+    stereo_valid_pixels: int = 0
+    stereo_ms: float = 0.0
+    stereo_error: str | None = None
+
+
+def _with_stereo(frames: Iterator[FrameData], rig: Any, config: Any, depth: int, wanted: set[int]) -> Iterator[FrameData]:
+    """``frames`` with every cloudless, readable frame in ``wanted`` reconstructed from its stereo pair.
+
+    One worker thread (OpenCV releases the GIL: it overlaps the loop's stages) works up to ``depth``
+    frames ahead of the consumer; frames come out in order. The rig is rectified on the first frame
+    that needs it (a shot with all its clouds never pays for it).
+    """
+    from stickwarp.stereo import StereoStage
+
+    stage: list[Any] = []  # [StereoStage] or [error message], once built
+    min_points = config.min_points
+
+    def work(fd: FrameData) -> FrameData:
+        if fd.error is not None or fd.cloud is not None or fd.index not in wanted:
+            return fd  # (the frame read past the range only lends its images to the last frame's flow)
+        base = (fd.index, fd.time_s, fd.left, fd.right, None, None)
+        if not stage:
+            try:
+                stage.append(StereoStage(rig, config))
+            except ValueError as exc:  # StereoError: a rig that cannot be rectified
+                stage.append(f"the rig cannot be rectified: {exc}")
+        if isinstance(stage[0], str):
+            return _StereoFrameData(*base, stereo_error=f"stereo reconstruction is not possible ({stage[0]})")
+        t0 = time.perf_counter()
+        try:
+            cloud = stage[0](fd.left, fd.right)
+        except Exception as exc:  # noqa: BLE001 - the frame fails with the reason, the run goes on
+            return _StereoFrameData(*base, stereo_error=f"stereo reconstruction failed ({type(exc).__name__}: {exc})")
+        ms = (time.perf_counter() - t0) * 1e3
+        n = len(cloud.points)
+        if n < min_points:
+            return _StereoFrameData(*base, stereo_points=n, stereo_valid_pixels=cloud.valid_pixels, stereo_ms=ms,
+                                    stereo_error=f"stereo reconstruction matched only {n} points "
+                                                 f"(stereo.min_points = {min_points})")
+        return _StereoFrameData(fd.index, fd.time_s, fd.left, fd.right, (cloud.points, cloud.colors), None,
+                                stereo_points=n, stereo_valid_pixels=cloud.valid_pixels, stereo_ms=ms)
+
+    pending: deque = deque()
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stickwarp-stereo")
+    try:
+        for fd in frames:
+            pending.append(pool.submit(work, fd))
+            if len(pending) > depth:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+    finally:
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True)
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()  # stops the reader thread when the loop leaves early
+
+
 def _make_frame(fd: FrameData, nxt: FrameData | None, device: str, cache: _ImageCache | None = None,
                 fallback: FrameData | None = None) -> Frame:
     frame = Frame(index=fd.index, time_s=fd.time_s)
@@ -173,8 +243,13 @@ def _make_frame(fd: FrameData, nxt: FrameData | None, device: str, cache: _Image
         frame.left_next, frame.right_next = cache.get(nxt)
     elif fallback is not None and fallback.error is None:  # unreadable successor: the flow to the predecessor
         frame.left_next, frame.right_next = cache.get(fallback)
+    if isinstance(fd, _StereoFrameData):
+        frame.quality["stereo_points"] = float(fd.stereo_points)
+        frame.quality["stereo_valid_pixels"] = float(fd.stereo_valid_pixels)
+        frame.quality["stereo_ms"] = fd.stereo_ms
     if fd.cloud is None:
-        frame.fail("no_cloud", f"frame {fd.index}: no point cloud file, and stereo reconstruction is not available")
+        why = fd.stereo_error if isinstance(fd, _StereoFrameData) else "stereo reconstruction is off (stereo.enabled = false)"
+        frame.fail("no_cloud", f"frame {fd.index}: no point cloud file, and {why}")
         return frame
     points = np.asarray(fd.cloud[0], dtype=np.float32)
     finite = np.isfinite(points).all(axis=1)
@@ -271,6 +346,7 @@ def _run_shot(
     todo_set = set(todo)
     stage_totals: dict[str, float] = {}
     statuses: dict[str, int] = {}
+    stereo = {"frames": 0, "ms": 0.0}  # frames of this run whose cloud was reconstructed
     max_angle = {k: None for k in keys}
     n_done = 0
     bar = _Progress(len(todo), progress)
@@ -282,11 +358,14 @@ def _run_shot(
             # one frame past the range: the last frame's flow uses its true successor when there is one,
             # so a frame's result does not depend on where the range ends (causal: frames <= t + 1)
             frames_iter = shot.read_ahead(todo[0], min(todo[-1] + 2, shot.n_frames), depth=config.run.read_ahead_frames)
+            if config.stereo.enabled:
+                frames_iter = _with_stereo(frames_iter, shot.rig, config.stereo, config.run.read_ahead_frames, todo_set)
             previous: FrameData | None = None
             current: FrameData | None = None
             for fd in frames_iter:
                 if current is not None and current.index in todo_set:
-                    _process(current, fd, pipeline, dev, writer, out, config, keys, stage_totals, statuses, max_angle, on_frame, cache, previous)
+                    _process(current, fd, pipeline, dev, writer, out, config, keys, stage_totals, statuses, max_angle, on_frame, cache, previous,
+                             stereo)
                     n_done += 1
                     bar.update(n_done, n_done - statuses.get("ok", 0))
                     if n_done % config.run.checkpoint_frames == 0:
@@ -294,7 +373,8 @@ def _run_shot(
                         writer = BendCsvWriter(out / "bend.csv", pairs, resume=True)
                 previous, current = current, fd
             if current is not None and current.index in todo_set:
-                _process(current, previous, pipeline, dev, writer, out, config, keys, stage_totals, statuses, max_angle, on_frame, cache, None)
+                _process(current, previous, pipeline, dev, writer, out, config, keys, stage_totals, statuses, max_angle, on_frame, cache, None,
+                         stereo)
                 n_done += 1
                 bar.update(n_done, n_done - statuses.get("ok", 0))
     finally:
@@ -318,7 +398,8 @@ def _run_shot(
                        {k: v / max(n_done, 1) for k, v in stage_totals.items()}, statuses)
     write_summary(out / "summary.json", frames=total, frames_ok=ok_total, max_angle_deg=max_angle,
                   seconds_per_frame=spf, device=dev, stage_ms_per_frame=result.stage_ms, statuses=statuses,
-                  shot=str(Path(shot_dir).resolve()))
+                  shot=str(Path(shot_dir).resolve()), frames_reconstructed=int(stereo["frames"]),
+                  stereo_ms_per_frame=stereo["ms"] / stereo["frames"] if stereo["frames"] else None)
     if config.run.plot or config.run.overlay_video or config.run.recording:
         from stickwarp.viewer import write_views
 
@@ -337,8 +418,11 @@ def _run_shot(
 def _process(fd: FrameData, nxt: FrameData | None, pipeline: Any, dev: str, writer: BendCsvWriter, out: Path,
              config: PipelineConfig, keys: list[str], stage_totals: dict[str, float], statuses: dict[str, int],
              max_angle: dict[str, float | None], on_frame: Callable[[Frame], None] | None, cache: _ImageCache,
-             fallback: FrameData | None) -> None:
+             fallback: FrameData | None, stereo: dict[str, float]) -> None:
     frame = _make_frame(fd, nxt, dev, cache, fallback)
+    if isinstance(fd, _StereoFrameData) and fd.cloud is not None:
+        stereo["frames"] += 1
+        stereo["ms"] += fd.stereo_ms
     for name, stage in pipeline.stages:
         if not frame.ok:
             break
