@@ -529,6 +529,55 @@ def fem_shift_by_prediction_kernel(now: wp.array(dtype=wp.vec3d), before: wp.arr
 
 
 @wp.kernel
+def fem_curve_targets_kernel(
+    curve: wp.array(dtype=wp.vec3),
+    count: int,
+    arc: wp.array(dtype=float),
+    num_curve: int,
+    twist_arc: wp.array(dtype=float),
+    k_curve: float,
+    k_twist: float,
+    targets: wp.array(dtype=wp.vec3),
+    stiffness: wp.array(dtype=float),
+):
+    """The constraints of a bend curve (``count`` samples from the butt), one thread each: curve
+    point ``i < num_curve`` gets the curve at arc length ``arc[i]`` (``resample_curve``: linear
+    between samples, extrapolated along the last segment) and ``k_curve`` if the curve reaches it,
+    else 0; twist point ``j = i - num_curve`` gets ``k_twist`` if ``twist_arc[j]`` is at most the
+    last reached curve point's arc length, else 0. (O(count) per thread: a few hundred samples.)"""
+    i = wp.tid()
+    total = float(0.0)
+    for m in range(count - 1):
+        total += wp.length(curve[m + 1] - curve[m])
+    if i < num_curve:
+        s = arc[i]
+        cum = float(0.0)
+        idx = int(0)
+        start = float(0.0)
+        for m in range(count - 1):
+            if cum <= s:
+                idx = m
+                start = cum
+            cum += wp.length(curve[m + 1] - curve[m])
+        d = curve[idx + 1] - curve[idx]
+        t = (s - start) / wp.max(wp.length(d), 1.0e-12)
+        targets[i] = curve[idx] + t * d
+        k = float(0.0)
+        if s <= total + 1.0e-9:
+            k = k_curve
+        stiffness[i] = k
+    else:
+        end = float(0.0)
+        for m in range(num_curve):
+            if arc[m] <= total + 1.0e-9:
+                end = wp.max(end, arc[m])
+        k = float(0.0)
+        if twist_arc[i - num_curve] <= end:
+            k = k_twist
+        stiffness[i] = k
+
+
+@wp.kernel
 def fem_twist_constraints_kernel(
     arc: wp.array(dtype=float),
     offset: wp.array(dtype=wp.vec3),

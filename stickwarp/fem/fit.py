@@ -169,9 +169,9 @@ class TemplateBender:
         self._pose_np = np.eye(3)
         if abs(axis[2] - 1.0) > 1e-6:
             raise ValueError("TemplateBender: the template's shaft must run along +z from the butt")
-        self._k = torch.tensor(k, dtype=torch.float32, device=str(self.device))
-        self._k_wp = wp.from_torch(self._k)
-        self._s_twist_t = torch.tensor(s_twist, dtype=torch.float32, device=str(self.device))
+        self._arc = wp.array(s, dtype=float, device=self.device)
+        self._curve = None  # (M,) vec3: the last curve, where the graph reads it
+        self._graph = None  # steady-state bend (curve constraints ... embedding) as one CUDA graph
 
     def reset(self, rotation: np.ndarray | None = None, translation: np.ndarray | None = None) -> None:
         """Warm start from the rest shape under the rigid pose ``x = R X + t`` (R (3, 3), t (3,) m)."""
@@ -203,25 +203,46 @@ class TemplateBender:
         return resample_curve(curve, self.arc_lengths)
 
     def bend(self, curve: torch.Tensor | np.ndarray) -> wp.array:
-        """Bends the template to ``curve`` (M, 3) m, from the last frame's shape; returns :attr:`surface`."""
-        targets, valid = self.targets_from_curve(curve)
+        """Bends the template to ``curve`` (M, 3) m, from the last frame's shape; returns :attr:`surface`.
+
+        The curve's constraints (``resample_curve``'s points and validity, as stiffness), the twist
+        constraints, the warm start, the FEM step and the embedding are kernels only; on CUDA, from
+        the second frame after :meth:`reset` (the steady state), one CUDA graph (re-captured when
+        the curve's sample count changes) after one copy of the curve."""
+        curve = torch.as_tensor(curve, dtype=torch.float32, device=str(self.device))
+        if curve.ndim != 2 or curve.shape[1] != 3 or curve.shape[0] < 2:
+            raise ValueError(f"curve: expected shape (M >= 2, 3), got {tuple(curve.shape)}")
+        if self._curve is None or self._curve.shape[0] != curve.shape[0]:
+            self._curve = wp.zeros(curve.shape[0], dtype=wp.vec3, device=self.device)
+            self._graph = None
+        wp.copy(self._curve, wp.from_torch(curve.contiguous(), dtype=wp.vec3))
+        steady = self._have_prev or not self.predictor
+        if not (steady and self.solver._graph_ok):
+            self._bend_body()
+        elif self._graph is None:
+            self._bend_body()  # this frame; it also loads the modules, so the capture records only
+            with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
+                self._bend_body()
+            self._graph = capture.graph
+        else:
+            wp.capture_launch(self._graph)
+        return self.surface
+
+    def _bend_body(self) -> None:
+        sol = self.solver
         n_c = self.num_curve_constraints
         cfg = self.config
-        self._k[:n_c] = valid.to(torch.float32) * cfg.constraint_stiffness_n_per_m
-        # twist points past the curve's end are left free too
-        end = torch.where(valid, self.arc_lengths, torch.zeros_like(self.arc_lengths)).max()
-        self._k[n_c:] = (self._s_twist_t <= end).to(torch.float32) * cfg.twist_constraint_stiffness_n_per_m
-        wp.copy(self.solver.constraint_stiffness, self._k_wp)
-        wp.copy(self._curve_targets, wp.from_torch(targets.contiguous(), dtype=wp.vec3))
-        sol = self.solver
+        wp.launch(K.fem_curve_targets_kernel, dim=sol.num_constraints, device=self.device,
+                  inputs=[self._curve, self._curve.shape[0], self._arc, n_c, self._twist_arc,
+                          float(cfg.constraint_stiffness_n_per_m), float(cfg.twist_constraint_stiffness_n_per_m)],
+                  outputs=[self._curve_targets, sol.constraint_stiffness])
         wp.launch(K.fem_twist_constraints_kernel, dim=len(self._twist_arc), device=self.device,
                   inputs=[self._twist_arc, self._twist_offset, self._curve_targets, self._curve_s0, self._curve_ds,
                           n_c, self._pose], outputs=[self._twist_targets, self._twist_proj])
         if self.predictor:
             self.predict()
-        sol.step()
-        self.embed(self.solver.x, self.surface)
-        return self.surface
+        sol._step_body()
+        self.embed(sol.x, self.surface)
 
     def predict(self) -> None:
         """Warm start: the first frame after :meth:`reset` starts from the kinematic bend along the

@@ -64,3 +64,24 @@ def test_resample_curve_and_planar_bend():
     c = planar_bend_curve(torch.tensor([a, 0.0], dtype=torch.float64), s.double())
     np.testing.assert_allclose(c[:, 1].numpy(), (1 - np.cos(a * s.numpy())) / a, atol=1e-5)
     np.testing.assert_allclose(c[:, 2].numpy(), np.sin(a * s.numpy()) / a, atol=1e-5)
+
+
+def test_bend_constraints_match_resample_curve(stick, device):
+    """The constraint kernel against ``resample_curve`` and the stiffness rules it replaced: curve
+    points the curve does not reach and twist points past the last reached one are switched off."""
+    bender = TemplateBender(stick, FemConfig(), device=device)
+    cfg, n_c = bender.config, bender.num_curve_constraints
+    arc = bender.arc_lengths.cpu()
+    s_twist = torch.tensor(bender._twist_arc.numpy())
+    for reach in (0.7, 1.3):  # a curve shorter than the shaft, and one longer
+        s = torch.linspace(0.0, reach * float(arc.max()), 97, dtype=torch.float64)
+        curve = planar_bend_curve(torch.tensor([0.4, -0.2], dtype=torch.float64), s).float()
+        bender.bend(curve)
+        ref, valid = resample_curve(curve, arc)
+        got = bender.solver.targets.numpy()[:n_c]
+        np.testing.assert_allclose(got, ref.numpy(), atol=2e-6)
+        k = bender.solver.constraint_stiffness.numpy()
+        end = float(torch.where(valid, arc, torch.zeros_like(arc)).max())
+        np.testing.assert_array_equal(k[:n_c], valid.numpy() * cfg.constraint_stiffness_n_per_m)
+        np.testing.assert_array_equal(k[n_c:], (s_twist <= end).numpy() * cfg.twist_constraint_stiffness_n_per_m)
+        assert (0 < valid.sum() < n_c) == (reach < 1.0)
