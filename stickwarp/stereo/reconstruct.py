@@ -53,6 +53,7 @@ class Rectification:
         world_R, world_t: rectified-left -> world, ``X = world_R @ x_r1 + world_t`` (metres).
         maps_left, maps_right: ``cv2.initUndistortRectifyMap`` maps (CV_16SC2 + CV_16UC1).
         valid_left, valid_right: (H', W') bool, rectified pixels that see inside the camera's image.
+        right_columns: first and last column of the rectified right image that see its camera's image.
     """
 
     image_size: tuple[int, int]
@@ -73,6 +74,7 @@ class Rectification:
     maps_right: tuple[np.ndarray, np.ndarray]
     valid_left: np.ndarray
     valid_right: np.ndarray
+    right_columns: tuple[int, int]
 
     def disparity_of_depth(self, z_m: np.ndarray | float) -> np.ndarray | float:
         """Pixel disparity of rectified depth ``z_m`` (metres): ``f b / z + offset``."""
@@ -199,8 +201,9 @@ def rectify_rig(rig: StereoRig, *, min_depth_m: float = 2.2, max_depth_m: float 
     valid_r = cv2.remap(ones, *maps_r, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
     world_R = (R1 @ L.R).T
     world_t = L.center
+    cols = np.flatnonzero(valid_r.any(axis=0))
     return Rectification(size, rsize, R1, R2, P1, P2, Q, f, baseline, 0, int(num), float(cxl - cxr), world_R, world_t,
-                         maps_l, maps_r, valid_l, valid_r)
+                         maps_l, maps_r, valid_l, valid_r, (int(cols[0]), int(cols[-1])))
 
 
 def _check_image(img: np.ndarray, side: str, size: tuple[int, int]) -> np.ndarray:
@@ -237,6 +240,27 @@ def make_matcher(rect: Rectification, config: StereoConfig, channels: int = 1) -
         speckleRange=int(config.speckle_range_px), mode=_MODES[config.mode])
 
 
+def _right_disparity(l8: np.ndarray, r8: np.ndarray, rect: Rectification, config: StereoConfig,
+                     matcher: cv2.StereoSGBM) -> np.ndarray:
+    """The right image's disparities (H', W') float32 (-1 where none): the mirrored pair, matched the same way.
+
+    Mirrored, the right image comes first and SGBM leaves its first ``num_disparities`` columns
+    (the right image's last ones) without disparity: the window of columns the right camera sees
+    is padded by what it lacks of that margin, and the columns left of it are not matched at all.
+    """
+    h, w = r8.shape[:2]
+    c0, c_last = rect.right_columns
+    c1 = w - 1  # a right column's match lies at or to the right of it
+    pad = max(0, rect.num_disparities + config.block_size_px // 2 - (c1 - c_last))
+    widths = ((0, 0), (pad, 0)) + (((0, 0),) if r8.ndim == 3 else ())
+    rm = np.ascontiguousarray(np.pad(r8[:, c0:c1 + 1][:, ::-1], widths))
+    lm = np.ascontiguousarray(np.pad(l8[:, c0:c1 + 1][:, ::-1], widths))
+    window = matcher.compute(rm, lm)[:, pad:][:, ::-1].astype(np.float32) * (1.0 / 16.0)
+    out = np.full((h, w), -1.0, np.float32)
+    out[:, c0:c1 + 1] = window
+    return out
+
+
 def match_disparity(left_rect: np.ndarray, right_rect: np.ndarray, rect: Rectification, config: StereoConfig,
                     matcher: cv2.StereoSGBM | None = None) -> np.ndarray:
     """Dense disparity of a rectified pair: (H', W') float32 pixels, NaN where there is none.
@@ -261,13 +285,7 @@ def match_disparity(left_rect: np.ndarray, right_rect: np.ndarray, rect: Rectifi
     rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
     ok &= inside & rect.valid_right[rows, xr]
     if config.lr_max_diff_px >= 0:
-        # the right image's disparities: the mirrored pair matched the same way, padded on its left
-        # (the mirrored right image's start) by the search width so that every column has its range
-        pad = rect.num_disparities + config.block_size_px // 2
-        widths = ((0, 0), (pad, 0)) + (((0, 0),) if l8.ndim == 3 else ())
-        rm = np.ascontiguousarray(np.pad(r8[:, ::-1], widths))
-        lm = np.ascontiguousarray(np.pad(l8[:, ::-1], widths))
-        dr = matcher.compute(rm, lm)[:, pad:][:, ::-1].astype(np.float32) * (1.0 / 16.0)
+        dr = _right_disparity(l8, r8, rect, config, matcher)
         d_back = dr[rows, xr]
         ok &= (d_back > lo) & (np.abs(d_back - d) <= config.lr_max_diff_px)
     d[~ok] = np.nan
