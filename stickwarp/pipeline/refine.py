@@ -22,6 +22,8 @@ import torch
 
 __all__ = ["refine_pose", "camera_facing"]
 
+_CPU_TREE = True  # CPU tensors: nearest neighbours by a k-d tree (False: the device path, for tests)
+
 
 def _skew(w: torch.Tensor) -> torch.Tensor:
     z = torch.zeros_like(w[..., 0])
@@ -182,6 +184,7 @@ def refine_visible(
     inliers = torch.zeros((), dtype=torch.float64, device=dev)
     if p.shape[0] < 10:
         return (R, t, inliers) if m is None else (R, t, inliers, a)
+    nearest = _nearest_of(p)
     c = v0.mean(0)
     for radius in radii_m:
         for _ in range(iterations_per_radius):
@@ -191,11 +194,7 @@ def refine_visible(
             facing = camera_facing(v, n, eye)
             # nearest cloud point of the camera-facing vertices only: a back-facing one gets weight 0
             # whatever its pair (about half the distance matrix was for them)
-            fi = facing.nonzero()[:, 0]
-            dist = torch.full_like(v[:, 0], float("inf"))
-            j = torch.zeros(v.shape[0], dtype=torch.long, device=dev)
-            if fi.numel():
-                dist[fi], j[fi] = torch.cdist(v[fi], p).min(dim=1)
+            dist, j = nearest(v, facing)
             q = p[j]
             ray = v - eye
             ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -232,14 +231,55 @@ def refine_visible(
     return (R, t, inliers) if m is None else (R, t, inliers, a)
 
 
+def _nearest_of(points: torch.Tensor):
+    """``nearest(v (V, 3), facing (V,) bool) -> (dist (V,), j (V,) long)``: each facing vertex's
+    nearest of ``points`` (M, 3) float64 and its distance (metres); ``inf`` and 0 for the others.
+
+    On CPU a k-d tree over the points, built once for the Gauss-Newton's iterations (the full
+    distance matrix per iteration was half of the refinement's time); its exact distances differ
+    from ``torch.cdist``'s (``|x|^2 + |y|^2 - 2 x.y``) in the last bits only, which changes a pair
+    only at a near-tie. Elsewhere the distance matrix of every vertex, the back-facing ones masked
+    after: no host read (a boolean index synchronises), the matrix is small for a GPU."""
+    if points.device.type == "cpu" and _CPU_TREE:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(points.numpy())
+
+        def nearest(v: torch.Tensor, facing: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            dist = torch.full_like(v[:, 0], float("inf"))
+            j = torch.zeros(v.shape[0], dtype=torch.long)
+            fi = facing.nonzero()[:, 0]
+            if fi.numel():
+                d, k = tree.query(v[fi].numpy(), k=1)
+                dist[fi], j[fi] = torch.from_numpy(d), torch.from_numpy(k).long()
+            return dist, j
+
+        return nearest
+
+    def nearest_dense(v: torch.Tensor, facing: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d, j = torch.cdist(v, points).min(dim=1)
+        return torch.where(facing, d, torch.full_like(d, float("inf"))), torch.where(facing, j, torch.zeros_like(j))
+
+    return nearest_dense
+
+
 def _within(points: torch.Tensor, vertices: torch.Tensor, radius: float, chunk: int) -> torch.Tensor:
-    """(N,) bool: points (N, 3) whose nearest of vertices (V, 3) is closer than ``radius`` (metres),
-    by ``torch.cdist`` as before, over the points that can be that close only: a point further than
-    one cell (of 1.25 ``radius``) in some axis from every vertex's cell is more than ``radius`` from
-    every vertex (the full distance matrix of the cropping was 2/3 of the refinement's time)."""
+    """(N,) bool: points (N, 3) whose nearest of vertices (V, 3) is closer than ``radius`` (metres).
+
+    On CPU by a k-d tree over the vertices (exact distances; ``torch.cdist``'s differ in the last
+    bits, which moves a point at ``radius`` only: the cropping's edge, never paired within the
+    refinement's smaller radii). Elsewhere by ``torch.cdist`` over the points that can be that
+    close only: a point further than one cell (of 1.25 ``radius``) in some axis from every
+    vertex's cell is more than ``radius`` from every vertex (the full distance matrix of the
+    cropping was 2/3 of the refinement's time)."""
     keep = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
     if points.shape[0] == 0 or vertices.shape[0] == 0:
         return keep
+    if points.device.type == "cpu" and _CPU_TREE:
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(vertices.numpy()).query(points.numpy(), k=1, distance_upper_bound=radius)
+        return torch.from_numpy(d < radius)
     cell = 1.25 * radius
     vc = torch.floor(vertices / cell).long()
     pc = torch.floor(points / cell).long()

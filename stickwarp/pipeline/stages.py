@@ -222,16 +222,20 @@ class Pipeline:
                                                       mode_prior=math.radians(run.track_bend_prior_deg)
                                                       if run.track_bend_prior_deg else None)
                 aligned = (aligned.double() + (amp[:, None, None] * modes).sum(0)).float()
-                for axis, a in zip(run.bend_mode_axes, torch.rad2deg(amp).cpu().numpy()):
-                    frame.quality[f"track_bend_{'xy'[axis]}_deg"] = float(a)
             else:
                 Rc, tc, inliers = refine_visible(frame.data["motion_points"], aligned, normals, self.viewpoint,
                                                  radii_m=run.refine_visible_radii_m, occluder_m=run.refine_occluder_m)
+                amp = None
             correction = np.eye(4)
-            correction[:3, :3], correction[:3, 3] = Rc.cpu().numpy(), tc.cpu().numpy()
+            # one host read for the correction, the inlier count and the amplitudes
+            parts = _to_host(Rc, tc, inliers, *(() if amp is None else (torch.rad2deg(amp),)))
+            correction[:3, :3], correction[:3, 3] = parts[0], parts[1]
+            if amp is not None:
+                for axis, a in zip(run.bend_mode_axes, parts[3]):
+                    frame.quality[f"track_bend_{'xy'[axis]}_deg"] = float(a)
             pose = correction @ pose
             aligned = (aligned.double() @ Rc.T + tc).float().contiguous()
-            frame.quality["refine_inliers"] = float(inliers)
+            frame.quality["refine_inliers"] = float(parts[2])
         if self.config.run.refine_pose:
             from stickwarp.pipeline.refine import refine_pose
 
@@ -355,7 +359,7 @@ class Pipeline:
             Rc, tc, _ = refine_visible(frame.data["motion_points"], bent, self._normals(bent), self.viewpoint,
                                        radii_m=run.refine_bent_radii_m, occluder_m=run.refine_occluder_m)
             correction = np.eye(4)
-            correction[:3, :3], correction[:3, 3] = Rc.cpu().numpy(), tc.cpu().numpy()
+            correction[:3, :3], correction[:3, 3] = _to_host(Rc, tc)
             frame.data["pose"] = correction @ np.asarray(frame.data["pose"])
             bent = (bent.double() @ Rc.T + tc).float().contiguous()
             frame.data["aligned_vertices"] = bent
@@ -602,6 +606,17 @@ class Pipeline:
                     arrays[f"mask_{side}_packed"] = np.packbits(mask.bool().cpu().numpy(), axis=-1)
                     arrays["mask_shape"] = np.asarray(mask.shape, dtype=np.int32)
         return arrays
+
+
+def _to_host(*tensors: torch.Tensor) -> list[np.ndarray]:
+    """Float64 host copies of several device tensors with one transfer (one synchronisation on a
+    GPU instead of one per tensor), each in its own shape."""
+    flat = torch.cat([x.detach().reshape(-1).to(torch.float64) for x in tensors]).cpu().numpy()
+    out, k = [], 0
+    for x in tensors:
+        out.append(flat[k:k + x.numel()].reshape(tuple(x.shape)))
+        k += x.numel()
+    return out
 
 
 def _normals_like(vertices: torch.Tensor, faces: np.ndarray) -> torch.Tensor:

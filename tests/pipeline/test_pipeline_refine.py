@@ -86,3 +86,32 @@ def test_point_polyline_distance() -> None:
     d, s = point_polyline_distance(np.array([[0.1, 0.0, 0.5], [0.0, 0.5, 1.2]]), line)
     assert np.allclose(d, [0.1, 0.2])
     assert np.allclose(s, [0.25, 0.75])
+
+
+def test_refine_visible_cpu_tree_matches_device_path(monkeypatch) -> None:
+    """On CPU the refinement pairs by k-d trees; the device path (the distance matrices, no host
+    read in the iterations) gives the same correction, mode amplitude and inlier count."""
+    import stickwarp.pipeline.refine as refine
+
+    rng = np.random.default_rng(2)
+    v, f = _cylinder()
+    eye = np.array([0.0, -3.0, 0.6])
+    mode = np.zeros_like(v)
+    mode[:, 1] = -(v[:, 2] / 1.2) ** 2 * 0.05
+    truth = v + 0.5 * mode
+    n = vertex_normals(truth, f)
+    facing = ((eye - truth) * n).sum(-1) > 0.2 * np.linalg.norm(eye - truth, axis=1)
+    pts = truth[facing][rng.choice(int(facing.sum()), 600, replace=False)] + rng.normal(0.0, 0.001, (600, 3))
+    clutter = rng.uniform([-0.3, -0.3, -0.1], [0.3, 0.3, 1.3], (400, 3))  # some inside the crop, most out
+    cloud = torch.as_tensor(np.concatenate([pts, clutter]))
+    start = v + np.array([0.004, -0.003, 0.0])
+    args = (cloud, torch.as_tensor(start), torch.as_tensor(vertex_normals(start, f)), torch.as_tensor(eye))
+    kwargs = dict(radii_m=(0.05, 0.03, 0.02, 0.012), modes=torch.as_tensor(mode)[None], mode_range=(-2.0, 2.0))
+    tree = refine_visible(*args, **kwargs)
+    rigid_tree = refine_visible(*args)
+    monkeypatch.setattr(refine, "_CPU_TREE", False)
+    dense = refine_visible(*args, **kwargs)
+    rigid_dense = refine_visible(*args)
+    for a, b in zip(tree + rigid_tree, dense + rigid_dense):
+        assert torch.allclose(a, b, rtol=0.0, atol=1e-12), (a, b)
+    assert float(tree[2]) > 100
