@@ -235,12 +235,12 @@ class _LaunchCounter:
             setattr(wp.array, m, sv[f"array.{m}"])
 
 
-def _launch_counts(step, solver, ctx: Context, calls: int = 6, prefix: str = "") -> dict:
+def _launch_counts(step, solver, ctx: Context, calls: int = 6, prefix: str = "", graph_body=None) -> dict:
     """Device operations per step and per CG iteration (``_LaunchCounter``). On CPU: ``calls``
     steps run directly. Per iteration: those inside the ``capture_while`` body per body call, or
     (no such loop: the host CG) the slope of a least-squares line through (iterations, operations)
     over the steps. On CUDA (the step is a graph replay, nothing to count from Python): one capture
-    of the solver's step body, i.e. the graph's nodes (the loop body once; Warp adds one
+    of the step's graph body (``graph_body``, default the solver's), i.e. the graph's nodes (the loop body once; Warp adds one
     condition-setting kernel node per iteration of a conditional while node)."""
     import warp as wp
 
@@ -270,7 +270,7 @@ def _launch_counts(step, solver, ctx: Context, calls: int = 6, prefix: str = "")
         wp.synchronize_device(ctx.device)
         with _LaunchCounter() as c:
             with wp.ScopedCapture(device=ctx.device, force_module_load=False):
-                solver._step_body()
+                (graph_body or solver._step_body)()
         out[f"{prefix}graph_nodes_outside_cg_loop"] = c.kernels + c.memops - c.loop_kernels - c.loop_memops
         # the loop's body once, plus the while node's condition kernel, over the iterations a trip
         unroll = solver._cg_work.unroll if solver._fused_cg else 1
@@ -318,14 +318,14 @@ def _timed_call(step, solver, ctx: Context) -> tuple[float, int]:
     return ms, sum(solver.last_cg_iterations())
 
 
-def _stats_both(ctx: Context, step, solver, jacobi, legacy=None):
+def _stats_both(ctx: Context, step, solver, jacobi, legacy=None, bodies=(None, None)):
     """The row's extras: its own iterations and launch counts; the block-Jacobi twin's time and
     iterations; and the earlier CG (``cg_solver="warp"``) twin's time, iterations and launch counts
     (``warp_cg_*``), timed interleaved with this row's solver."""
 
     def extra():
         row = _iteration_stats(step, solver, ctx)
-        row.update(_launch_counts(step, solver, ctx))
+        row.update(_launch_counts(step, solver, ctx, graph_body=bodies[0]))
         if ctx.device == "cpu" and solver._fused_cg and "launches_per_cg_iteration" in row:
             # on CUDA: the search direction is formed in the matvec (no launch of its own), and the
             # while node adds its condition kernel once a trip of 4 iterations (CgWorkspace.unroll)
@@ -335,7 +335,7 @@ def _stats_both(ctx: Context, step, solver, jacobi, legacy=None):
             l_step, l_solver = legacy
             for _ in range(2):
                 l_step()  # warm up (and on CUDA capture) the twin
-            row.update(_launch_counts(l_step, l_solver, ctx, prefix="warp_cg_"))
+            row.update(_launch_counts(l_step, l_solver, ctx, prefix="warp_cg_", graph_body=bodies[1]))
             # interleaved call by call on the same frames (the 2-core CPU's load changes by the
             # second, and the CG iterations by the frame): the twin steps on to this row's frame
             # (consecutive frames: its pose and warm start stay consistent), then both take
@@ -404,7 +404,8 @@ def bench_step(ctx: Context) -> list[tuple[str, Case]]:
         cases.append(("fem.step", Case(
             fn=step, size=f"{label}, {len(tpl.tets)} tets, {len(tpl.tet_vertices)} nodes, slap shot frames 3-14",
             extra={"tets": len(tpl.tets), "thesis_ms": THESIS_MS, "before": BEFORE},
-            extra_fn=_stats_both(ctx, step, bender.solver, (j_step, j_bender.solver), (l_step, l_bender.solver)))))
+            extra_fn=_stats_both(ctx, step, bender.solver, (j_step, j_bender.solver), (l_step, l_bender.solver),
+                                 (bender._bend_body, l_bender._bend_body)))))
 
     for target in (QUICK_SIZES if ctx.quick else BEAM_SIZES):
         solver, step, cells = _beam_problem(target, ctx.device)
@@ -509,7 +510,7 @@ def _cg_iteration_case(ctx: Context, solver, size: str, tets: int) -> Case:
 
 def _bend_without_solve(template, device: str):
     bender, step = _template_problem(template, device)
-    bender.solver.step = lambda targets=None: bender.solver.x  # everything of bend() but the solve
+    bender.solver._step_body = lambda: None  # everything of bend() but the FEM step
     return step
 
 
@@ -561,7 +562,7 @@ def bench_beam(ctx: Context) -> list[tuple[str, Value]]:
 @benchmark("fem.step.kernels")
 def bench_step_kernels(ctx: Context) -> list[tuple[str, Value]]:
     """CUDA only: where one FEM step's GPU time goes, per kernel (Warp's activity timing of the
-    step's launches run directly, not as the graph: a kernel's time is its own, without the graph's
+    launches of ``TemplateBender.bend``'s graph body run directly, not as the graph: a kernel's time is its own, without the graph's
     node overhead; the CG loop tests the host every ``cg_check_every`` iterations). The pipeline
     template and the recommended stick, after the usual warm-up frames; one frame each."""
     import warp as wp
@@ -576,7 +577,7 @@ def bench_step_kernels(ctx: Context) -> list[tuple[str, Value]]:
         solver = bender.solver
         wp.synchronize_device(ctx.device)
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMSET | wp.TIMING_MEMCPY)
-        solver._step_body()
+        bender._bend_body()
         results = wp.timing_end()
         per, count = {}, {}
         for r in results:
