@@ -19,10 +19,12 @@ nothing is cleared or copied between iterations. A solve is one memset and two l
 ``r = b``, ``x = 0``; the first coarse solve and test), then the loop: ``wp.capture_while`` on the
 condition, i.e. a conditional while node when captured in a CUDA graph (plus Warp's one
 condition-setting kernel per trip, and a trip is 4 iterations on CUDA) and a host loop that
-reads the condition in place on CPU (no copy, CPU launches are synchronous). Outside a capture on CUDA (the differentiable mode's
-solves) the host tests every ``cg_check_every`` iterations; the kernels are no-ops once the
-condition is 0, so the extra iterations cost launches only, as does the fixed schedule of
-``cg_max_iterations`` iterations captured where conditional graph nodes are not supported.
+reads the condition in place on CPU (no copy, CPU launches are synchronous). Outside a capture
+on CUDA (the differentiable mode's solves) the host tests every ``cg_check_every`` iterations;
+the kernels are no-ops once the condition is 0, so the extra iterations cost launches only, as
+does the fixed schedule of ``cg_max_iterations`` iterations captured where conditional graph
+nodes are not supported (~2-3 us a no-op node on a GPU: for 300 iterations at ~40 needed,
+~2 ms a step).
 
 The iteration is textbook PCG from ``x = 0`` with the stopping rule of :meth:`FemSolver._cg_host`
 (``|r| <= max(tol |b|, atol)`` after an update, at most ``maxiter`` updates, stop when
