@@ -85,3 +85,29 @@ def test_bend_constraints_match_resample_curve(stick, device):
         np.testing.assert_array_equal(k[:n_c], valid.numpy() * cfg.constraint_stiffness_n_per_m)
         np.testing.assert_array_equal(k[n_c:], (s_twist <= end).numpy() * cfg.twist_constraint_stiffness_n_per_m)
         assert (0 < valid.sum() < n_c) == (reach < 1.0)
+
+
+def test_bend_graph_matches_direct(stick, device):
+    """CUDA: the steady-state bend replayed as one CUDA graph against the same frames launched
+    directly (``_graph_ok`` off), over changing curves and rigid motions."""
+    if not str(device).startswith("cuda"):
+        pytest.skip("the bend's graph is CUDA only")
+    model = shot_mod.ShotModel("slap", seed=0, stick=scene_mod.stick_geometry(stick))
+    graph, direct = (TemplateBender(stick, FemConfig(), device=device) for _ in range(2))
+    direct.solver._graph_ok = False
+    state = model.state(3)
+    for b in (graph, direct):
+        b.reset(state.pose[:3, :3], state.pose[:3, 3])
+    previous = state.pose
+    for frame in (3, 4, 5, 6, 7, 6, 5):
+        state = model.state(frame)
+        delta = state.pose @ np.linalg.inv(previous)
+        previous = state.pose
+        out = []
+        for b in (graph, direct):
+            b.move_rigidly(delta[:3, :3], delta[:3, 3])
+            out.append(b.bend(torch.tensor(state.centreline, dtype=torch.float32, device=device)).numpy())
+        # float atomics sum in another order on every run: sub-micrometre differences, not more
+        np.testing.assert_allclose(out[0], out[1], atol=2e-6)
+        assert abs(sum(graph.solver.last_cg_iterations()) - sum(direct.solver.last_cg_iterations())) <= 2
+    assert graph._graph is not None and direct._graph is None
