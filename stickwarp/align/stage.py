@@ -126,6 +126,31 @@ class AlignStage:
         """Force a global alignment on the next call."""
         self._lost = True
 
+    def adopt(self, result: AlignResult) -> AlignResult:
+        """Makes ``result``, a global alignment of one of the last ``RING - 1`` calls, the stage's
+        last call again, as a call with the same cloud, template and seed would (the next call
+        tracks from it; its pose and quality are copied into this call's ring slot): after a loss,
+        the pipeline tries several templates and goes on from the best, without aligning it twice.
+
+        Returns:
+            :class:`AlignResult` of this call's slot, mode ``"global"``.
+        """
+        if result.mode != "global":
+            raise ValueError(f"adopt: expected a global alignment, got mode {result.mode!r}")
+        slot = self.frame % RING
+        wp.copy(self.poses, result.pose, dest_offset=slot, count=1)
+        wp.copy(self.quality[slot], result.quality)
+        if self._cuda:
+            wp.copy(self._fitness_host, self.quality[slot], dest_offset=slot, count=1)
+            wp.record_event(self._events[slot])
+        self._reference_fitness = float(self.quality[slot].numpy()[0])
+        self._lost = False
+        self._global_frame = self.frame
+        self._checked = self.frame
+        self._last_slot = slot
+        self.frame += 1
+        return AlignResult(self.poses[slot : slot + 1], self.quality[slot], "global", result.ransac)
+
     def _check_tracking(self) -> None:
         """Loss test on the newest finished frame: on CUDA the previous frame's fitness if its
         copy has landed, else the one before (never blocks); on CPU the previous frame's."""

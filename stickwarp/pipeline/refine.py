@@ -286,7 +286,7 @@ def _within(points: torch.Tensor, vertices: torch.Tensor, radius: float, chunk: 
     lo = torch.minimum(vc.min(0).values, pc.min(0).values) - 1
     vc, pc = vc - lo, pc - lo
     size = torch.maximum(vc.max(0).values, pc.max(0).values) + 2
-    sx, sy, sz = (int(x) for x in size)
+    sx, sy, sz = size.tolist()  # one host read
     if sx * sy * sz <= 1 << 18:  # a dense occupancy grid (cells of centimetres: a few metres), dilated by one cell
         grid = torch.zeros((sx, sy, sz), dtype=torch.float32, device=points.device)
         grid[vc[:, 0], vc[:, 1], vc[:, 2]] = 1.0

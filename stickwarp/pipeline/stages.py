@@ -155,20 +155,23 @@ class Pipeline:
         if family:
             # after a loss while the stick was bent: the global step on each template of the family
             # (the last measured bend scaled, the rest template among them), the best fitness kept
-            best, best_fit = None, -1.0
+            best, best_fit, trials = None, -1.0, []
             for k, candidate in enumerate(family):
                 self.align.lose()
                 trial = self.align(frame.data["motion_points"], source=None, seed=seed, **self._global_kwargs(candidate))
+                trials.append(trial)
                 fit = float(trial.quality.numpy()[0]) if trial.mode == "global" else -1.0
                 if fit > best_fit:
                     best, best_fit = k, fit
             gsrc = family[best]
             frame.quality["align_recovery_scale"] = float(self.config.run.recover_scales[best])
-            if best != len(family) - 1:  # the align stage tracks from its last call: the best one again
-                self.align.lose()
         frame.data["global_source"] = gsrc
         if family and best == len(family) - 1:
             result = trial
+        elif family:
+            # the align stage tracks from its last call: the best one again, which is the same global
+            # alignment (template, cloud and seed): its result made the last one, not computed again
+            result = self.align.adopt(trials[best])
         else:
             result = self.align(frame.data["motion_points"], source=source, seed=seed, **self._global_kwargs(gsrc))
         pose = result.pose_numpy()

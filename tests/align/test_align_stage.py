@@ -78,3 +78,32 @@ def test_first_frame_bit_identical(shots, device):
     a = run_case(case, AlignConfig(), seed=4, device=device, open3d=False)["transform"]
     b = run_case(case, AlignConfig(), seed=4, device=device, open3d=False)["transform"]
     assert a.tobytes() == b.tobytes()
+
+
+def test_adopt_is_the_global_alignment_run_again(shots, device):
+    """After two global alignments (two RANSAC seeds), adopting the first leaves the stage as
+    running it again would: the same pose and quality, and the next frame tracks the same."""
+    d = shots["slap"]
+    case = load_case(d, placement_seed=2)
+    truth = np.load(d.parent / (d.name + "_truth") / "poses.npy")
+    G = np.linalg.inv(truth[0]) @ case.truth
+    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
+    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    c0, c1 = _frame_cloud(d, 0), _frame_cloud(d, 1)
+    runs = []
+    for adopt in (False, True):
+        stage = AlignStage(V, VN, case.viewpoint, AlignConfig(), device=device)
+        first = stage(c0, seed=11)
+        stage.lose()
+        stage(c0, seed=12)
+        if adopt:
+            again = stage.adopt(first)
+        else:
+            stage.lose()
+            again = stage(c0, seed=11)
+        assert again.mode == "global"
+        tracked = stage(c1, seed=13)
+        runs.append([again.pose_numpy(), again.quality.numpy().copy(), tracked.mode, tracked.pose_numpy(),
+                     tracked.quality.numpy().copy(), stage.frame])
+    for a, b in zip(*runs):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
