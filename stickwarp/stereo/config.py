@@ -29,7 +29,7 @@ class StereoConfig:
             wall 6.9-7.7 m, i.e. 107-342 px at f = 820 px, b = 1 m; the defaults leave a margin
             (103-373 px, 272 disparities searched). Points outside the range are dropped.
         block_size_px: SGBM's matched block (odd). Measured on generated slap seed 0 (frames 0, 5,
-            10, 15, 19, with the left-right check): 3 px kept 2.2 % of the stick's points more than
+            10, 15, 19, left-right check on, edge filter off): 3 px kept 2.2 % of the stick's points more than
             3 cm off its surface and 1.3 % of the ice's more than 5 cm off its plane, 5 px 2.9 % and
             1.7 % (the shaft is 6-8 px wide at 3.4 m; a larger block fattens it with the background).
         p1_per_px2, p2_per_px2: the smoothness penalties per channel and block pixel (OpenCV's
@@ -45,10 +45,20 @@ class StereoConfig:
         speckle_range_px: the largest disparity step inside one such region, pixels.
         lr_max_diff_px: left-right consistency check: the right image is matched too (the mirrored
             pair) and a disparity whose right-to-left match differs by more than this many pixels
-            is dropped; negative: off. It removes occlusion borders (a background pixel beside the
+            is dropped; negative: off (figures without the edge filter). It removes occlusion borders (a background pixel beside the
             shaft that the right camera does not see): stick points off by 3 cm 5.3 % -> 2.2 %, ice
             1.5 % -> 1.3 %, for twice the matching time. (OpenCV's own ``disp12MaxDiff`` changed
             nothing in OpenCV 5.1's SGBM and 3-way modes at 0 or 1 px, so it is left off.)
+        edge_band_px, edge_jump_px: a pixel whose disparity exceeds the lowest within
+            ``edge_band_px`` pixels (a square window) by more than ``edge_jump_px`` pixels is dropped
+            (0: off): the near side of every depth step, where block matching spreads the near
+            object's disparity over the background beside its silhouette (2-4 px on the shaft's,
+            arms' and torso's far sides on the generated shots). On slap seed 0 (20 frames, given
+            clouds: 14 ok, angle RMS 1.66 / 1.88 deg) the pipeline had 4 frames ok and 3.67 / 5.74
+            deg RMS without it, 7 and 2.65 / 3.24 with 3 px / 3 px, 9 and 4.17 / 5.30 with a jump of
+            1.5 px (which also drops most of the slanted near ice); the same band along the rows only
+            (1.5 px) had 2 ok. With 3 / 3 px the ice's far points fell from 1.3 to 1.1 %, the wall's
+            from 2.9 to 2.3 % and the stick's from 2.7 to 2.1 % (frames 0, 5, 10, 15, 19).
         pre_filter_cap: clipping of the x-derivative prefilter (OpenCV's ``preFilterCap``).
         mode: ``sgbm_3way`` (OpenCV's 3-way parallel variant), ``sgbm`` (5 paths), ``hh`` (the
             full 8-path Hirschmuller algorithm, most memory) or ``hh4``. On the generated shot
@@ -75,6 +85,8 @@ class StereoConfig:
     speckle_range_px: int = 2
     lr_max_diff_px: int = 1
     pre_filter_cap: int = 63
+    edge_band_px: int = 3
+    edge_jump_px: float = 3.0
     mode: Literal["sgbm", "sgbm_3way", "hh", "hh4"] = "sgbm_3way"
     colour_matching: bool = False
     max_points: int = 100_000
@@ -92,6 +104,8 @@ class StereoConfig:
             raise ValueError(f"uniqueness_pct: expected 0..100, got {self.uniqueness_pct}")
         if self.speckle_window_px < 0 or self.speckle_range_px < 0:
             raise ValueError("speckle_window_px, speckle_range_px: expected >= 0")
+        if self.edge_band_px < 0 or not self.edge_jump_px > 0:
+            raise ValueError(f"edge_band_px >= 0 and edge_jump_px > 0 expected, got {self.edge_band_px}, {self.edge_jump_px}")
         if not 1 <= self.pre_filter_cap <= 63:
             raise ValueError(f"pre_filter_cap: expected 1..63, got {self.pre_filter_cap}")
         if self.mode not in SGBM_MODES:

@@ -289,6 +289,23 @@ def match_disparity(left_rect: np.ndarray, right_rect: np.ndarray, rect: Rectifi
         d_back = dr[rows, xr]
         ok &= (d_back > lo) & (np.abs(d_back - d) <= config.lr_max_diff_px)
     d[~ok] = np.nan
+    if config.edge_band_px > 0:
+        d = _drop_edges(d, config.edge_band_px, config.edge_jump_px)
+    return d
+
+
+def _drop_edges(d: np.ndarray, band_px: int, jump_px: float) -> np.ndarray:
+    """``d`` with NaN wherever a disparity within ``band_px`` pixels is lower by more than ``jump_px``.
+
+    Block matching fattens a near object: background pixels beside its silhouette take its
+    disparity. Those pixels, and the object's own outermost ones, lie on the high side of a
+    disparity step; the background beyond the step keeps its points.
+    """
+    k = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
+    ok = np.isfinite(d)
+    lo = cv2.erode(np.where(ok, d, 1e6).astype(np.float32), k)
+    d = d.copy()
+    d[ok & (d - lo > jump_px)] = np.nan
     return d
 
 

@@ -46,6 +46,17 @@ def test_cloud_like_the_given_clouds(frame1, stereo_stage) -> None:
     np.testing.assert_array_equal(again.colors, cloud.colors)
 
 
+def test_grey_images(frame1, stereo_stage) -> None:
+    """A grey shot (SynthConfig.colour off, or a monochrome camera) reconstructs as its colour twin."""
+    import cv2
+
+    shot, _, cloud, _ = frame1
+    left, right = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in shot.frame_pair(1))
+    grey = stereo_stage(left, right)
+    assert grey.colors.shape == grey.points.shape and (grey.colors[:, 0] == grey.colors[:, 2]).all()
+    assert abs(grey.valid_pixels - cloud.valid_pixels) < 0.01 * cloud.valid_pixels
+
+
 def test_implied_disparity_error_of_the_given_cloud(frame1, stereo_stage) -> None:
     """The reference check of the helper: the generator's cloud, noise ``z^2 sigma / (f b)`` along each
     ray at sigma = 0.4 px, implies disparity errors with the median of |N(0, sigma)|, 0.6745 sigma."""
