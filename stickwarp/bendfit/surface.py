@@ -37,6 +37,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+import warp as wp
 
 from stickwarp.bendfit import model as M
 
@@ -60,6 +61,9 @@ class SurfaceFit:
         vertices: (V, 3) the bent, posed template surface, world metres.
         inliers: () number of vertices with a positive weight in the last iteration.
         residual_rms_m: () weighted RMS of the inliers' point-to-plane residuals, metres.
+        cost: () the robust cost of the result over the cropped cloud (``raycast`` association;
+            NaN otherwise): Tukey's rho at the last cut-off in units of its ceiling, so every point
+            off the surface adds 1.
     """
 
     rotation: torch.Tensor
@@ -68,6 +72,7 @@ class SurfaceFit:
     vertices: torch.Tensor
     inliers: torch.Tensor
     residual_rms_m: torch.Tensor
+    cost: torch.Tensor | None = None
 
 
 def _table(length_m: float, samples: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -251,8 +256,9 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                      occluder_m: float = 0.008, crop_m: float = 0.05, exclude_below_m: float | None = 0.15,
                      damping: float = 1e-3, knot_sd_m: float = 0.15, curvature_sd_per_m: float = 2.0,
                      slope_sd_per_m2: float = 10.0, prior_scale_m: float = 0.002, reference_m: float = 0.6,
-                     table_samples: int = 129, min_gap_m: float = 0.05, association: str = "nearest", second_component_scale: float = 1.0,
-                     pixel_rad: float = 0.003, arc_m: torch.Tensor | None = None) -> SurfaceFit:
+                     table_samples: int = 129, min_gap_m: float = 0.05, association: str | tuple[str, ...] = "nearest", second_component_scale: float = 1.0,
+                     arc_m: torch.Tensor | None = None,
+                     faces: torch.Tensor | None = None) -> SurfaceFit:
     """Pose and bend of the template fitted to a one-sided, cluttered cloud (see the module doc).
 
     Args:
@@ -271,9 +277,15 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             the butt); ``None``: all.
         damping: Levenberg-Marquardt damping relative to the normal matrix's diagonal.
         association: ``nearest`` (each camera-facing vertex pairs with its nearest cloud point, as
-            :func:`stickwarp.pipeline.refine.refine_visible`) or ``projective`` (each cloud point
-            with the camera-facing vertex nearest its camera ray, within ``pixel_rad`` radians: the
-            ray's hit, where the depth noise lies).
+            :func:`stickwarp.pipeline.refine.refine_visible`) or ``raycast`` (each cloud point with
+            the first hit of its camera ray on the bent surface, a Warp ``wp.Mesh`` query: the
+            depth noise lies along the ray; a ray that misses the template, or a point in front of
+            its hit, takes no part). Measured on generated slap seed 0 (24 ok frames, 14 unknowns
+            fitted from the true pose and bend): angle RMS A-B / A-C 0.82 / 0.90 deg (nearest)
+            against 0.45 / 0.50 (raycast) on the motion-pruned cloud; 0.53 / 0.63 on the stick's
+            points alone. A tuple names one per pass (``nearest`` first widens the basin: a ray
+            that misses the template pulls nothing).
+        faces: (F, 3) the template's triangles (``raycast``).
         second_component_scale: the second bending component's priors are this times tighter
             (``< 1``: a bend mostly in the first component's plane; 1: no preference).
         arc_m: (V,) the vertices' arc lengths (:func:`deform_template`).
@@ -314,8 +326,55 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         inv_var = torch.cat([inv_var[:3], inv_var[3:6] / second_component_scale ** 2, inv_var[6:]])
     inliers = torch.zeros((), dtype=dt, device=dev)
     rms = torch.full((), float("nan"), dtype=dt, device=dev)
+    passes = (association,) * len(radii_m) if isinstance(association, str) else tuple(association)
+    if len(passes) != len(radii_m) or not set(passes) <= {"nearest", "raycast"}:
+        raise ValueError(f"fit_surface_bend: association: expected 'nearest', 'raycast' or one of them per pass "
+                         f"({len(radii_m)} passes), got {association!r}")
+    if "raycast" in passes and p.shape[0] >= 10:
+        if faces is None:
+            raise ValueError("fit_surface_bend: association='raycast' needs the template's faces (F, 3)")
+        from stickwarp.kernels import surface as KS
+
+        wp.init()
+        wdev = wp.device_from_torch(p.device)
+        # the torch buffers stay referenced here: the Warp arrays share their memory
+        mesh_buf = v_start.float().contiguous()
+        faces_buf = faces.to(dev, torch.int32).reshape(-1).contiguous()
+        p_buf = p.float().contiguous()
+        mesh_points = wp.from_torch(mesh_buf, dtype=wp.vec3)
+        faces_wp = wp.from_torch(faces_buf)
+        mesh = wp.Mesh(points=mesh_points, indices=faces_wp)
+        n_p = p.shape[0]
+        p_wp = wp.from_torch(p_buf, dtype=wp.vec3)
+        hv_wp = wp.empty(n_p, dtype=wp.vec3i, device=wdev)
+        hb_wp = wp.empty(n_p, dtype=wp.vec3, device=wdev)
+        ht_wp = wp.empty(n_p, dtype=float, device=wdev)
+
+        def ray_pairs(v: torch.Tensor, radius: float) -> tuple[torch.Tensor, ...]:
+            """(hit face vertex ids (N, 3), barycentric weights (N, 3), unit normals toward the
+            camera (N, 3), point-to-plane residuals (N,), pairs within the Tukey cut-off (N,) bool)."""
+            mesh_buf.copy_(v)
+            mesh.refit()
+            wp.launch(KS.surface_ray_hit_kernel, dim=n_p, device=wdev,
+                      inputs=[mesh.id, wp.vec3(*eye.float().tolist()), p_wp, 100.0, faces_wp],
+                      outputs=[hv_wp, hb_wp, ht_wp])
+            hv = wp.to_torch(hv_wp).long()
+            hb = wp.to_torch(hb_wp).to(dt)
+            ht = wp.to_torch(ht_wp).to(dt)
+            hit = hv[:, 0] >= 0
+            hvc = hv.clamp_min(0)
+            x_hit = (hb[..., None] * v[hvc]).sum(1)
+            e1, e2 = v[hvc[:, 1]] - v[hvc[:, 0]], v[hvc[:, 2]] - v[hvc[:, 0]]
+            nf = torch.linalg.cross(e1, e2, dim=-1)
+            nf = nf / nf.norm(dim=-1, keepdim=True).clamp_min(1e-18)
+            rf = (p - eye) / (p - eye).norm(dim=-1, keepdim=True)
+            nf = torch.where(((nf * rf).sum(-1) > 0)[:, None], -nf, nf)  # toward the camera
+            front = (p - eye).norm(dim=-1) < ht - occluder_m
+            r = ((x_hit - p) * nf).sum(-1)
+            ok = hit & ~front & ((r / radius).abs() < 1.0)
+            return hvc, hb, nf, r, ok
     if p.shape[0] >= 10:
-        for radius in radii_m:
+        for radius, pairing in zip(radii_m, passes):
             for _ in range(iterations_per_radius):
                 vb, Q = deform_template(rest, b, length_m=length_m, reference_m=reference_m,
                                         table_samples=table_samples, arc_m=arc)
@@ -324,23 +383,15 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 ray = v - eye
                 ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
                 facing = usable & ((n * ray).sum(-1) < 0.0)
-                if association == "projective":
-                    # cloud -> template along the camera rays: each point pairs with the facing vertex
-                    # nearest its ray (the ray's hit, approximately), the depth noise is along the ray
-                    fv = facing.nonzero()[:, 0]
-                    if fv.numel() == 0:
-                        break
-                    dp = p - eye
-                    dp = dp / dp.norm(dim=-1, keepdim=True)
-                    ang, jj = torch.cdist(dp, ray[fv]).min(dim=1)
-                    fi = fv[jj]
+                if pairing == "raycast":
+                    # each cloud point's camera ray against the bent surface: the first hit is the
+                    # camera-facing surface (self-occlusion included); its residual is along the hit's
+                    # normal, where the depth noise (along the ray) shows; a point whose ray misses the
+                    # template, or that lies in front of the hit (glove, arm), takes no part
+                    hvc, hb, nf, r, ok = ray_pairs(v, radius)
                     q = p
-                    vf, nf, rf = v[fi], n[fi], ray[fi]
-                    dist = (q - vf).norm(dim=-1)
-                    front = ((q - vf) * rf).sum(-1) < -occluder_m
-                    r = ((vf - q) * nf).sum(-1)
                     u = r / radius
-                    ok = ~front & (ang < pixel_rad) & (u.abs() < 1.0)
+                    fi = None
                 else:
                     fi = facing.nonzero()[:, 0]
                     if fi.numel() == 0:
@@ -355,10 +406,21 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 w = torch.where(ok, (1.0 - u * u) ** 2, torch.zeros_like(u))
                 centre = v.mean(0)
 
-                def residual(delta: torch.Tensor) -> torch.Tensor:
-                    x = _posed(rest[fi], R, t, centre, b, delta, length_m, reference_m, table_samples,
-                               None if arc is None else arc[fi])
-                    return ((x - q) * nf).sum(-1)
+                if fi is None:  # ray hits: the hit moves with its face's vertices
+                    used = torch.unique(hvc[ok])
+                    slot = torch.zeros(rest.shape[0], dtype=torch.long, device=dev)
+                    slot[used] = torch.arange(used.numel(), device=dev)
+                    hs = slot[hvc]
+
+                    def residual(delta: torch.Tensor) -> torch.Tensor:
+                        x = _posed(rest[used], R, t, centre, b, delta, length_m, reference_m, table_samples,
+                                   None if arc is None else arc[used])
+                        return (((hb[..., None] * x[hs]).sum(1) - q) * nf).sum(-1)
+                else:
+                    def residual(delta: torch.Tensor) -> torch.Tensor:
+                        x = _posed(rest[fi], R, t, centre, b, delta, length_m, reference_m, table_samples,
+                                   None if arc is None else arc[fi])
+                        return ((x - q) * nf).sum(-1)
 
                 J = torch.func.jacfwd(residual)(zero)
                 A = (J * w[:, None]).T @ J
@@ -376,4 +438,12 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 rms = torch.sqrt((w * r * r).sum() / w.sum().clamp_min(1e-12))
     vb, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
                             arc_m=arc)
-    return SurfaceFit(R, t, b, vb @ R.T + t, inliers, rms)
+    vb = vb @ R.T + t
+    cost = torch.full((), float("nan"), dtype=dt, device=dev)
+    if passes[-1] == "raycast" and p.shape[0] >= 10:
+        # Tukey's rho at the last cut-off over every cropped point, in units of its ceiling (a point
+        # off the surface or off the template costs 1): comparable between starts on one cloud
+        _, _, _, r, ok = ray_pairs(vb, radii_m[-1])
+        u2 = (r / radii_m[-1]).square().clamp(max=1.0)
+        cost = torch.where(ok, 1.0 - (1.0 - u2) ** 3, torch.ones_like(u2)).sum()
+    return SurfaceFit(R, t, b, vb, inliers, rms, cost)

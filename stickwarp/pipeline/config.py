@@ -116,6 +116,21 @@ class RunConfig:
             this (the top hand's glove wraps the butt) are kept from the skeleton (None: off). On the
             bend's rise on generated slap shots the glove's points put the curve's first 15 cm 35-45
             mm off the shaft and the bend read 5-6 deg low (seed 0); 0.10 m left them in.
+        surface_fit: after the curve, fit the pose and the bend model of :mod:`stickwarp.bendfit.model`
+            to the cloud through the bent template's surface (:func:`stickwarp.bendfit.surface.fit_surface_bend`,
+            started from the curve's plane-section skin) and bend the FEM along that centreline.
+            Off: replayed on the frames of a generated slap shot (seed 0, the curve route's ok frames)
+            it lowered the angle RMS A-B / A-C from 2.16 / 2.43 to 1.70 / 1.41 deg, but it costs
+            about 1 s a frame on the 2-core CPU (forward-mode Jacobians) and, from the curve's start,
+            stops 3-5 deg off on near-straight frames where the true bend has the lower cost (a
+            start from the true pose reaches 0.45 / 0.50 deg): a basin problem, see the module.
+        surface_fit_radii_m: its passes' pairing distances and Tukey cut-offs, metres.
+        surface_fit_raycast_passes: the last this many passes pair each cloud point with its camera
+            ray's hit on the bent surface (a Warp mesh query); the passes before pair each facing
+            vertex with its nearest point (a wider basin: a ray that misses pulls nothing).
+        surface_fit_iterations: Gauss-Newton iterations per pass.
+        surface_fit_out_of_plane: the bend toward the blade (out of the shot's load plane) is held
+            this many times tighter to zero than the bend across the blade face.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -158,6 +173,11 @@ class RunConfig:
     skeleton_butt_exclude_m: float | None = 0.15
     bend_mode_top_m: float = 0.06
     bend_mode_load_m: float = 0.1
+    surface_fit: bool = False
+    surface_fit_radii_m: tuple[float, ...] = (0.03, 0.02, 0.015, 0.01)
+    surface_fit_raycast_passes: int = 2
+    surface_fit_iterations: int = 4
+    surface_fit_out_of_plane: float = 0.02
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

@@ -114,6 +114,8 @@ class Pipeline:
         self._skin_const: tuple | None = None
         self._normals_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (global source, its normals)
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
+        self._rest_normals = torch.as_tensor(vertex_normals(surface, template.surface_faces), device=device)
+        self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
 
@@ -378,6 +380,43 @@ class Pipeline:
             frame.fail("curve_failed", "too few skeleton points along the shaft to fit the bend curve")
             return
         frame.data["curve_points"] = curve.points(self.curve_u * curve.s_range[1])
+        if self.config.run.surface_fit:
+            self._surface_fit(frame, curve)
+
+    def _surface_fit(self, frame: Frame, curve: Any) -> None:
+        """Pose and bend fitted to the cloud through the template's surface (``run.surface_fit``),
+        started from the curve's plane-section skin; the FEM then follows its centreline."""
+        from stickwarp.bendfit import surface as S
+
+        run = self.config.run
+        pose = np.asarray(frame.data["pose"], dtype=np.float64)
+        R0 = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
+        t0 = torch.as_tensor(pose[:3, 3], dtype=torch.float64, device=self.device)
+        skin = self.skin(curve, R0).double()
+        rest = self.rest_surface.double()
+        every = self._surface_subsample  # the skin is smooth: a few hundred vertices fix its parameters
+        R, t, b = S.fit_to_vertices(rest[every], skin[every], R0, t0, length_m=self.shaft_length,
+                                    bottom_knot_candidates_m=(0.40, 0.50, 0.60, 0.70, 0.80))
+        passes = len(run.surface_fit_radii_m)
+        k = min(max(run.surface_fit_raycast_passes, 0), passes)
+        fit = S.fit_surface_bend(frame.data["motion_points"], rest, self._rest_normals, R, t, b, self.viewpoint,
+                                 length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),
+                                 iterations_per_radius=run.surface_fit_iterations,
+                                 association=("nearest",) * (passes - k) + ("raycast",) * k, faces=self._faces_t,
+                                 second_component_scale=run.surface_fit_out_of_plane,
+                                 exclude_below_m=run.skeleton_butt_exclude_m)
+        inliers, rms = (float(x) for x in _to_host(fit.inliers, fit.residual_rms_m))
+        frame.quality.update(surface_inliers=inliers, surface_rms_m=rms)
+        if inliers < 50 or not math.isfinite(rms):  # too little of the surface seen: keep the curve's
+            frame.quality["surface_fit_used"] = 0.0
+            return
+        s = self.curve_u.double() * self.shaft_length
+        frame.data["curve_points"] = S.centreline(fit, s, length_m=self.shaft_length).float()
+        new_pose = np.eye(4)
+        new_pose[:3, :3], new_pose[:3, 3] = _to_host(fit.rotation, fit.translation)
+        frame.data["pose"] = new_pose
+        frame.data["aligned_vertices"] = fit.vertices.float()
+        frame.quality["surface_fit_used"] = 1.0
 
     def _fem(self, frame: Frame) -> None:
         tr = self.tracking

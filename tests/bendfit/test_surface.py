@@ -111,3 +111,48 @@ def test_shape_errors_name_the_argument():
     with pytest.raises(ValueError, match=r"\(8,\) bend"):
         S.fit_surface_bend(torch.zeros(5, 3), torch.zeros(4, 3), torch.zeros(4, 3), torch.eye(3), torch.zeros(3),
                            torch.zeros(7), torch.zeros(3), length_m=1.45)
+
+
+def test_raycast_association_leaves_occluders_out(device):
+    """The rays' first hits: a slab of points 3 cm in front of the mid shaft (a glove) and clutter
+    do not pull the fit; without the faces the raycast association is an error."""
+    m, st = _state("three_point")
+    g = m.stick
+    L = g.heel_s_m
+    rng = np.random.default_rng(5)
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    faces = torch.as_tensor(np.asarray(g.faces, np.int64), device=device)
+    normals = S.surface_normals(rest, faces)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
+    R0, t0, b_true = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
+                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10, arc_m=arc)
+    verts = np.asarray(st.stick_vertices, np.float64)
+    eye = verts.mean(0) + 3.4 * np.array([0.0, -1.0, 0.25]) / math.hypot(1.0, 0.25)
+    _, Q = S.deform_template(rest, b_true, length_m=L, arc_m=arc)
+    n_world = (((R0 @ Q) @ normals[..., None])[..., 0]).cpu().numpy()
+    ray = verts - eye
+    dist = np.linalg.norm(ray, axis=1)
+    ray /= dist[:, None]
+    seen = np.nonzero((n_world * ray).sum(1) < -0.2)[0]
+    seen = rng.choice(seen, size=min(400, len(seen)), replace=False)
+    points = eye + (dist[seen] + rng.normal(0.0, 0.003, len(seen)))[:, None] * ray[seen]
+    mid = seen[(np.asarray(g.arc_s)[seen] > 0.5) & (np.asarray(g.arc_s)[seen] < 0.7)]
+    glove = eye + (dist[mid] - 0.03)[:, None] * ray[mid]  # in front of the shaft along the same rays
+    clutter = verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
+    cloud = torch.as_tensor(np.concatenate([points, glove, clutter]), device=device)
+    b0 = b_true.clone()
+    b0[:6] *= 0.8
+    kw = dict(length_m=L, exclude_below_m=None, arc_m=arc)
+    view = torch.as_tensor(eye, device=device)
+    fit = S.fit_surface_bend(cloud, rest, normals, R0, t0, b0, view, association=("nearest", "nearest", "raycast", "raycast"),
+                             faces=faces, iterations_per_radius=5, **kw)
+    got = _angles(fit.rotation, fit.translation, fit.bend, g.markers, L, m.pairs)
+    for key, true in st.angles_deg.items():
+        assert abs(got[key] - true) < 0.5, (key, got[key], true)
+    assert float(fit.residual_rms_m) < 0.004
+    # the robust cost counts every cropped point off the surface (the glove's at least) as 1, the
+    # surface's own by their residuals: far less than one each
+    assert len(glove) <= float(fit.cost) < len(glove) + 0.25 * len(points)
+    with pytest.raises(ValueError, match="needs the template's faces"):
+        S.fit_surface_bend(cloud, rest, normals, R0, t0, b0, view, association="raycast", **kw)

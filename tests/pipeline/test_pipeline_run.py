@@ -159,3 +159,22 @@ def test_demo_lines_put_true_and_measured_peaks_side_by_side(pipeline_run) -> No
     assert "true peak" in lines[0] and "measured" in lines[0]
     assert lines[1].startswith("A-B") and lines[2].startswith("A-C")
     assert f"{e.peak_true_deg['A_B']:.2f}" in lines[1]
+
+
+def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, device: str) -> None:
+    """``run.surface_fit``: the FEM follows the surface fit's centreline on the frames it fits,
+    and the run stays close to the truth."""
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, truth_dir = generated_shot
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit=True))
+    run_shot(shot_dir, tmp_path / "sf", device=device, frames=(0, 4), config=config,
+             on_frame=lambda f: seen.append((f.status, dict(f.quality))))
+    ok = [q for s, q in seen if s == "ok"]
+    assert len(ok) >= 3
+    for q in ok:
+        assert q["surface_fit_used"] == 1.0 and q["surface_inliers"] > 50 and q["surface_rms_m"] < 0.008
+    e = evaluate_run(tmp_path / "sf", truth_dir)
+    assert all(v < 3.0 for v in e.angle_rms_deg.values()), e.angle_rms_deg
+    assert e.vertex_rms_m < 0.03, e.vertex_rms_m
