@@ -165,6 +165,9 @@ class Pipeline:
                 fit = float(trial.quality.numpy()[0]) if trial.mode == "global" else -1.0
                 if fit > best_fit:
                     best, best_fit = k, fit
+            if best is None:  # no template of the family aligned globally (e.g. too few points)
+                frame.fail("alignment_failed", f"no global alignment of the {len(family)} recovery templates")
+                return
             gsrc = family[best]
             frame.quality["align_recovery_scale"] = float(self.config.run.recover_scales[best])
         frame.data["global_source"] = gsrc

@@ -25,7 +25,7 @@ def damaged_run(generated_shot, tmp_path_factory: pytest.TempPathFactory, device
     shot_dir, truth_dir = generated_shot
     bad = tmp_path_factory.mktemp("damaged") / "shot"
     shutil.copytree(shot_dir, bad)
-    (bad / "clouds" / "000001.ply").unlink()                    # frame 1: no cloud file
+    (bad / "clouds" / "000001.ply").unlink()                    # frame 1: no cloud file (reconstructed)
     png = bad / "left" / "000002.png"
     png.write_bytes(png.read_bytes()[:2000])                   # frame 2: truncated image
     (bad / "clouds" / "000003.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 10\nproperty float x\nend_header\n1 2\n")
@@ -51,21 +51,24 @@ def test_each_bad_frame_fails_with_its_reason(damaged_run) -> None:
     rows = {r["frame"]: r for r in read_bend_csv(out / "bend.csv")}
     assert sorted(rows) == list(range(6))
     assert rows[0]["status"] == "ok"
-    assert rows[1]["status"] == "no_cloud"
+    assert rows[1]["status"] != "no_cloud" and seen[1][2]["stereo_points"] > 10_000  # from its images
     assert rows[2]["status"] == "unreadable_input" and "000002.png" in seen[2][1]
     assert rows[3]["status"] == "unreadable_input" and "000003.ply" in seen[3][1]
     assert rows[5]["status"] != "ok", seen[5]  # no stick: not measured
-    for i in (1, 2, 3, 5):
+    for i in (2, 3, 5):
         assert rows[i]["angle_A_B_deg"] is None
     log = (out / "log.txt").read_text()
-    assert "frame 2: unreadable_input" in log and "frame 1: no_cloud" in log
+    assert "frame 2: unreadable_input" in log and "frame 3: unreadable_input" in log
 
 
 def test_nan_points_are_dropped_and_counted(damaged_run) -> None:
     _, out, _, seen = damaged_run
     status, _, quality = seen[4]
     assert quality["nonfinite_points"] > 1000
-    assert status in ("ok", "tracking_lost", "no_stick_points", "alignment_failed")  # never a crash
+    # measured or failed for a reason of the alignment, never a crash (after frames 2-3 failed it needs
+    # a global alignment)
+    assert status in ("ok", "tracking_lost", "no_stick_points", "alignment_failed", "alignment_unsure",
+                      "alignment_ambiguous", "alignment_jump"), status
 
 
 def test_template_in_millimetres_is_a_clear_error(generated_shot, tmp_path: Path, capsys) -> None:
@@ -126,6 +129,9 @@ def test_shot_that_cannot_be_processed_exits_non_zero(generated_shot, tmp_path: 
     bad = tmp_path / "noclouds"
     shutil.copytree(shot_dir, bad, ignore=shutil.ignore_patterns("clouds"))
     (bad / "clouds").mkdir()
-    code = main(["run", str(bad), "--out", str(tmp_path / "out"), "--device", "cpu", "-q", "--frames", "0:2"])
+    # no cloud files and the stereo reconstruction turned off: no frame can be processed
+    (tmp_path / "nostereo.json").write_text(json.dumps({"stereo": {"enabled": False}}))
+    code = main(["run", str(bad), "--out", str(tmp_path / "out"), "--device", "cpu", "-q", "--frames", "0:2",
+                 "--config", str(tmp_path / "nostereo.json")])
     err = capsys.readouterr().err
     assert code == 3 and "no frame" in err and "no_cloud" in err and "Traceback" not in err
