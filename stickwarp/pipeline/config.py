@@ -131,6 +131,11 @@ class RunConfig:
         surface_fit_iterations: Gauss-Newton iterations per pass.
         surface_fit_out_of_plane: the bend toward the blade (out of the shot's load plane) is held
             this many times tighter to zero than the bend across the blade face.
+        surface_fit_max_turn_deg: a fit that turns the butt's section further from the curve's (degrees)
+            is not used (the curve's result stands).
+        surface_fit_pose: the fit's pose (the butt's section) becomes the frame's pose (the FEM's rigid
+            warm start, the next frame's tracking start); off: the alignment's stays, the FEM follows
+            the fit's centreline only.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -178,6 +183,8 @@ class RunConfig:
     surface_fit_raycast_passes: int = 2
     surface_fit_iterations: int = 4
     surface_fit_out_of_plane: float = 0.02
+    surface_fit_max_turn_deg: float = 8.0
+    surface_fit_pose: bool = True
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

@@ -408,16 +408,22 @@ class Pipeline:
                                  association=("nearest",) * (passes - k) + ("raycast",) * k, faces=self._faces_t,
                                  second_component_scale=run.surface_fit_out_of_plane,
                                  exclude_below_m=run.skeleton_butt_exclude_m)
-        inliers, rms = (float(x) for x in _to_host(fit.inliers, fit.residual_rms_m))
-        frame.quality.update(surface_inliers=inliers, surface_rms_m=rms)
-        if inliers < 50 or not math.isfinite(rms):  # too little of the surface seen: keep the curve's
+        dR = fit.rotation @ R.T
+        turn = torch.rad2deg(torch.arccos(((torch.diagonal(dR).sum() - 1.0) / 2.0).clamp(-1.0, 1.0)))
+        inliers, rms, turn = (float(x) for x in _to_host(fit.inliers, fit.residual_rms_m, turn))
+        frame.quality.update(surface_inliers=inliers, surface_rms_m=rms, surface_turn_deg=turn)
+        # too little of the surface seen, or a fit that turned the stick away from the curve's pose
+        # (generated wrist shots: 40-50 deg about the shaft, and the next frame's tracking jumped): the
+        # curve's result stands
+        if inliers < 50 or not math.isfinite(rms) or turn > run.surface_fit_max_turn_deg:
             frame.quality["surface_fit_used"] = 0.0
             return
         s = self.curve_u.double() * self.shaft_length
         frame.data["curve_points"] = S.centreline(fit, s, length_m=self.shaft_length).float()
-        new_pose = np.eye(4)
-        new_pose[:3, :3], new_pose[:3, 3] = _to_host(fit.rotation, fit.translation)
-        frame.data["pose"] = new_pose
+        if run.surface_fit_pose:
+            new_pose = np.eye(4)
+            new_pose[:3, :3], new_pose[:3, 3] = _to_host(fit.rotation, fit.translation)
+            frame.data["pose"] = new_pose
         frame.data["aligned_vertices"] = fit.vertices.float()
         frame.quality["surface_fit_used"] = 1.0
 
