@@ -119,11 +119,13 @@ class RunConfig:
         surface_fit: after the curve, fit the pose and the bend model of :mod:`stickwarp.bendfit.model`
             to the cloud through the bent template's surface (:func:`stickwarp.bendfit.surface.fit_surface_bend`,
             started from the curve's plane-section skin) and bend the FEM along that centreline.
-            Off: replayed on the frames of a generated slap shot (seed 0, the curve route's ok frames)
-            it lowered the angle RMS A-B / A-C from 2.16 / 2.43 to 1.70 / 1.41 deg, but it costs
-            about 1 s a frame on the 2-core CPU (forward-mode Jacobians) and, from the curve's start,
-            stops 3-5 deg off on near-straight frames where the true bend has the lower cost (a
-            start from the true pose reaches 0.45 / 0.50 deg): a basin problem, see the module.
+            Off: on the 20 generated shots (``perf/results/2026-12-16-cpu-pipeline-accuracy.md``) it lowers
+            the angle RMS (slap 1.75/1.95 -> 1.49/1.39 deg, wrist 2.38/2.69 -> 1.98/1.90) and the vertex
+            RMS (13.5 -> 11.1, 17.4 -> 12.4 mm) and reads 6 of 10 slap peaks within 1.15 deg, but two slap
+            shots miss their peaks by 13-23 deg and the wrist shots lose frames to ``tracking_jump`` (92 ->
+            87 % ok); it costs about 0.3 s a frame on the 2-core CPU. From the curve's start it stops 3-5
+            deg off on near-straight frames where the true bend has the lower cost (from the true pose it
+            reaches 0.45 / 0.50 deg): a basin problem, see :mod:`stickwarp.bendfit.surface`.
         surface_fit_radii_m: its passes' pairing distances and Tukey cut-offs, metres.
         surface_fit_raycast_passes: the last this many passes pair each cloud point with its camera
             ray's hit on the bent surface (a Warp mesh query); the passes before pair each facing
