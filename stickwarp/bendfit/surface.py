@@ -19,12 +19,22 @@ the heel) moves with the heel's section. Then the world pose ``x -> R x + t``. A
 exact; a bend leaving its plane is the first-order model, as in the curve fit.
 
 Unknowns (14): the pose's increment (rotation vector about the template's world centroid, then a
-translation, 6) and the bend (:data:`BEND`: ``a, b, c`` of each component, 6, and the knots
-``s_t, s_b``, 2). The data term is the point-to-plane residual of each camera-facing vertex and
-its nearest cloud point, Tukey-weighted, with the occluder rule of
-:func:`stickwarp.pipeline.refine.refine_visible` (a cloud point in front of the vertex along the
-camera ray is a glove or an arm); damped Gauss-Newton with forward-mode Jacobians
-(forward differences, the 15 evaluations in one batch), a fixed iteration count, weak priors on the knots and the curvature.
+translation, 6) and the bend (:data:`N_BEND`: ``a, b, c`` of each component, 6, and the knots
+``s_t, s_b``, 2). The data term is a point-to-plane residual, Tukey-weighted, of one of two
+pairings per pass: each camera-facing vertex with its nearest cloud point (``nearest``, with the
+occluder rule of :func:`stickwarp.pipeline.refine.refine_visible`), or each cloud point with the
+first hit of its camera ray on the bent surface (``raycast``, a ``wp.Mesh`` query in
+``kernels/surface.py``: the depth noise lies along the ray, and a ray that misses the template or a
+point in front of its hit - a glove, an arm - takes no part). Damped Gauss-Newton with Jacobians by
+forward differences (the 15 evaluations in one batch), a fixed iteration count, weak priors on the
+knots and the curvature (the bend out of the load's plane held tighter).
+
+What limits it (generated slap seed 0, replayed on the pipeline's frames): from the true pose and
+bend, angle RMS 0.45 / 0.50 deg with ray pairing on the motion-pruned cloud; from the curve route's
+estimate it stops 3-5 deg off on near-straight frames whose true bend has the lower robust cost on
+the stick's points - a basin, not the data; restarts from a straight or half bend converged worse.
+In the pipeline (``run.surface_fit``) the fitted pose is noisy from frame to frame (4-10 deg on
+near-straight frames), which makes tracking slip on some shots.
 
 Functional core: :func:`deform_template` (the model), :func:`fit_to_vertices` (the model's
 parameters of a given bent surface, e.g. the curve route's, as a start), :func:`fit_surface_bend`
@@ -33,7 +43,6 @@ parameters of a given bent surface, e.g. the curve route's, as a start), :func:`
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
