@@ -185,6 +185,15 @@ def _posed_batch(rest: torch.Tensor, R: torch.Tensor, t: torch.Tensor, centre: t
     return x @ _exp_so3(deltas[:, :3]).transpose(-1, -2) + centre + deltas[:, None, 3:6]
 
 
+def _log_so3(R: torch.Tensor) -> torch.Tensor:
+    """Rotation vector (3,) of a rotation matrix (3, 3) (angles below pi)."""
+    w = torch.stack([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+    s = w.norm()
+    c = ((torch.diagonal(R).sum() - 1.0) / 2.0).clamp(-1.0, 1.0)
+    angle = torch.atan2(s, c)
+    return w * torch.where(s > 1e-12, angle / s.clamp_min(1e-12), torch.ones_like(s))
+
+
 def _fold(R: torch.Tensor, t: torch.Tensor, centre: torch.Tensor, delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     dR = _exp_so3(delta[:3])
     return dR @ R, dR @ (t - centre) + centre + delta[3:6]
@@ -281,7 +290,8 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                      slope_sd_per_m2: float = 10.0, prior_scale_m: float = 0.002, reference_m: float = 0.6,
                      table_samples: int = 129, min_gap_m: float = 0.05, association: str | tuple[str, ...] = "nearest", second_component_scale: float = 1.0,
                      arc_m: torch.Tensor | None = None,
-                     faces: torch.Tensor | None = None) -> SurfaceFit:
+                     faces: torch.Tensor | None = None, pose_rotation_sd_rad: float | None = None,
+                     pose_translation_sd_m: float | None = None) -> SurfaceFit:
     """Pose and bend of the template fitted to a one-sided, cluttered cloud (see the module doc).
 
     Args:
@@ -309,6 +319,9 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             points alone. A tuple names one per pass (``nearest`` first widens the basin: a ray
             that misses the template pulls nothing).
         faces: (F, 3) the template's triangles (``raycast``).
+        pose_rotation_sd_rad, pose_translation_sd_m: standard deviations of a Gaussian prior holding the
+            pose near its start (rotation, and the template centroid's move), scaled as the bend's
+            priors; ``None``: free.
         second_component_scale: the second bending component's priors are this times tighter
             (``< 1``: a bend mostly in the first component's plane; 1: no preference).
         arc_m: (V,) the vertices' arc lengths (:func:`deform_template`).
@@ -330,6 +343,12 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     rest = rest.to(dt)
     n_rest = rest_normals.to(dev, dt)
     R, t = rotation.to(dev, dt), translation.to(dev, dt)
+    R_start, t_start, c_rest = R.clone(), t.clone(), rest.to(dev, dt).mean(0)
+    pose_inv_var = None
+    if pose_rotation_sd_rad is not None or pose_translation_sd_m is not None:
+        sr = float("inf") if pose_rotation_sd_rad is None else float(pose_rotation_sd_rad)
+        st = float("inf") if pose_translation_sd_m is None else float(pose_translation_sd_m)
+        pose_inv_var = torch.tensor([1.0 / sr ** 2] * 3 + [1.0 / st ** 2] * 3, dtype=dt, device=dev)
     b = bend.to(dev, dt)
     eye = viewpoint.to(dev, dt).reshape(3)
     p = points.to(dev, dt)
@@ -451,6 +470,12 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 k = w.sum() * prior_scale_m ** 2
                 prior = torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var])
                 g = g + torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var * (b - mean)])
+                if pose_inv_var is not None:
+                    # the pose's departure from the start (rotation vector, the template centroid's move),
+                    # to first order in the step
+                    e = torch.cat([_log_so3(R @ R_start.T), (R - R_start) @ c_rest + t - t_start])
+                    prior = prior + torch.cat([k * pose_inv_var, torch.zeros(N_BEND, dtype=dt, device=dev)])
+                    g = g + torch.cat([k * pose_inv_var * e, torch.zeros(N_BEND, dtype=dt, device=dev)])
                 diag = torch.diagonal(A)
                 lam = damping * diag[:6].sum().clamp_min(1e-12) / 6.0 + 1e-12
                 lm = torch.cat([lam.expand(6), damping * diag[6:] + 1e-12])

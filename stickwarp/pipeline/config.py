@@ -138,6 +138,8 @@ class RunConfig:
         surface_fit_pose: the fit's pose (the butt's section) becomes the frame's pose (the FEM's rigid
             warm start, the next frame's tracking start); off: the alignment's stays, the FEM follows
             the fit's centreline only.
+        surface_fit_pose_prior_deg, surface_fit_pose_prior_m: standard deviations of a prior holding
+            the fitted pose near the curve's (degrees, metres); ``None``: free.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -187,6 +189,8 @@ class RunConfig:
     surface_fit_out_of_plane: float = 0.02
     surface_fit_max_turn_deg: float = 8.0
     surface_fit_pose: bool = True
+    surface_fit_pose_prior_deg: float | None = None
+    surface_fit_pose_prior_m: float | None = None
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

@@ -407,7 +407,10 @@ class Pipeline:
                                  iterations_per_radius=run.surface_fit_iterations,
                                  association=("nearest",) * (passes - k) + ("raycast",) * k, faces=self._faces_t,
                                  second_component_scale=run.surface_fit_out_of_plane,
-                                 exclude_below_m=run.skeleton_butt_exclude_m)
+                                 exclude_below_m=run.skeleton_butt_exclude_m,
+                                 pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
+                                 else math.radians(run.surface_fit_pose_prior_deg),
+                                 pose_translation_sd_m=run.surface_fit_pose_prior_m)
         dR = fit.rotation @ R.T
         turn = torch.rad2deg(torch.arccos(((torch.diagonal(dR).sum() - 1.0) / 2.0).clamp(-1.0, 1.0)))
         inliers, rms, turn = (float(x) for x in _to_host(fit.inliers, fit.residual_rms_m, turn))

@@ -156,3 +156,44 @@ def test_raycast_association_leaves_occluders_out(device):
     assert len(glove) <= float(fit.cost) < len(glove) + 0.25 * len(points)
     with pytest.raises(ValueError, match="needs the template's faces"):
         S.fit_surface_bend(cloud, rest, normals, R0, t0, b0, view, association="raycast", **kw)
+
+
+def test_pose_prior_holds_the_pose_near_its_start(device):
+    """A tight pose prior keeps the start's rotation and centroid (the bend still fitted); without it
+    the fit moves the pose back from the 1 deg / 5 mm offset start toward the truth."""
+    m, st = _state("three_point")
+    g = m.stick
+    L = g.heel_s_m
+    rng = np.random.default_rng(11)
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    faces = torch.as_tensor(np.asarray(g.faces, np.int64), device=device)
+    normals = S.surface_normals(rest, faces)
+    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R0, t0, b_true = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
+                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10, arc_m=arc)
+    verts = np.asarray(st.stick_vertices, np.float64)
+    eye = verts.mean(0) + 3.4 * np.array([0.0, -1.0, 0.25]) / math.hypot(1.0, 0.25)
+    _, Q = S.deform_template(rest, b_true, length_m=L, arc_m=arc)
+    n_world = (((R0 @ Q) @ normals[..., None])[..., 0]).cpu().numpy()
+    ray = verts - eye
+    dist = np.linalg.norm(ray, axis=1)
+    ray /= dist[:, None]
+    seen = np.nonzero((n_world * ray).sum(1) < -0.2)[0]
+    points = eye + (dist[seen] + rng.normal(0.0, 0.002, len(seen)))[:, None] * ray[seen]
+    turn = S._exp_so3(torch.tensor([math.radians(1.0), 0.0, 0.0], dtype=torch.float64, device=device))
+    R1, t1 = turn @ R0, t0 + torch.tensor([0.005, 0.0, -0.003], dtype=torch.float64, device=device)
+    kw = dict(length_m=L, exclude_below_m=None, arc_m=arc, iterations_per_radius=4)
+    cloud, view = torch.as_tensor(points, device=device), torch.as_tensor(eye, device=device)
+
+    def departure(fit):
+        return (math.degrees(float(S._log_so3(fit.rotation @ R1.T).norm())),
+                float(((fit.rotation - R1) @ rest.mean(0) + fit.translation - t1).norm()))
+
+    held = S.fit_surface_bend(cloud, rest, normals, R1, t1, b_true, view, pose_rotation_sd_rad=1e-5,
+                              pose_translation_sd_m=1e-6, **kw)
+    free = S.fit_surface_bend(cloud, rest, normals, R1, t1, b_true, view, **kw)
+    turned, moved = departure(held)
+    assert turned < 0.05 and moved < 2e-4, (turned, moved)
+    turned, moved = departure(free)
+    assert turned > 0.5 or moved > 0.003, (turned, moved)
