@@ -139,7 +139,10 @@ class RunConfig:
             warm start, the next frame's tracking start); off: the alignment's stays, the FEM follows
             the fit's centreline only.
         surface_fit_pose_prior_deg, surface_fit_pose_prior_m: standard deviations of a prior holding
-            the fitted pose near the curve's (degrees, metres); ``None``: free.
+            the fitted pose near the curve's (degrees, metres); ``None``: free. Measured on the 20
+            generated shots at 2 deg / 10 mm: worse than free on every mean (slap peak error 4.21 / 5.93
+            against 3.77 / 5.10 deg, RMS 1.69 / 1.74 against 1.49 / 1.39; wrist RMS 2.04 / 2.05 against
+            1.98 / 1.90): the fit's gain is in its pose.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
