@@ -68,7 +68,8 @@ class SurfaceFit:
         translation: (3,) metres.
         bend: (8,) bend parameters (:data:`N_BEND`), template frame.
         vertices: (V, 3) the bent, posed template surface, world metres.
-        inliers: () number of vertices with a positive weight in the last iteration.
+        inliers: () number of pairs with a positive weight in the last iteration (vertices for
+            ``nearest``, cloud points for ``raycast``).
         residual_rms_m: () weighted RMS of the inliers' point-to-plane residuals, metres.
         cost: () the robust cost of the result over the cropped cloud (``raycast`` association;
             NaN otherwise): Tukey's rho at the last cut-off in units of its ceiling, so every point
@@ -156,10 +157,6 @@ def surface_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor
     return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)
 
 
-def _exp_so3(w: torch.Tensor) -> torch.Tensor:
-    return M.rotation_vector_matrix(w)
-
-
 #: finite-difference steps of the 14 unknowns: rotation (rad), translation (m), curvature (1/m),
 #: its slopes (1/m^2), knots (m)
 _FD_STEPS = (1e-7,) * 3 + (1e-7,) * 3 + (1e-6, 1e-6, 1e-6) * 2 + (1e-6, 1e-6)
@@ -178,11 +175,12 @@ def _jacobian(residual_of: "callable", zero: torch.Tensor) -> tuple[torch.Tensor
 def _posed_batch(rest: torch.Tensor, R: torch.Tensor, t: torch.Tensor, centre: torch.Tensor, bend: torch.Tensor,
                  deltas: torch.Tensor, length_m: float, reference_m: float, table_samples: int,
                  arc_m: torch.Tensor | None = None) -> torch.Tensor:
-    """World vertices (B, V, 3) for increments ``deltas`` (B, 14) (see :func:`_posed`)."""
+    """World vertices (B, V, 3) for increments ``deltas`` (B, 14): the bend's change, then a rotation
+    about ``centre`` (rotation vector) and a translation of the posed vertices."""
     v, _ = deform_template(rest, bend + deltas[:, 6:], length_m=length_m, reference_m=reference_m,
                            table_samples=table_samples, arc_m=arc_m)
     x = v @ R.T + t - centre
-    return x @ _exp_so3(deltas[:, :3]).transpose(-1, -2) + centre + deltas[:, None, 3:6]
+    return x @ M.rotation_vector_matrix(deltas[:, :3]).transpose(-1, -2) + centre + deltas[:, None, 3:6]
 
 
 def _log_so3(R: torch.Tensor) -> torch.Tensor:
@@ -195,7 +193,7 @@ def _log_so3(R: torch.Tensor) -> torch.Tensor:
 
 
 def _fold(R: torch.Tensor, t: torch.Tensor, centre: torch.Tensor, delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    dR = _exp_so3(delta[:3])
+    dR = M.rotation_vector_matrix(delta[:3])
     return dR @ R, dR @ (t - centre) + centre + delta[3:6]
 
 
@@ -343,7 +341,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     rest = rest.to(dt)
     n_rest = rest_normals.to(dev, dt)
     R, t = rotation.to(dev, dt), translation.to(dev, dt)
-    R_start, t_start, c_rest = R.clone(), t.clone(), rest.to(dev, dt).mean(0)
+    R_start, t_start, c_rest = R.clone(), t.clone(), rest.mean(0)
     pose_inv_var = None
     if pose_rotation_sd_rad is not None or pose_translation_sd_m is not None:
         sr = float("inf") if pose_rotation_sd_rad is None else float(pose_rotation_sd_rad)

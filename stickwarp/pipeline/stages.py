@@ -70,7 +70,8 @@ class Pipeline:
         surface = np.asarray(template.surface_vertices, dtype=np.float64)
         self.rest_surface = torch.as_tensor(surface, dtype=torch.float32, device=device)
         self.motion = MotionStage(rig, rig.image_size, config.motion, device)
-        self.align = AlignStage(surface, vertex_normals(surface, template.surface_faces), viewpoint, config.align, device)
+        rest_normals = vertex_normals(surface, template.surface_faces)
+        self.align = AlignStage(surface, rest_normals, viewpoint, config.align, device)
         self.skeleton = SkeletonStage(template, config.skeleton, device, capacity=config.motion.max_points,
                                       view_origin=viewpoint)
         self.skeleton_wide = None
@@ -114,7 +115,7 @@ class Pipeline:
         self._skin_const: tuple | None = None
         self._normals_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (global source, its normals)
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
-        self._rest_normals = torch.as_tensor(vertex_normals(surface, template.surface_faces), device=device)
+        self._rest_normals = torch.as_tensor(rest_normals, device=device)
         self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
@@ -411,9 +412,11 @@ class Pipeline:
                                  pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
                                  else math.radians(run.surface_fit_pose_prior_deg),
                                  pose_translation_sd_m=run.surface_fit_pose_prior_m)
-        dR = fit.rotation @ R.T
-        turn = torch.rad2deg(torch.arccos(((torch.diagonal(dR).sum() - 1.0) / 2.0).clamp(-1.0, 1.0)))
-        inliers, rms, turn = (float(x) for x in _to_host(fit.inliers, fit.residual_rms_m, turn))
+        inliers, rms, Rf, tf, Rs = _to_host(fit.inliers, fit.residual_rms_m, fit.rotation, fit.translation, R)
+        inliers, rms = float(inliers), float(rms)
+        fitted, start = np.eye(4), np.eye(4)
+        fitted[:3, :3], fitted[:3, 3], start[:3, :3] = Rf, tf, Rs
+        turn, _ = self._pose_change(fitted, start)
         frame.quality.update(surface_inliers=inliers, surface_rms_m=rms, surface_turn_deg=turn)
         # too little of the surface seen, or a fit that turned the stick away from the curve's pose
         # (generated wrist shots: 40-50 deg about the shaft, and the next frame's tracking jumped): the
@@ -424,9 +427,7 @@ class Pipeline:
         s = self.curve_u.double() * self.shaft_length
         frame.data["curve_points"] = S.centreline(fit, s, length_m=self.shaft_length).float()
         if run.surface_fit_pose:
-            new_pose = np.eye(4)
-            new_pose[:3, :3], new_pose[:3, 3] = _to_host(fit.rotation, fit.translation)
-            frame.data["pose"] = new_pose
+            frame.data["pose"] = fitted
         frame.data["aligned_vertices"] = fit.vertices.float()
         frame.quality["surface_fit_used"] = 1.0
 
@@ -585,13 +586,9 @@ class Pipeline:
 
     def _normals(self, vertices: torch.Tensor) -> torch.Tensor:
         """Area-weighted unit vertex normals (V, 3) float64 of a posed surface, on its device."""
-        v = vertices.to(torch.float64)
-        f = self._faces_t
-        fn = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=-1)
-        n = torch.zeros_like(v)
-        for k in range(3):
-            n.index_add_(0, f[:, k], fn)
-        return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        from stickwarp.bendfit.surface import surface_normals
+
+        return surface_normals(vertices.to(torch.float64), self._faces_t)
 
     def skin(self, curve: Any, rotation: torch.Tensor) -> torch.Tensor:
         """The rest template's surface bent along ``curve`` by plane-section kinematics, (V, 3) float32

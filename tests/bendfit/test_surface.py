@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from stickwarp.bendfit import model as M
 from stickwarp.bendfit import surface as S
 from stickwarp.measure import bend_angles_deg
 
@@ -60,41 +61,59 @@ def test_model_parameters_of_the_true_bend(profile, device):
         assert abs(got[key] - true) < 0.05, (key, got[key], true)
 
 
-def test_fit_to_a_noisy_one_sided_cloud_with_clutter(device):
-    """Depth noise along the camera rays, the back side unseen, clutter: the bend from a start 20 %
-    short of it and 1 deg / 5 mm off, within 0.6 deg; the same start without the fit is > 3 deg off."""
+def _one_sided(device, rng: np.random.Generator, *, arc: bool, sample: int | None, sigma_m: float):
+    """The generator's three-point bend at its peak seen from a camera 3.4 m off: the model's
+    parameters of it (``R0, t0, b_true``) and the camera-facing vertices' points with depth noise of
+    ``sigma_m`` along the rays (``sample`` of them, or all)."""
+    from types import SimpleNamespace
+
     m, st = _state("three_point")
     g = m.stick
     L = g.heel_s_m
-    rng = np.random.default_rng(3)
     rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
     faces = torch.as_tensor(np.asarray(g.faces, np.int64), device=device)
     normals = S.surface_normals(rest, faces)
+    arc_m = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device) if arc else None
     pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
     R0, t0, b_true = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
-                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10)
+                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10, arc_m=arc_m)
     verts = np.asarray(st.stick_vertices, np.float64)
     eye = verts.mean(0) + 3.4 * np.array([0.0, -1.0, 0.25]) / math.hypot(1.0, 0.25)
-    v_true, Q = S.deform_template(rest, b_true, length_m=L)
+    _, Q = S.deform_template(rest, b_true, length_m=L, arc_m=arc_m)
     n_world = (((R0 @ Q) @ normals[..., None])[..., 0]).cpu().numpy()
     ray = verts - eye
-    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    dist = np.linalg.norm(ray, axis=1)
+    ray /= dist[:, None]
     seen = np.nonzero((n_world * ray).sum(1) < -0.2)[0]
-    seen = rng.choice(seen, size=min(400, len(seen)), replace=False)
-    depth = np.linalg.norm(verts[seen] - eye, axis=1) + rng.normal(0.0, 0.003, len(seen))
-    points = eye + depth[:, None] * ray[seen]
-    clutter = verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
-    cloud = torch.as_tensor(np.concatenate([points, clutter]), device=device)
+    if sample is not None:
+        seen = rng.choice(seen, size=min(sample, len(seen)), replace=False)
+    points = eye + (dist[seen] + rng.normal(0.0, sigma_m, len(seen)))[:, None] * ray[seen]
+    return SimpleNamespace(m=m, st=st, g=g, L=L, rest=rest, faces=faces, normals=normals, arc=arc_m, R0=R0, t0=t0,
+                           b_true=b_true, verts=verts, eye=eye, ray=ray, dist=dist, seen=seen, points=points)
+
+
+def _offset_pose(R0: torch.Tensor, t0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The start pose of the tests: turned by 1 deg about x, moved by (5, 0, -3) mm."""
+    turn = M.rotation_vector_matrix(torch.tensor([math.radians(1.0), 0.0, 0.0], dtype=R0.dtype, device=R0.device))
+    return turn @ R0, t0 + torch.tensor([0.005, 0.0, -0.003], dtype=t0.dtype, device=t0.device)
+
+
+def test_fit_to_a_noisy_one_sided_cloud_with_clutter(device):
+    """Depth noise along the camera rays, the back side unseen, clutter: the bend from a start 20 %
+    short of it and 1 deg / 5 mm off, within 0.6 deg; the same start without the fit is > 3 deg off."""
+    rng = np.random.default_rng(3)
+    c = _one_sided(device, rng, arc=False, sample=400, sigma_m=0.003)
+    g, L, m = c.g, c.L, c.m
+    clutter = c.verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
+    cloud = torch.as_tensor(np.concatenate([c.points, clutter]), device=device)
     # the start: bend 20 % short, turned by 1 deg about the shaft's normal, moved 5 mm
-    b0 = b_true.clone()
+    b0 = c.b_true.clone()
     b0[:6] *= 0.8
-    turn = S._exp_so3(torch.tensor([math.radians(1.0), 0.0, 0.0], dtype=torch.float64, device=device))
-    R1 = turn @ R0
-    t1 = t0 + torch.tensor([0.005, 0.0, -0.003], dtype=torch.float64, device=device)
-    truth = st.angles_deg
+    R1, t1 = _offset_pose(c.R0, c.t0)
+    truth = c.st.angles_deg
     start = _angles(R1, t1, b0, g.markers, L, m.pairs)
     assert max(abs(start[k] - truth[k]) for k in truth) > 3.0
-    fit = S.fit_surface_bend(cloud, rest, normals, R1, t1, b0, torch.as_tensor(eye, device=device), length_m=L,
+    fit = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, torch.as_tensor(c.eye, device=device), length_m=L,
                              exclude_below_m=None)
     got = _angles(fit.rotation, fit.translation, fit.bend, g.markers, L, m.pairs)
     for key, true in truth.items():
@@ -116,83 +135,46 @@ def test_shape_errors_name_the_argument():
 def test_raycast_association_leaves_occluders_out(device):
     """The rays' first hits: a slab of points 3 cm in front of the mid shaft (a glove) and clutter
     do not pull the fit; without the faces the raycast association is an error."""
-    m, st = _state("three_point")
-    g = m.stick
-    L = g.heel_s_m
     rng = np.random.default_rng(5)
-    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
-    faces = torch.as_tensor(np.asarray(g.faces, np.int64), device=device)
-    normals = S.surface_normals(rest, faces)
-    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
-    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
-    R0, t0, b_true = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
-                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10, arc_m=arc)
-    verts = np.asarray(st.stick_vertices, np.float64)
-    eye = verts.mean(0) + 3.4 * np.array([0.0, -1.0, 0.25]) / math.hypot(1.0, 0.25)
-    _, Q = S.deform_template(rest, b_true, length_m=L, arc_m=arc)
-    n_world = (((R0 @ Q) @ normals[..., None])[..., 0]).cpu().numpy()
-    ray = verts - eye
-    dist = np.linalg.norm(ray, axis=1)
-    ray /= dist[:, None]
-    seen = np.nonzero((n_world * ray).sum(1) < -0.2)[0]
-    seen = rng.choice(seen, size=min(400, len(seen)), replace=False)
-    points = eye + (dist[seen] + rng.normal(0.0, 0.003, len(seen)))[:, None] * ray[seen]
-    mid = seen[(np.asarray(g.arc_s)[seen] > 0.5) & (np.asarray(g.arc_s)[seen] < 0.7)]
-    glove = eye + (dist[mid] - 0.03)[:, None] * ray[mid]  # in front of the shaft along the same rays
-    clutter = verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
-    cloud = torch.as_tensor(np.concatenate([points, glove, clutter]), device=device)
-    b0 = b_true.clone()
+    c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
+    g, L, m = c.g, c.L, c.m
+    mid = c.seen[(np.asarray(g.arc_s)[c.seen] > 0.5) & (np.asarray(g.arc_s)[c.seen] < 0.7)]
+    glove = c.eye + (c.dist[mid] - 0.03)[:, None] * c.ray[mid]  # in front of the shaft along the same rays
+    clutter = c.verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
+    cloud = torch.as_tensor(np.concatenate([c.points, glove, clutter]), device=device)
+    b0 = c.b_true.clone()
     b0[:6] *= 0.8
-    kw = dict(length_m=L, exclude_below_m=None, arc_m=arc)
-    view = torch.as_tensor(eye, device=device)
-    fit = S.fit_surface_bend(cloud, rest, normals, R0, t0, b0, view, association=("nearest", "nearest", "raycast", "raycast"),
-                             faces=faces, iterations_per_radius=5, **kw)
+    kw = dict(length_m=L, exclude_below_m=None, arc_m=c.arc)
+    view = torch.as_tensor(c.eye, device=device)
+    fit = S.fit_surface_bend(cloud, c.rest, c.normals, c.R0, c.t0, b0, view,
+                             association=("nearest", "nearest", "raycast", "raycast"), faces=c.faces,
+                             iterations_per_radius=5, **kw)
     got = _angles(fit.rotation, fit.translation, fit.bend, g.markers, L, m.pairs)
-    for key, true in st.angles_deg.items():
+    for key, true in c.st.angles_deg.items():
         assert abs(got[key] - true) < 0.5, (key, got[key], true)
     assert float(fit.residual_rms_m) < 0.004
     # the robust cost counts every cropped point off the surface (the glove's at least) as 1, the
     # surface's own by their residuals: far less than one each
-    assert len(glove) <= float(fit.cost) < len(glove) + 0.25 * len(points)
+    assert len(glove) <= float(fit.cost) < len(glove) + 0.25 * len(c.points)
     with pytest.raises(ValueError, match="needs the template's faces"):
-        S.fit_surface_bend(cloud, rest, normals, R0, t0, b0, view, association="raycast", **kw)
+        S.fit_surface_bend(cloud, c.rest, c.normals, c.R0, c.t0, b0, view, association="raycast", **kw)
 
 
 def test_pose_prior_holds_the_pose_near_its_start(device):
     """A tight pose prior keeps the start's rotation and centroid (the bend still fitted); without it
     the fit moves the pose back from the 1 deg / 5 mm offset start toward the truth."""
-    m, st = _state("three_point")
-    g = m.stick
-    L = g.heel_s_m
-    rng = np.random.default_rng(11)
-    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
-    faces = torch.as_tensor(np.asarray(g.faces, np.int64), device=device)
-    normals = S.surface_normals(rest, faces)
-    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
-    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
-    R0, t0, b_true = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
-                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10, arc_m=arc)
-    verts = np.asarray(st.stick_vertices, np.float64)
-    eye = verts.mean(0) + 3.4 * np.array([0.0, -1.0, 0.25]) / math.hypot(1.0, 0.25)
-    _, Q = S.deform_template(rest, b_true, length_m=L, arc_m=arc)
-    n_world = (((R0 @ Q) @ normals[..., None])[..., 0]).cpu().numpy()
-    ray = verts - eye
-    dist = np.linalg.norm(ray, axis=1)
-    ray /= dist[:, None]
-    seen = np.nonzero((n_world * ray).sum(1) < -0.2)[0]
-    points = eye + (dist[seen] + rng.normal(0.0, 0.002, len(seen)))[:, None] * ray[seen]
-    turn = S._exp_so3(torch.tensor([math.radians(1.0), 0.0, 0.0], dtype=torch.float64, device=device))
-    R1, t1 = turn @ R0, t0 + torch.tensor([0.005, 0.0, -0.003], dtype=torch.float64, device=device)
-    kw = dict(length_m=L, exclude_below_m=None, arc_m=arc, iterations_per_radius=4)
-    cloud, view = torch.as_tensor(points, device=device), torch.as_tensor(eye, device=device)
+    c = _one_sided(device, np.random.default_rng(11), arc=True, sample=None, sigma_m=0.002)
+    R1, t1 = _offset_pose(c.R0, c.t0)
+    kw = dict(length_m=c.L, exclude_below_m=None, arc_m=c.arc, iterations_per_radius=4)
+    cloud, view = torch.as_tensor(c.points, device=device), torch.as_tensor(c.eye, device=device)
 
     def departure(fit):
         return (math.degrees(float(S._log_so3(fit.rotation @ R1.T).norm())),
-                float(((fit.rotation - R1) @ rest.mean(0) + fit.translation - t1).norm()))
+                float(((fit.rotation - R1) @ c.rest.mean(0) + fit.translation - t1).norm()))
 
-    held = S.fit_surface_bend(cloud, rest, normals, R1, t1, b_true, view, pose_rotation_sd_rad=1e-5,
+    held = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, c.b_true, view, pose_rotation_sd_rad=1e-5,
                               pose_translation_sd_m=1e-6, **kw)
-    free = S.fit_surface_bend(cloud, rest, normals, R1, t1, b_true, view, **kw)
+    free = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, c.b_true, view, **kw)
     turned, moved = departure(held)
     assert turned < 0.05 and moved < 2e-4, (turned, moved)
     turned, moved = departure(free)
