@@ -126,6 +126,27 @@ class AlignStage:
         """Force a global alignment on the next call."""
         self._lost = True
 
+    def resume(self, pose: np.ndarray) -> None:
+        """Track from ``pose`` (4, 4) template -> world on the next call instead of aligning
+        globally: after a few lost frames the stick is usually still near its last measured pose,
+        where tracking finds it more reliably than a global step on a cloud that holds the body.
+        The fitness reference of the last global alignment is kept (the loss test stays as it was)."""
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
+            raise ValueError(f"resume: expected a finite (4, 4) pose, got shape {pose.shape}")
+        if self._reference_fitness is None:
+            raise ValueError("resume: no global alignment yet (nothing to compare the tracking's fitness with)")
+        # a slot of its own (earlier results stay valid), as a call that tracked to ``pose``
+        slot = self.frame % RING
+        self.poses[slot : slot + 1].assign(pose[None])
+        self.quality[slot].zero_()
+        self._last_slot = slot
+        self._lost = False
+        self.frame += 1
+        # the loss test looks at the calls after this one only
+        self._global_frame = self.frame
+        self._checked = self.frame - 1
+
     def adopt(self, result: AlignResult) -> AlignResult:
         """Makes ``result``, a global alignment of one of the last ``RING - 1`` calls, the stage's
         last call again, as a call with the same cloud, template and seed would (the next call

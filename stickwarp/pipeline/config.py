@@ -96,6 +96,10 @@ class RunConfig:
         bend_search_scales: on tracked frames, the last frame's bend is scaled by each of these and
             the scale whose surface has the most cloud points within the skeleton's gate gates the
             skeleton (:meth:`Pipeline._bend_search`); empty: off.
+        reacquire_window_frames: after a loss, while the last measured frame is at most this many
+            frames old, each frame first tracks from that frame's pose (moved on at its velocity,
+            ``predict_motion``) and bent template, under the usual tracking checks, and goes to the
+            global step only if that fails (0: straight to the global step).
         recover_window_frames: after a loss, the global step also tries the last measured frame's
             bend when that frame is at most this many frames old (0: the rest template only), with
             the bend scaled by each of ``recover_scales`` (0: the rest template); the best ICP fitness
@@ -177,6 +181,7 @@ class RunConfig:
     refine_bent_radii_m: tuple[float, ...] = (0.02, 0.015, 0.012, 0.01)
     bend_search_scales: tuple[float, ...] = ()
     recover_window_frames: int = 10
+    reacquire_window_frames: int = 3
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
     track_bend_mode: bool = True
     track_bend_range: tuple[float, float] = (-0.35, 0.35)

@@ -12,6 +12,7 @@ read for the FEM's rigid warm start, and the angles and quality figures read for
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,7 +22,7 @@ import warp as wp
 
 from stickwarp.io.shot import Shot
 from stickwarp.pipeline.config import PipelineConfig
-from stickwarp.pipeline.frame import Frame
+from stickwarp.pipeline.frame import STATUS_OK, Frame
 
 __all__ = ["Pipeline", "build_pipeline", "vertex_normals"]
 
@@ -106,6 +107,7 @@ class Pipeline:
         self.reference_fitness: float | None = None
         self.last_ok: tuple[int, np.ndarray] | None = None  # (frame, pose) of the last measured frame
         self.last_good_bent: tuple[int, torch.Tensor] | None = None  # (frame, bent template frame) of it
+        self._last_track: _Tracking | None = None  # the tracking state after the last measured frame
         self.rest_centroid = surface.mean(axis=0)
         # linearised cantilever bend modes of the rest template (tracked frames fit their amplitude)
         self.bend_modes = torch.as_tensor(self._bend_modes(surface, config.run.bend_mode_top_m, config.run.bend_mode_load_m),
@@ -135,17 +137,50 @@ class Pipeline:
             frame.fail("no_stick_points", f"only {moving.shape[0]} moving points (need {self.min_motion_points})")
 
     def _align(self, frame: Frame) -> None:
+        """Tracks the template onto the frame's motion-pruned cloud, or aligns it globally on the
+        first frame and after a loss. Within ``run.reacquire_window_frames`` of the last measured
+        frame a loss is first answered by tracking from that frame's pose (moved on at its
+        velocity) and bend; only if that fails too (``tracking_lost``, ``tracking_jump``) does the
+        same frame go to the global step."""
+        run = self.config.run
+        last = self._last_track
+        gap = frame.index - last.index if last is not None else 0
+        if self.tracking.pose is None and last is not None and 0 < gap <= run.reacquire_window_frames:
+            # from the pose moved on at the last velocity, then from the last pose itself: over a
+            # gap the velocity's noise (of poses refined frame by frame) adds up, on generated slap
+            # frames to 4 deg and 6 cm after 2 frames, outside the tracking ICP's reach
+            before, tries = dict(frame.quality), 0
+            for predict in (True, False) if last.prev_pose is not None and run.predict_motion else (False,):
+                self.tracking = dataclasses.replace(last)
+                self.align.resume(last.pose)
+                self._align_from(frame, predict=predict)
+                if frame.ok:
+                    frame.quality.update(align_reacquired_gap=float(gap), align_reacquired_predicted=float(predict))
+                    return
+                if frame.status not in ("tracking_lost", "tracking_jump", "alignment_failed"):
+                    return
+                tries += 1  # what the failed try reported goes with it
+                frame.quality = {**before, "align_reacquire_failed": float(tries)}
+                frame.status, frame.detail = STATUS_OK, ""
+                frame.data.pop("pose", None)
+            self.align.lose()
+            self.tracking = _Tracking()
+        self._align_from(frame)
+
+    def _align_from(self, frame: Frame, *, predict: bool = True) -> None:
         tr = self.tracking
         source = tr.bent_template_frame if tr.pose is not None else None
         D = None  # predicted template-frame motion since the last frame (constant velocity)
-        if source is not None and tr.prev_pose is not None and tr.index == frame.index - 1:
+        gap = frame.index - tr.index
+        if source is not None and tr.prev_pose is not None and gap >= 1 and predict:
             run = self.config.run
-            if run.predict_bend:  # the bend's change over the last frame, once more
+            if run.predict_bend and gap == 1:  # the bend's change over the last frame, once more
                 source = 2.0 * source - tr.prev_bent_template_frame
             if run.predict_motion:
                 # the align stage starts ICP from the last pose P1; a source moved by D = P2^-1 P1
-                # (the last frame's motion, in the template frame) starts it at P1 P2^-1 P1
-                D = np.linalg.inv(tr.prev_pose) @ tr.pose
+                # (the last frame's motion, in the template frame) starts it at P1 P2^-1 P1; after
+                # ``gap`` frames (a re-acquisition) the motion ``gap`` times over
+                D = np.linalg.matrix_power(np.linalg.inv(tr.prev_pose) @ tr.pose, gap)
                 if run.predict_twist is False:
                     D = self._without_twist(D)
                 Dr = torch.as_tensor(D[:3, :3], dtype=source.dtype, device=source.device)
@@ -259,14 +294,19 @@ class Pipeline:
         if result.mode == "track" and tr.pose is not None:
             # a tracked pose that turned further than the stick can in a frame is a slip (the twist
             # about the shaft is the weakly seen direction: on generated slap shots tracking flipped
-            # the blade over, 176 deg, and went on "ok"): fail the frame, re-align the next
+            # the blade over, 176 deg, and went on "ok"): fail the frame, re-align the next. Measured
+            # from the predicted pose (constant velocity) where there is one: near a slap shot's
+            # impact the stick moves 9-11 cm a frame, steadily, which is no slip.
             angle, move = self._pose_change(pose, tr.pose)
             gap = max(1, frame.index - tr.index)
             frame.quality.update(track_turn_deg=angle, track_move_m=move)
+            if D is not None:
+                angle, move = self._pose_change(pose, tr.pose @ D)
+                frame.quality.update(track_turn_from_predicted_deg=angle, track_move_from_predicted_m=move)
             run = self.config.run
             if angle > run.track_max_rotation_deg_per_frame * gap or move > run.track_max_motion_m_per_frame * gap:
                 frame.fail("tracking_jump", f"tracking turned the stick {angle:.0f} deg and moved it {move * 1e3:.0f} mm "
-                                            f"in {gap} frame(s)")
+                                            f"{'from its predicted pose ' if D is not None else ''}in {gap} frame(s)")
                 return
         frame.data["pose"] = pose
         frame.data["aligned_vertices"] = aligned
@@ -468,6 +508,7 @@ class Pipeline:
         frame.data["angles_deg"] = dict(zip(angles, (float(v) for v in values)))
         self.last_ok = (frame.index, np.asarray(frame.data["pose"], dtype=np.float64))
         self.last_good_bent = (frame.index, self.tracking.bent_template_frame)
+        self._last_track = dataclasses.replace(self.tracking)  # what a re-acquisition tracks from
 
     def _confirm_global(self, frame: Frame, result: Any, fitness: float) -> Any:
         """Accepts a global alignment only if it matches well (``run.global_min_fitness``) and

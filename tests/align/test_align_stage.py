@@ -107,3 +107,35 @@ def test_adopt_is_the_global_alignment_run_again(shots, device):
                      tracked.quality.numpy().copy(), stage.frame])
     for a, b in zip(*runs):
         assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
+
+
+def test_resume_tracks_from_the_given_pose(shots, device):
+    """After a loss, ``resume(pose)`` makes the next call track (not align globally) from that
+    pose: from the true pose of frame 1 the stage lands within 2 deg and 2 cm of frame 2's truth
+    and, started from the last global pose, tracks the same as it would have without the loss."""
+    d = shots["slap"]
+    case = load_case(d, placement_seed=2)
+    truth = np.load(d.parent / (d.name + "_truth") / "poses.npy")
+    G = np.linalg.inv(truth[0]) @ case.truth
+    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
+    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    stage = AlignStage(V, VN, case.viewpoint, AlignConfig(), device=device)
+    with pytest.raises(ValueError, match="no global alignment"):
+        stage.resume(np.eye(4))
+    first = stage(_frame_cloud(d, 0), seed=3)
+    kept = first.pose_numpy()
+    plain = stage(_frame_cloud(d, 1)).pose_numpy()
+    stage.lose()
+    stage.resume(kept)
+    again = stage(_frame_cloud(d, 1))
+    assert again.mode == "track"
+    assert np.allclose(again.pose_numpy(), plain, atol=1e-6)
+    stage.lose()
+    stage.resume(truth[1] @ np.linalg.inv(truth[0]) @ kept)
+    res = stage(_frame_cloud(d, 2))
+    pose = res.pose_numpy()
+    c = V.mean(axis=0)
+    dt = np.linalg.norm((pose[:3, :3] @ c + pose[:3, 3]) - (truth[2][:3, :3] @ c + truth[2][:3, 3]))
+    assert res.mode == "track" and rotation_error_deg(pose, truth[2]) < 2.0 and dt < 0.02
+    with pytest.raises(ValueError, match="finite"):
+        stage.resume(np.full((4, 4), np.nan))

@@ -178,3 +178,30 @@ def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, d
     e = evaluate_run(tmp_path / "sf", truth_dir)
     assert all(v < 3.0 for v in e.angle_rms_deg.values()), e.angle_rms_deg
     assert e.vertex_rms_m < 0.03, e.vertex_rms_m
+
+
+@pytest.mark.parametrize("window", [3, 0])
+def test_a_lost_frame_is_reacquired_by_tracking(generated_shot, tmp_path: Path, device: str, window: int) -> None:
+    """A frame whose cloud holds no stick fails; the next one tracks again from the last measured
+    frame's pose (``run.reacquire_window_frames``) instead of aligning globally, and is measured."""
+    import shutil
+
+    from stickwarp.io.ply import write_ply
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    shot = tmp_path / "shot"
+    shutil.copytree(shot_dir, shot)
+    write_ply(shot / "clouds" / "000003.ply", np.random.default_rng(0).uniform(9.0, 10.0, (50, 3)).astype(np.float32))
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, reacquire_window_frames=window))
+    run_shot(shot, tmp_path / "out", device=device, frames=(1, 5), config=config,
+             on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality))))
+    status = {i: s for i, s, _ in seen}
+    assert status[3] != "ok", status
+    q4 = next(q for i, _, q in seen if i == 4)
+    if window:
+        assert status[4] == "ok", status
+        assert q4["align_reacquired_gap"] == 2.0 and q4["align_global"] == 0.0, q4
+    else:  # straight to the global step (which, on this frame, two RANSAC seeds disagree on)
+        assert "align_reacquired_gap" not in q4 and q4["align_global"] == 1.0, q4
