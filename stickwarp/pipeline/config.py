@@ -58,7 +58,10 @@ class RunConfig:
             its centroid move (metres) per frame, generously (at 275 fps a slap shot's swing turns
             it ~2 deg and moves it ~3 cm per frame).
         track_max_rotation_deg_per_frame, track_max_motion_m_per_frame: the same limits for a
-            tracked frame's pose against the last frame's (``tracking_jump``). The pose is the bent
+            tracked frame's pose against the pose predicted at constant velocity (the last frame's
+            when there is no prediction; ``tracking_jump``). At a slap shot's impact the prediction
+            is 10 cm off (the blade stops on the ice), hence 0.15 m. History, against the last
+            pose: the pose is the bent
             template's: while the bend grows by 5-6 deg per frame it turns 9-11 deg and its rest
             centroid moves 8-11 cm per frame (generated slap seed 0), so these limits fail the
             frames of a fast bend rise; a slip that flips the blade turns it 170-180 deg. Measured
@@ -167,7 +170,7 @@ class RunConfig:
     max_rotation_deg_per_frame: float = 10.0
     max_motion_m_per_frame: float = 0.10
     track_max_rotation_deg_per_frame: float = 10.0
-    track_max_motion_m_per_frame: float = 0.10
+    track_max_motion_m_per_frame: float = 0.15
     global_min_fitness: float = 0.7
     global_confirm_seeds: int = 1
     global_agree_deg: float = 5.0

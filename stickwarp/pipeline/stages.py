@@ -619,6 +619,15 @@ class Pipeline:
         gap = max(1, frame.index - last[0])
         angle, move = self._pose_change(pose, last[1])
         frame.quality.update(align_jump_deg=angle, align_jump_m=move)
+        track = self._last_track
+        if track is not None and track.index == last[0] and track.prev_pose is not None:
+            # or from the pose the last velocity predicts: near a slap shot's impact the stick
+            # moves 10-15 cm a frame, and a correct re-alignment 3 frames on is 0.45 m away
+            predicted = track.pose @ np.linalg.matrix_power(np.linalg.inv(track.prev_pose) @ track.pose, gap)
+            p_angle, p_move = self._pose_change(pose, predicted)
+            frame.quality.update(align_jump_from_predicted_deg=p_angle, align_jump_from_predicted_m=p_move)
+            if p_move < move:
+                angle, move = p_angle, p_move
         if angle > run.max_rotation_deg_per_frame * gap or move > run.max_motion_m_per_frame * gap:
             frame.fail("alignment_jump", f"the global re-alignment moved the stick {move:.2f} m and {angle:.0f} deg from "
                                          f"frame {last[0]}'s pose, {gap} frame(s) earlier")
