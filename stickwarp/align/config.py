@@ -62,6 +62,11 @@ class AlignConfig:
             alignment marks tracking as lost; the next frame re-runs the global alignment. (The
             fitness is the template's inlier fraction, well below 1 for a one-sided cloud.)
         min_points: a pruned cloud with fewer points is not aligned (the frame is reported failed).
+        global_flip_check: after the global step's ICP, run the same ICP once more from that pose
+            turned 180 deg about the template's long axis, and keep the one with the higher fitness.
+            A stick is nearly symmetric about its shaft and only the blade tells the sides apart:
+            on generated wrist shots' first frames 8 of 16 global alignments came out turned over
+            (161-175 deg, fitness 0.49-0.65 against 0.82-0.89 when right).
     """
 
     voxel_m: float = 0.02
@@ -89,6 +94,7 @@ class AlignConfig:
     icp_relative_rmse: float = 1e-6
     lost_fitness: float = 0.5
     min_points: int = 20
+    global_flip_check: bool = True
 
     def __post_init__(self) -> None:
         if self.voxel_m <= 0:

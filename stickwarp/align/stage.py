@@ -82,6 +82,13 @@ class AlignStage:
         if config.icp_cull_back_faces:
             for solver in self.icp.values():
                 solver.set_viewpoint(self.viewpoint, self.template_normals)
+        # 180 deg about the template's long axis through its centroid (template frame)
+        tv = np.asarray(self.template.numpy(), np.float64)
+        c = tv.mean(axis=0)
+        axis = np.linalg.eigh(np.cov((tv - c).T))[1][:, -1]
+        turn = 2.0 * np.outer(axis, axis) - np.eye(3)
+        self._flip = np.eye(4)
+        self._flip[:3, :3], self._flip[:3, 3] = turn, c - turn @ c
         self.poses = wp.zeros(RING, dtype=wp.mat44d, device=self.device)
         self.quality = wp.zeros((RING, 4), dtype=wp.float64, device=self.device)
         self.frame = 0
@@ -241,18 +248,31 @@ class AlignStage:
             _, ransac_info = result.fetch()
             last = self._run_schedule(cfg.icp_refine_schedule_m, template, cloud, result.transform)
             mode = "global"
+            if cfg.global_flip_check:
+                # the pose turned over about the long axis, refined the same way; the better fitness wins
+                wp.copy(self.poses, last.transform, dest_offset=slot, count=1)
+                wp.copy(self.quality[slot], last.result)
+                first = self.quality.numpy()[slot, 0]
+                flipped = self._run_schedule(cfg.icp_refine_schedule_m, template, cloud,
+                                             wp.array((self.poses.numpy()[slot] @ self._flip)[None], dtype=wp.mat44d,
+                                                      device=self.device))
+                if float(flipped.result.numpy()[0]) > first:
+                    last = flipped
+                else:  # the first pose again (the ICP solvers' buffers hold the flipped run now)
+                    last = None
         else:
             src = self.template if source is None else as_points(source, self.device, "source")
             prev = self.poses[self._last_slot : self._last_slot + 1]
             last = self._run_schedule(cfg.icp_track_schedule_m, src, cloud, prev)
             mode = "track"
-        wp.copy(self.poses, last.transform, dest_offset=slot, count=1)
-        wp.copy(self.quality[slot], last.result)
+        if last is not None:
+            wp.copy(self.poses, last.transform, dest_offset=slot, count=1)
+            wp.copy(self.quality[slot], last.result)
         if self._cuda:
             wp.copy(self._fitness_host, self.quality[slot], dest_offset=slot, count=1)
             wp.record_event(self._events[slot])
         if mode == "global":
-            self._reference_fitness = float(last.result.numpy()[0])
+            self._reference_fitness = float(self.quality.numpy()[slot, 0])
             self._lost = False
             self._global_frame = self.frame
             self._checked = self.frame

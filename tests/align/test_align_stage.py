@@ -139,3 +139,37 @@ def test_resume_tracks_from_the_given_pose(shots, device):
     assert res.mode == "track" and rotation_error_deg(pose, truth[2]) < 2.0 and dt < 0.02
     with pytest.raises(ValueError, match="finite"):
         stage.resume(np.full((4, 4), np.nan))
+
+
+def test_global_flip_check_never_lowers_the_fitness(shots, device):
+    """The global step's second ICP from the pose turned over about the long axis keeps the better
+    of the two: over several RANSAC seeds its fitness is never lower than without it, and it is
+    right (within 2 deg) at least as often. The turn itself is a proper half-turn about the
+    template's long axis through its centroid."""
+    d = shots["wrist"]
+    case = load_case(d, placement_seed=3)
+    truth = np.load(d.parent / (d.name + "_truth") / "poses.npy")
+    G = np.linalg.inv(truth[0]) @ case.truth
+    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
+    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    cloud = _frame_cloud(d, 0)
+    runs = {}
+    for flip in (False, True):
+        stage = AlignStage(V, VN, case.viewpoint, AlignConfig(global_flip_check=flip, ransac_hypotheses=2000), device=device)
+        runs[flip] = []
+        for seed in range(4):
+            stage.lose()
+            res = stage(cloud, seed=seed)
+            runs[flip].append((float(res.quality.numpy()[0]), rotation_error_deg(res.pose_numpy(), truth[0])))
+    for (f_off, _), (f_on, _) in zip(runs[False], runs[True]):
+        assert f_on >= f_off - 1e-12, (runs[False], runs[True])
+    assert sum(e < 2.0 for _, e in runs[True]) >= sum(e < 2.0 for _, e in runs[False]), runs
+    F = stage._flip
+    c = V.astype(np.float64).mean(axis=0)
+    assert np.allclose(F @ F, np.eye(4), atol=1e-9) and np.isclose(np.linalg.det(F[:3, :3]), 1.0)
+    assert np.allclose(F[:3, :3] @ c + F[:3, 3], c, atol=1e-9)
+    # the long axis (the stick's extent, 1.5 m against 0.3 m of blade) is kept, the rest reversed
+    v = V.astype(np.float64) - c
+    far = v[np.argmax(np.linalg.norm(v, axis=1))]
+    assert np.degrees(np.arccos(abs(far @ F[:3, :3] @ far) / (far @ far))) < 15.0
+    assert np.isclose(np.trace(F[:3, :3]), -1.0)
