@@ -103,6 +103,14 @@ class RunConfig:
             frames old, each frame first tracks from that frame's pose (moved on at its velocity,
             ``predict_motion``) and bent template, under the usual tracking checks, and goes to the
             global step only if that fails (0: straight to the global step).
+        still_crop_m, still_min_points: a frame whose motion mask keeps too few points (a stick that
+            hardly moves) takes the cloud's points within ``still_crop_m`` (m) of the last tracked bent
+            template instead, if there are at least ``still_min_points`` and that frame is at most
+            ``reacquire_window_frames`` old (``still_crop_m = None``: the frame fails
+            ``no_stick_points``, the thesis's behaviour, the default). Off by default: on a generated
+            100-frame slap shot 0.08 m kept 96 of 100 frames ok (43 without), but the still frames read
+            +3 to +5 deg with a true bend of 0 (the gloves' points on the unloaded shaft, the bias
+            the slowly moving frames after the shot show too), and the angle RMS rose 2.4 -> 3.4 deg.
         recover_window_frames: after a loss, the global step also tries the last measured frame's
             bend when that frame is at most this many frames old (0: the rest template only), with
             the bend scaled by each of ``recover_scales`` (0: the rest template); the best ICP fitness
@@ -185,6 +193,8 @@ class RunConfig:
     bend_search_scales: tuple[float, ...] = ()
     recover_window_frames: int = 10
     reacquire_window_frames: int = 3
+    still_crop_m: float | None = None
+    still_min_points: int = 60
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
     track_bend_mode: bool = True
     track_bend_range: tuple[float, float] = (-0.35, 0.35)

@@ -134,7 +134,41 @@ class Pipeline:
         frame.data["mask_left"], frame.data["mask_right"] = result.mask_left, result.mask_right
         frame.quality["motion_points"] = float(moving.shape[0])
         if moving.shape[0] < self.min_motion_points:
+            still = self._still_points(frame)
+            if still is not None:
+                frame.data["motion_points"], frame.data["motion_keep"] = still
+                frame.quality["motion_still_points"] = float(still[0].shape[0])
+                return
             frame.fail("no_stick_points", f"only {moving.shape[0]} moving points (need {self.min_motion_points})")
+
+    def _still_points(self, frame: Frame) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """When the stick hardly moves (before the swing, in the follow-through) the motion mask
+        keeps too few of its points: the cloud's points within ``run.still_crop_m`` of the tracked
+        bent template instead, ``(points (M, 3), keep (N,) bool)``, or ``None`` (no recent
+        tracking, option off, or fewer than ``run.still_min_points``). On a generated 100-frame slap
+        shot the motion stage kept 0-20 of the stick's ~170 points from frame 41 on."""
+        run = self.config.run
+        tr = self.tracking if self.tracking.pose is not None else self._last_track
+        if run.still_crop_m is None or tr is None or tr.pose is None or frame.points is None:
+            return None
+        if frame.index - tr.index > max(1, run.reacquire_window_frames):
+            return None
+        pose = np.asarray(tr.pose)
+        R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
+        t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
+        surface = tr.bent_template_frame[self._surface_subsample] @ R.T + t
+        pts = frame.points
+        crop = float(run.still_crop_m)
+        box = ((pts >= surface.min(0).values - crop) & (pts <= surface.max(0).values + crop)).all(dim=1)
+        idx = box.nonzero()[:, 0]
+        near = torch.zeros(pts.shape[0], dtype=torch.bool, device=pts.device)
+        for k in range(0, idx.shape[0], 16384):  # bounded memory: chunks of the box's points
+            part = idx[k:k + 16384]
+            near[part] = torch.cdist(pts[part], surface).min(dim=1).values < crop
+        count = int(near.sum())
+        if count < run.still_min_points:
+            return None
+        return pts[near].contiguous(), near
 
     def _align(self, frame: Frame) -> None:
         """Tracks the template onto the frame's motion-pruned cloud, or aligns it globally on the

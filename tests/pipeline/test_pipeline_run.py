@@ -205,3 +205,30 @@ def test_a_lost_frame_is_reacquired_by_tracking(generated_shot, tmp_path: Path, 
         assert q4["align_reacquired_gap"] == 2.0 and q4["align_global"] == 0.0, q4
     else:  # straight to the global step (which, on this frame, two RANSAC seeds disagree on)
         assert "align_reacquired_gap" not in q4 and q4["align_global"] == 1.0, q4
+
+
+@pytest.mark.parametrize("crop", [0.08, None])
+def test_a_still_stick_is_tracked_on_the_cloud_near_it(generated_shot, tmp_path: Path, device: str, crop) -> None:
+    """``run.still_crop_m``: a frame whose images do not move (so the motion mask keeps next to no
+    point) is tracked on the cloud's points near the last bent template instead of failing."""
+    import shutil
+
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    shot = tmp_path / "shot"
+    shutil.copytree(shot_dir, shot)
+    for side in ("left", "right"):  # frame 4 shows what frame 3 shows: no flow at frame 3
+        f3 = sorted((shot / side).iterdir())[3]
+        shutil.copyfile(f3, f3.with_name(f3.name.replace("000003", "000004")))
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_crop_m=crop))
+    run_shot(shot, tmp_path / "out", device=device, frames=(1, 4), config=config,
+             on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality))))
+    status = {i: s for i, s, _ in seen}
+    q3 = next(q for i, _, q in seen if i == 3)
+    assert q3["motion_points"] < 200, q3
+    if crop:
+        assert status[3] == "ok" and q3["motion_still_points"] >= 60, (status, q3)
+    else:
+        assert status[3] == "no_stick_points", status
