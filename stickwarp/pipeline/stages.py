@@ -46,6 +46,7 @@ class _Tracking:
     bent_template_frame: torch.Tensor | None = None  # (V, 3) last bent surface, template frame
     index: int = -1                            # that frame's index
     prev_pose: np.ndarray | None = None        # the same one frame earlier (consecutive frames only)
+    prev2_pose: np.ndarray | None = None       # and two frames earlier (consecutive frames only)
     prev_bent_template_frame: torch.Tensor | None = None
 
 
@@ -214,7 +215,7 @@ class Pipeline:
                 # the align stage starts ICP from the last pose P1; a source moved by D = P2^-1 P1
                 # (the last frame's motion, in the template frame) starts it at P1 P2^-1 P1; after
                 # ``gap`` frames (a re-acquisition) the motion ``gap`` times over
-                D = np.linalg.matrix_power(np.linalg.inv(tr.prev_pose) @ tr.pose, gap)
+                D = np.linalg.matrix_power(self._frame_motion(tr), gap)
                 if run.predict_twist is False:
                     D = self._without_twist(D)
                 Dr = torch.as_tensor(D[:3, :3], dtype=source.dtype, device=source.device)
@@ -520,6 +521,7 @@ class Pipeline:
         R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
         t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
         consecutive = tr.pose is not None and tr.index == frame.index - 1
+        tr.prev2_pose = tr.prev_pose if consecutive else None
         tr.prev_pose = tr.pose if consecutive else None
         tr.prev_bent_template_frame = tr.bent_template_frame if consecutive else None
         tr.bent_template_frame = ((surface.float() - t) @ R).contiguous()
@@ -617,6 +619,23 @@ class Pipeline:
             self._normals_cache = (gsrc, self._normals(gsrc).float().contiguous())
         return {"global_source": gsrc, "global_normals": self._normals_cache[1]}
 
+    def _frame_motion(self, tr: _Tracking) -> np.ndarray:
+        """The template-frame rigid motion per frame at the last pose, (4, 4): the last frame's
+        ``P2^-1 P1``, or with ``run.predict_motion_frames = 2`` and three consecutive poses the
+        half of the motion over the last two frames (the per-frame poses are refined independently
+        and their frame-to-frame noise enters the velocity twice over)."""
+        D1 = np.linalg.inv(tr.prev_pose) @ tr.pose
+        if self.config.run.predict_motion_frames < 2 or tr.prev2_pose is None:
+            return D1
+        from scipy.spatial.transform import Rotation
+
+        D2 = np.linalg.inv(tr.prev2_pose) @ tr.pose
+        Rh = Rotation.from_rotvec(Rotation.from_matrix(D2[:3, :3]).as_rotvec() / 2.0).as_matrix()
+        out = np.eye(4)
+        out[:3, :3] = Rh
+        out[:3, 3] = np.linalg.solve(Rh + np.eye(3), D2[:3, 3])  # Rh th + th = t: the half screw
+        return out
+
     def _without_twist(self, D: np.ndarray) -> np.ndarray:
         """The template-frame motion ``D`` (4, 4) without its turn about the shaft (+z), the
         template's centroid moving as before (swing-twist split of the rotation)."""
@@ -657,7 +676,7 @@ class Pipeline:
         if track is not None and track.index == last[0] and track.prev_pose is not None:
             # or from the pose the last velocity predicts: near a slap shot's impact the stick
             # moves 10-15 cm a frame, and a correct re-alignment 3 frames on is 0.45 m away
-            predicted = track.pose @ np.linalg.matrix_power(np.linalg.inv(track.prev_pose) @ track.pose, gap)
+            predicted = track.pose @ np.linalg.matrix_power(self._frame_motion(track), gap)
             p_angle, p_move = self._pose_change(pose, predicted)
             frame.quality.update(align_jump_from_predicted_deg=p_angle, align_jump_from_predicted_m=p_move)
             if p_move < move:
