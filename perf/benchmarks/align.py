@@ -192,12 +192,17 @@ def bench_success(ctx: Context):
             for seed in seeds:
                 out = Path(tmp) / f"{shot}{seed}"
                 generate_shot(out, shot=shot, seed=seed, frames=1, device=ctx.device)
-                row = run_case(load_case(out, placement_seed=1000 + seed), AlignConfig(), seed=seed, device=ctx.device)
+                case = load_case(out, placement_seed=1000 + seed)
+                row = run_case(case, AlignConfig(), seed=seed, device=ctx.device)
+                # the same without the turned-over candidate (AlignConfig.global_flip_check), for the ratio
+                row["no_flip_ok"] = run_case(case, AlignConfig(global_flip_check=False), seed=seed, device=ctx.device,
+                                             open3d=False)["ok"]
                 rows.append((shot, row))
     ok = [r["ok"] for _, r in rows]
     o3d_ok = [r["o3d_ok"] for _, r in rows]
     per_shot = {f"{s}_rate": float(np.mean([r["ok"] for t, r in rows if t == s])) for s in ("slap", "wrist")}
     return Value(value=float(np.mean(ok)), unit="fraction within 2 deg and 2 cm", size=f"{len(rows)} first frames",
                  extra={"open3d_rate": float(np.mean(o3d_ok)), **per_shot,
+                        "no_flip_check_rate": float(np.mean([r["no_flip_ok"] for _, r in rows])),
                         "failures": [r["case"] for _, r in rows if not r["ok"]],
                         "pruning": "truth labels (shaft, blade): stand-in for the motion stage"})

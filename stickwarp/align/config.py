@@ -65,8 +65,9 @@ class AlignConfig:
         global_flip_check: after the global step's ICP, run the same ICP once more from that pose
             turned 180 deg about the template's long axis, and keep the one with the higher fitness.
             A stick is nearly symmetric about its shaft and only the blade tells the sides apart:
-            on generated wrist shots' first frames 8 of 16 global alignments came out turned over
-            (161-175 deg, fitness 0.49-0.65 against 0.82-0.89 when right).
+            of the global alignments of 6 generated wrist shots' first frames (16, until one held) 5 came
+            out turned over (161-175 deg, fitness 0.49-0.64 against 0.82-0.89 when right) and 4 landed
+            elsewhere; with the check each of the 6 shots was aligned by frame 1.
     """
 
     voxel_m: float = 0.02

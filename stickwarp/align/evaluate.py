@@ -83,15 +83,24 @@ def _errors(T: np.ndarray, case: Case) -> tuple[float, float]:
 def run_case(case: Case, config: AlignConfig = AlignConfig(), *, seed: int = 0, device: str = "cpu",
              open3d: bool = True) -> dict:
     """Aligns one case with stickwarp (and Open3D); returns errors (degrees, metres) and success flags."""
-    from stickwarp.align.global_align import global_registration, prepare_cloud
+    from stickwarp.align.global_align import global_registration, long_axis_flip, prepare_cloud
     from stickwarp.align.icp import icp
 
     src = prepare_cloud(case.template, config, reference_normals=case.template_normals, device=device)
     tgt = prepare_cloud(case.cloud, config, viewpoint=case.viewpoint, device=device)
     T, info = global_registration(src, tgt, config, seed=seed, device=device).fetch()
     cull = dict(viewpoint=case.viewpoint, source_normals=case.template_normals) if config.icp_cull_back_faces else {}
-    for d in config.icp_refine_schedule_m:
-        T = icp(case.template, case.cloud, max_distance_m=d, init=T, device=device, **cull).transformation
+    def refine(T):
+        for d in config.icp_refine_schedule_m:
+            res = icp(case.template, case.cloud, max_distance_m=d, init=T, device=device, **cull)
+            T = res.transformation
+        return T, res.fitness
+
+    T, fitness = refine(T)
+    if config.global_flip_check:  # as the align stage does
+        T_flip, fitness_flip = refine(T @ long_axis_flip(case.template))
+        if fitness_flip > fitness:
+            T = T_flip
     dr, dt = _errors(T, case)
     row = {"case": case.name, "rot_err_deg": dr, "trans_err_m": dt, "ok": dr < 2.0 and dt < 0.02,
            "n_cloud": int(len(case.cloud)), "n_source": int(src.points.shape[0]), "n_target": int(tgt.points.shape[0]),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import warp as wp
 
 from stickwarp.align._arrays import as_points, make_grid
@@ -12,7 +13,7 @@ from stickwarp.align.fpfh import compute_fpfh
 from stickwarp.align.preprocess import estimate_normals, voxel_downsample
 from stickwarp.align.ransac import RansacResult, match_features, ransac
 
-__all__ = ["PreparedCloud", "prepare_cloud", "prepare_downsampled", "global_registration"]
+__all__ = ["PreparedCloud", "prepare_cloud", "prepare_downsampled", "global_registration", "long_axis_flip"]
 
 
 @dataclasses.dataclass
@@ -85,3 +86,21 @@ def global_registration(source: PreparedCloud, target: PreparedCloud, config: Al
                   score=config.ransac_score, refine_iterations=config.ransac_refine_iterations,
                   refine_points=config.ransac_refine_points, refine_radius_m=config.ransac_refine_factor * config.voxel_m,
                   target_grid=tgrid, device=device)
+
+
+def long_axis_flip(vertices) -> np.ndarray:
+    """The half-turn about a template's long axis through its centroid, (4, 4) float64, template
+    frame: ``pose @ long_axis_flip(V)`` is the pose turned over about the shaft. A stick is nearly
+    symmetric about its shaft and only the blade tells the sides apart, so a global alignment can
+    land turned over (``AlignConfig.global_flip_check``).
+
+    Args:
+        vertices: ``(V, 3)`` template vertices, metres (numpy, torch or Warp).
+    """
+    v = np.asarray(vertices.numpy() if hasattr(vertices, "numpy") else vertices, np.float64).reshape(-1, 3)
+    c = v.mean(axis=0)
+    axis = np.linalg.eigh(np.cov((v - c).T))[1][:, -1]  # the largest extent
+    turn = 2.0 * np.outer(axis, axis) - np.eye(3)
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = turn, c - turn @ c
+    return out

@@ -10,7 +10,7 @@ import warp as wp
 
 from stickwarp.align._arrays import as_points
 from stickwarp.align.config import AlignConfig
-from stickwarp.align.global_align import PreparedCloud, global_registration, prepare_cloud
+from stickwarp.align.global_align import PreparedCloud, global_registration, long_axis_flip, prepare_cloud
 from stickwarp.align.icp import ICP
 
 __all__ = ["AlignStage", "AlignResult"]
@@ -82,13 +82,7 @@ class AlignStage:
         if config.icp_cull_back_faces:
             for solver in self.icp.values():
                 solver.set_viewpoint(self.viewpoint, self.template_normals)
-        # 180 deg about the template's long axis through its centroid (template frame)
-        tv = np.asarray(self.template.numpy(), np.float64)
-        c = tv.mean(axis=0)
-        axis = np.linalg.eigh(np.cov((tv - c).T))[1][:, -1]
-        turn = 2.0 * np.outer(axis, axis) - np.eye(3)
-        self._flip = np.eye(4)
-        self._flip[:3, :3], self._flip[:3, 3] = turn, c - turn @ c
+        self._flip = long_axis_flip(self.template)  # the global step's turned-over candidate
         self.poses = wp.zeros(RING, dtype=wp.mat44d, device=self.device)
         self.quality = wp.zeros((RING, 4), dtype=wp.float64, device=self.device)
         self.frame = 0
