@@ -33,6 +33,17 @@ def _frame_cloud(shot_dir: Path, t: int) -> np.ndarray:
     return pts[np.isin(labels, (1, 2))].astype(np.float32)  # label pruning: stand-in for the motion stage
 
 
+def _stage_inputs(shot_dir: Path, placement_seed: int):
+    """``(case, truth poses, V, VN)``: the stage gets the template in its own frame (the placement
+    undone), so its pose is template -> world and compares with the truth's."""
+    case = load_case(shot_dir, placement_seed=placement_seed)
+    truth = np.load(shot_dir.parent / (shot_dir.name + "_truth") / "poses.npy")
+    G = np.linalg.inv(truth[0]) @ case.truth  # placement^-1
+    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
+    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    return case, truth, V, VN
+
+
 @pytest.mark.parametrize("shot", ["slap", "wrist"])
 def test_first_frame_global_alignment(shots, shot, device):
     row = run_case(load_case(shots[shot], placement_seed=5), AlignConfig(), seed=1, device=device)
@@ -43,12 +54,7 @@ def test_first_frame_global_alignment(shots, shot, device):
 
 def test_stage_global_then_track(shots, device):
     d = shots["slap"]
-    case = load_case(d, placement_seed=2)
-    truth = np.load(d.parent / (d.name + "_truth") / "poses.npy")
-    # the stage gets the template in its own frame, so the pose is template -> world
-    G = np.linalg.inv(truth[0]) @ case.truth  # placement^-1
-    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
-    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    case, truth, V, VN = _stage_inputs(d, 2)
     stage = AlignStage(V, VN, case.viewpoint, AlignConfig(), device=device)
     modes = []
     for t in range(3):
@@ -84,11 +90,7 @@ def test_adopt_is_the_global_alignment_run_again(shots, device):
     """After two global alignments (two RANSAC seeds), adopting the first leaves the stage as
     running it again would: the same pose and quality, and the next frame tracks the same."""
     d = shots["slap"]
-    case = load_case(d, placement_seed=2)
-    truth = np.load(d.parent / (d.name + "_truth") / "poses.npy")
-    G = np.linalg.inv(truth[0]) @ case.truth
-    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
-    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    case, truth, V, VN = _stage_inputs(d, 2)
     c0, c1 = _frame_cloud(d, 0), _frame_cloud(d, 1)
     runs = []
     for adopt in (False, True):
@@ -114,11 +116,7 @@ def test_resume_tracks_from_the_given_pose(shots, device):
     pose: from the true pose of frame 1 the stage lands within 2 deg and 2 cm of frame 2's truth
     and, started from the last global pose, tracks the same as it would have without the loss."""
     d = shots["slap"]
-    case = load_case(d, placement_seed=2)
-    truth = np.load(d.parent / (d.name + "_truth") / "poses.npy")
-    G = np.linalg.inv(truth[0]) @ case.truth
-    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
-    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    case, truth, V, VN = _stage_inputs(d, 2)
     stage = AlignStage(V, VN, case.viewpoint, AlignConfig(), device=device)
     with pytest.raises(ValueError, match="no global alignment"):
         stage.resume(np.eye(4))
@@ -147,11 +145,7 @@ def test_global_flip_check_never_lowers_the_fitness(shots, device):
     right (within 2 deg) at least as often. The turn itself is a proper half-turn about the
     template's long axis through its centroid."""
     d = shots["wrist"]
-    case = load_case(d, placement_seed=3)
-    truth = np.load(d.parent / (d.name + "_truth") / "poses.npy")
-    G = np.linalg.inv(truth[0]) @ case.truth
-    V = (case.template @ G[:3, :3].T + G[:3, 3]).astype(np.float32)
-    VN = (case.template_normals @ G[:3, :3].T).astype(np.float32)
+    case, truth, V, VN = _stage_inputs(d, 3)
     cloud = _frame_cloud(d, 0)
     runs = {}
     for flip in (False, True):
