@@ -5,6 +5,12 @@ Each wrapper holds the stage object that allocates once per shot (``stickwarp.mo
 frame's tensors between them; the frame-to-frame state (the previous pose and bent template, the
 FEM's warm start) lives here too, so that a failed frame can reset it.
 
+Losing and finding the stick: a tracked pose is checked against the pose predicted at constant
+velocity (``tracking_jump``, ``tracking_lost``); a failed frame resets the tracking, and the next
+frames first re-acquire it by tracking from the last measured frame's pose and bend
+(``run.reacquire_window_frames``) before the global step (FPFH + RANSAC, with the turned-over
+candidate, confirmed by a second seed, checked against the last and the predicted pose).
+
 Host synchronisations per frame: the motion-pruned cloud's size (a boolean index), the pose
 read for the FEM's rigid warm start, and the angles and quality figures read for the results.
 """
