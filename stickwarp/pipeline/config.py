@@ -137,13 +137,14 @@ class RunConfig:
         surface_fit: after the curve, fit the pose and the bend model of :mod:`stickwarp.bendfit.model`
             to the cloud through the bent template's surface (:func:`stickwarp.bendfit.surface.fit_surface_bend`,
             started from the curve's plane-section skin) and bend the FEM along that centreline.
-            Off: on the 20 generated shots (``perf/results/2026-12-16-cpu-pipeline-accuracy.md``) it lowers
-            the angle RMS (slap 1.75/1.95 -> 1.49/1.39 deg, wrist 2.38/2.69 -> 1.98/1.90) and the vertex
-            RMS (13.5 -> 11.1, 17.4 -> 12.4 mm) and reads 6 of 10 slap peaks within 1.15 deg, but two slap
-            shots miss their peaks by 13-23 deg and the wrist shots lose frames to ``tracking_jump`` (92 ->
-            87 % ok); it costs about 0.3 s a frame on the 2-core CPU. From the curve's start it stops 3-5
-            deg off on near-straight frames where the true bend has the lower cost (from the true pose it
-            reaches 0.45 / 0.50 deg): a basin problem, see :mod:`stickwarp.bendfit.surface`.
+            On by default, with ``surface_fit_pose`` off: on the 20 generated shots
+            (``perf/results/2026-12-16-cpu-pipeline-accuracy-reacquire.md``, tag sfnp) against the curve
+            alone, slap angle RMS 1.94/2.15 -> 1.63/1.59 deg, peak error 2.33/3.25 -> 2.17/2.96, vertex RMS
+            13.8 -> 11.4 mm, 96.0 -> 96.3 % ok; wrist 2.54/2.81 -> 2.16/2.07 deg, peak error 2.41/2.64 ->
+            1.59/1.80, vertex RMS 19.3 -> 16.2 mm, but 96.7 -> 95.3 % ok; about 0.2-0.3 s a frame more on
+            the 2-core CPU. From the curve's start it stops 3-5 deg off on near-straight frames where the
+            true bend has the lower cost (from the true pose it reaches 0.45 / 0.50 deg): a basin problem,
+            see :mod:`stickwarp.bendfit.surface`.
         surface_fit_radii_m: its passes' pairing distances and Tukey cut-offs, metres.
         surface_fit_raycast_passes: the last this many passes pair each cloud point with its camera
             ray's hit on the bent surface (a Warp mesh query); the passes before pair each facing
@@ -154,8 +155,9 @@ class RunConfig:
         surface_fit_max_turn_deg: a fit that turns the butt's section further from the curve's (degrees)
             is not used (the curve's result stands).
         surface_fit_pose: the fit's pose (the butt's section) becomes the frame's pose (the FEM's rigid
-            warm start, the next frame's tracking start); off: the alignment's stays, the FEM follows
-            the fit's centreline only.
+            warm start, the next frame's tracking start); off (the default): the alignment's stays, the
+            FEM follows the fit's centreline only. On, the fitted poses jitter from frame to frame and
+            tracking slips: on the 20 shots 88 % of frames ok against 96 % (tag sf3).
         surface_fit_pose_prior_deg, surface_fit_pose_prior_m: standard deviations of a prior holding
             the fitted pose near the curve's (degrees, metres); ``None``: free. Measured on the 20
             generated shots at 2 deg / 10 mm: worse than free on every mean (slap peak error 4.21 / 5.93
@@ -207,13 +209,13 @@ class RunConfig:
     skeleton_butt_exclude_m: float | None = 0.15
     bend_mode_top_m: float = 0.06
     bend_mode_load_m: float = 0.1
-    surface_fit: bool = False
+    surface_fit: bool = True
     surface_fit_radii_m: tuple[float, ...] = (0.03, 0.02, 0.015, 0.01)
     surface_fit_raycast_passes: int = 2
     surface_fit_iterations: int = 4
     surface_fit_out_of_plane: float = 0.02
     surface_fit_max_turn_deg: float = 8.0
-    surface_fit_pose: bool = True
+    surface_fit_pose: bool = False
     surface_fit_pose_prior_deg: float | None = None
     surface_fit_pose_prior_m: float | None = None
     plot: bool = True

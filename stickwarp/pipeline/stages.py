@@ -465,7 +465,7 @@ class Pipeline:
             frame.fail("curve_failed", "too few skeleton points along the shaft to fit the bend curve")
             return
         frame.data["curve_points"] = curve.points(self.curve_u * curve.s_range[1])
-        if self.config.run.surface_fit:
+        if self.config.run.surface_fit and self.config.bendfit.mode != "thesis":  # thesis: its quadratic alone
             self._surface_fit(frame, curve)
 
     def _surface_fit(self, frame: Frame, curve: Any) -> None:

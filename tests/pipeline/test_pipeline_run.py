@@ -164,6 +164,7 @@ def test_demo_lines_put_true_and_measured_peaks_side_by_side(pipeline_run) -> No
 def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, device: str) -> None:
     """``run.surface_fit``: the FEM follows the surface fit's centreline on the frames it fits,
     and the run stays close to the truth."""
+    from stickwarp.bendfit.config import BendFitConfig
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
 
     shot_dir, truth_dir = generated_shot
@@ -171,6 +172,13 @@ def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, d
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit=True))
     run_shot(shot_dir, tmp_path / "sf", device=device, frames=(0, 4), config=config,
              on_frame=lambda f: seen.append((f.status, dict(f.quality))))
+    off = []  # off, or in the thesis's mode: the curve alone
+    for cfg in (PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit=False)),
+                PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False),
+                               bendfit=BendFitConfig(mode="thesis"))):
+        run_shot(shot_dir, tmp_path / f"off{len(off)}", device=device, frames=(0, 2), config=cfg,
+                 on_frame=lambda f: off.append(dict(f.quality)))
+    assert off and all("surface_fit_used" not in q for q in off)
     ok = [q for s, q in seen if s == "ok"]
     assert len(ok) >= 3
     for q in ok:
