@@ -115,6 +115,7 @@ class Pipeline:
         self.last_ok: tuple[int, np.ndarray] | None = None  # (frame, pose) of the last measured frame
         self.last_good_bent: tuple[int, torch.Tensor] | None = None  # (frame, bent template frame) of it
         self._last_track: _Tracking | None = None  # the tracking state after the last measured frame
+        self._surface_fit_warned = False
         self.rest_centroid = surface.mean(axis=0)
         # linearised cantilever bend modes of the rest template (tracked frames fit their amplitude)
         self.bend_modes = torch.as_tensor(self._bend_modes(surface, config.run.bend_mode_top_m, config.run.bend_mode_load_m),
@@ -466,7 +467,18 @@ class Pipeline:
             return
         frame.data["curve_points"] = curve.points(self.curve_u * curve.s_range[1])
         if self.config.run.surface_fit and self.config.bendfit.mode != "thesis":  # thesis: its quadratic alone
-            self._surface_fit(frame, curve)
+            try:
+                self._surface_fit(frame, curve)
+            except Exception as exc:  # the curve's result stands: the frame is still measured, and said so
+                frame.data["curve_points"] = curve.points(self.curve_u * curve.s_range[1])
+                frame.quality.update(surface_fit_used=0.0, surface_fit_error=1.0)
+                if not self._surface_fit_warned:
+                    import warnings
+
+                    warnings.warn(f"surface fit failed ({type(exc).__name__}: {exc}); frames fall back to the bend "
+                                  f"curve (quality 'surface_fit_error'); run.surface_fit = false turns it off",
+                                  RuntimeWarning, stacklevel=2)
+                    self._surface_fit_warned = True
 
     def _surface_fit(self, frame: Frame, curve: Any) -> None:
         """Pose and bend fitted to the cloud through the template's surface (``run.surface_fit``),

@@ -240,3 +240,28 @@ def test_a_still_stick_is_tracked_on_the_cloud_near_it(generated_shot, tmp_path:
         assert status[3] == "ok" and q3["motion_still_points"] >= 60, (status, q3)
     else:
         assert status[3] == "no_stick_points", status
+
+
+def test_a_failing_surface_fit_falls_back_to_the_curve(generated_shot, tmp_path: Path, device: str, monkeypatch) -> None:
+    """If the surface fit raises (say, on a device where it was never run), each frame keeps the
+    bend curve's result, says so in its quality figures, and the run warns once."""
+    import warnings
+
+    import stickwarp.pipeline.stages as stages
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    def broken(self, frame, curve):
+        raise RuntimeError("no mesh query on this device")
+
+    monkeypatch.setattr(stages.Pipeline, "_surface_fit", broken)
+    shot_dir, _ = generated_shot
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit=True))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_shot(shot_dir, tmp_path / "out", device=device, frames=(0, 3), config=config,
+                 on_frame=lambda f: seen.append((f.status, dict(f.quality))))
+    assert [s for s, _ in seen] == ["ok"] * 3, seen
+    assert all(q["surface_fit_error"] == 1.0 and q["surface_fit_used"] == 0.0 for _, q in seen)
+    ours = [w for w in caught if "surface fit failed" in str(w.message)]
+    assert len(ours) == 1 and "no mesh query" in str(ours[0].message)
