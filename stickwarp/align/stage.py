@@ -244,16 +244,14 @@ class AlignStage:
             mode = "global"
             if cfg.global_flip_check:
                 # the pose turned over about the long axis, refined the same way; the better fitness wins
+                # (kept in this call's slot: the ICP solvers' buffers take the flipped run)
                 wp.copy(self.poses, last.transform, dest_offset=slot, count=1)
                 wp.copy(self.quality[slot], last.result)
-                first = self.quality.numpy()[slot, 0]
+                first = float(last.result.numpy()[0])
+                start = (last.transform.numpy()[0] @ self._flip)[None]
                 flipped = self._run_schedule(cfg.icp_refine_schedule_m, template, cloud,
-                                             wp.array((self.poses.numpy()[slot] @ self._flip)[None], dtype=wp.mat44d,
-                                                      device=self.device))
-                if float(flipped.result.numpy()[0]) > first:
-                    last = flipped
-                else:  # the first pose again (the ICP solvers' buffers hold the flipped run now)
-                    last = None
+                                             wp.array(start, dtype=wp.mat44d, device=self.device))
+                last = flipped if float(flipped.result.numpy()[0]) > first else None  # None: the slot's
         else:
             src = self.template if source is None else as_points(source, self.device, "source")
             prev = self.poses[self._last_slot : self._last_slot + 1]

@@ -78,9 +78,6 @@ class RunConfig:
         global_agree_deg, global_agree_m: what "the same pose" allows (rotation, centroid move).
         predict_motion: track from the pose predicted at constant velocity (the last frame's
             rigid motion once more) instead of the last pose.
-        predict_motion_frames: the velocity of that prediction from the last frame's motion (1) or
-            the mean motion over the last two frames (2: on the 20 generated shots more frames failed,
-            slap 96 -> 92 % ok, the averaged velocity lagging at the impact).
         predict_bend: track with the last bent template plus its change over the last frame
             (the bend at constant rate) instead of the last bent template. Off: on the generated
             slap shot (seed 0) it brought the peak A-B angle within 0.5 deg (18.0 against 18.5),
@@ -189,7 +186,6 @@ class RunConfig:
     global_agree_deg: float = 5.0
     global_agree_m: float = 0.03
     predict_motion: bool = True
-    predict_motion_frames: int = 1
     predict_bend: bool = False
     predict_twist: bool = False
     bend_passes: int = 2

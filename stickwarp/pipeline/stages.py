@@ -17,8 +17,8 @@ read for the FEM's rigid warm start, and the angles and quality figures read for
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,7 +52,6 @@ class _Tracking:
     bent_template_frame: torch.Tensor | None = None  # (V, 3) last bent surface, template frame
     index: int = -1                            # that frame's index
     prev_pose: np.ndarray | None = None        # the same one frame earlier (consecutive frames only)
-    prev2_pose: np.ndarray | None = None       # and two frames earlier (consecutive frames only)
     prev_bent_template_frame: torch.Tensor | None = None
 
 
@@ -539,7 +538,6 @@ class Pipeline:
         R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
         t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
         consecutive = tr.pose is not None and tr.index == frame.index - 1
-        tr.prev2_pose = tr.prev_pose if consecutive else None
         tr.prev_pose = tr.pose if consecutive else None
         tr.prev_bent_template_frame = tr.bent_template_frame if consecutive else None
         tr.bent_template_frame = ((surface.float() - t) @ R).contiguous()
@@ -637,22 +635,12 @@ class Pipeline:
             self._normals_cache = (gsrc, self._normals(gsrc).float().contiguous())
         return {"global_source": gsrc, "global_normals": self._normals_cache[1]}
 
-    def _frame_motion(self, tr: _Tracking) -> np.ndarray:
-        """The template-frame rigid motion per frame at the last pose, (4, 4): the last frame's
-        ``P2^-1 P1``, or with ``run.predict_motion_frames = 2`` and three consecutive poses the
-        half of the motion over the last two frames (the per-frame poses are refined independently
-        and their frame-to-frame noise enters the velocity twice over)."""
-        D1 = np.linalg.inv(tr.prev_pose) @ tr.pose
-        if self.config.run.predict_motion_frames < 2 or tr.prev2_pose is None:
-            return D1
-        from scipy.spatial.transform import Rotation
-
-        D2 = np.linalg.inv(tr.prev2_pose) @ tr.pose
-        Rh = Rotation.from_rotvec(Rotation.from_matrix(D2[:3, :3]).as_rotvec() / 2.0).as_matrix()
-        out = np.eye(4)
-        out[:3, :3] = Rh
-        out[:3, 3] = np.linalg.solve(Rh + np.eye(3), D2[:3, 3])  # Rh th + th = t: the half screw
-        return out
+    @staticmethod
+    def _frame_motion(tr: _Tracking) -> np.ndarray:
+        """The template-frame rigid motion of the last frame, ``P2^-1 P1`` (4, 4): the constant
+        velocity the predictions use. (The mean motion over two frames lagged at the impact: on
+        the 20 generated shots slap frames ok fell 96 -> 92 %.)"""
+        return np.linalg.inv(tr.prev_pose) @ tr.pose
 
     def _without_twist(self, D: np.ndarray) -> np.ndarray:
         """The template-frame motion ``D`` (4, 4) without its turn about the shaft (+z), the

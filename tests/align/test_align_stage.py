@@ -167,3 +167,35 @@ def test_global_flip_check_never_lowers_the_fitness(shots, device):
     far = v[np.argmax(np.linalg.norm(v, axis=1))]
     assert np.degrees(np.arccos(abs(far @ F[:3, :3] @ far) / (far @ far))) < 15.0
     assert np.isclose(np.trace(F[:3, :3]), -1.0)
+
+
+def test_a_turned_over_global_pose_is_turned_back(shots, device, monkeypatch):
+    """The flip check's own path: RANSAC forced to hand over the true pose turned over about the
+    shaft, refined by a short-reach ICP (2 cm: on this clean, label-pruned cloud the default 10 cm
+    pass pulls the blade back by itself); with the check the stage lands on the truth, without it
+    it stays turned over."""
+    import warp as wp
+
+    import stickwarp.align.stage as stage_module
+
+    d = shots["slap"]
+    case, truth, V, VN = _stage_inputs(d, 2)
+    cloud = _frame_cloud(d, 0)
+
+    class TurnedOver:
+        def __init__(self, T, device):
+            self.transform = wp.array(T[None], dtype=wp.mat44d, device=device)
+
+        def fetch(self):
+            return self.transform.numpy()[0], {"hypothesis": 0, "fitness": 0.0, "valid": True, "n_valid": 1}
+
+    errors = {}
+    for flip in (True, False):
+        config = AlignConfig(global_flip_check=flip, icp_refine_schedule_m=(0.02,))
+        stage = AlignStage(V, VN, case.viewpoint, config, device=device)
+        bad = truth[0] @ stage._flip
+        monkeypatch.setattr(stage_module, "global_registration", lambda *a, **k: TurnedOver(bad, stage.device))
+        res = stage(cloud, seed=0)
+        assert res.mode == "global"
+        errors[flip] = rotation_error_deg(res.pose_numpy(), truth[0])
+    assert errors[True] < 2.0 and errors[False] > 90.0, errors
