@@ -57,6 +57,19 @@ def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt((r * r).sum(1).mean())), angle
 
 
+def tangent_at(line: np.ndarray, s_m: float) -> np.ndarray:
+    """Unit tangent (3,) of a polyline (S, 3) at arc length ``s_m`` (metres from its first point),
+    the chord over the segment holding ``s_m``."""
+    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    k = int(np.clip(np.searchsorted(np.cumsum(seg), s_m), 0, len(seg) - 1))
+    d = line[k + 1] - line[k]
+    return d / max(np.linalg.norm(d), 1e-18)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b)))
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
 
@@ -80,7 +93,11 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
     truth = read_truth(truth_dir)
     from stickwarp.io import open_shot
 
-    eye = np.asarray(open_shot(shot_dir).rig.left.center, np.float64)
+    shot = open_shot(shot_dir)
+    eye = np.asarray(shot.rig.left.center, np.float64)
+    # each marker frame's arc length on the shaft (rows o and a span its tangent), for the centreline
+    # tangent angles: the bend the curve / surface fit found, before the FEM follows it
+    marker_s = {n: 0.5 * float(np.asarray(m, np.float64)[:2, 2].sum()) for n, m in shot.acquisition.markers.items()}
     rest = None
     config = config or PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
                                                     write_stage_data=False))
@@ -153,6 +170,12 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
             c = cp.double().cpu().numpy()
             dist, _ = point_polyline_distance(c, centre)
             v["curve_rms_mm"] = _rms(dist) * 1e3
+            for key in truth.angles_deg:
+                a, b = key.split("_")
+                if a in marker_s and b in marker_s:
+                    cur = _angle_deg(tangent_at(c, marker_s[a]), tangent_at(c, marker_s[b]))
+                    tru = _angle_deg(tangent_at(centre, marker_s[a]), tangent_at(centre, marker_s[b]))
+                    v[f"curve_err_{key}"] = cur - tru
         if "surface_vertices" in d:
             sv = d["surface_vertices"].double().cpu().numpy()
             v["fem_rms_mm"] = _rms(np.linalg.norm(sv - tv, axis=1)) * 1e3
@@ -212,6 +235,9 @@ def format_diagnosis(rows: list[FrameDiagnosis]) -> str:
         for k in keys:
             e = np.array([r.values["err_" + k] for r in ok if "err_" + k in r.values])
             summary[f"angle_rms_{k}"] = _rms(e)
+            c = np.array([r.values["curve_err_" + k] for r in ok if "curve_err_" + k in r.values])
+            if c.size:
+                summary[f"curve_angle_rms_{k}"] = _rms(c)  # the centreline's own angle, before the FEM
         lines.append("")
         lines.append(f"ok {len(ok)}/{len(rows)}; medians over ok frames: " +
                      ", ".join(f"{k} {v:.3g}" for k, v in summary.items()))

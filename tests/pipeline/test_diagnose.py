@@ -1,0 +1,32 @@
+"""The diagnosis helpers against analytic geometry."""
+
+import math
+
+import numpy as np
+
+from stickwarp.pipeline.diagnose import _angle_deg, point_polyline_distance, tangent_at
+
+
+def _arc(radius_m: float, length_m: float, samples: int) -> np.ndarray:
+    phi = np.linspace(0.0, length_m / radius_m, samples)
+    return np.stack([radius_m * (1 - np.cos(phi)), np.zeros_like(phi), radius_m * np.sin(phi)], axis=1)
+
+
+def test_tangent_angle_on_an_arc_is_arc_length_over_radius():
+    line = _arc(2.0, 1.45, 513)
+    for s1, s2 in ((0.275, 0.725), (0.275, 1.125), (0.0, 1.4)):
+        got = _angle_deg(tangent_at(line, s1), tangent_at(line, s2))
+        assert abs(got - math.degrees((s2 - s1) / 2.0)) < 0.1  # one segment's chord: 0.08 deg here
+
+
+def test_tangent_of_a_straight_line_and_past_its_end():
+    line = np.stack([np.zeros(5), np.zeros(5), np.linspace(0, 1, 5)], axis=1)
+    np.testing.assert_allclose(tangent_at(line, 0.3), [0, 0, 1])
+    np.testing.assert_allclose(tangent_at(line, 5.0), [0, 0, 1])  # clamped to the last segment
+
+
+def test_point_polyline_distance():
+    line = np.array([[0.0, 0, 0], [0, 0, 1]])
+    d, s = point_polyline_distance(np.array([[0.1, 0, 0.5], [0, 0.2, 2.0]]), line)
+    np.testing.assert_allclose(d, [0.1, math.hypot(0.2, 1.0)])
+    np.testing.assert_allclose(s, [0.5, 1.0])
