@@ -43,6 +43,7 @@ parameters of a given bent surface, e.g. the curve route's, as a start), :func:`
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -51,7 +52,7 @@ import warp as wp
 from stickwarp.bendfit import model as M
 
 __all__ = ["N_BEND", "SurfaceFit", "deform_template", "fit_to_vertices", "fit_surface_bend", "centreline",
-           "surface_normals"]
+           "surface_normals", "hand_zones", "scaled_start"]
 
 #: bend parameters: ``kappa_1 (a, b, c)``, ``kappa_2 (a, b, c)``, ``(s_t, s_b)``; units 1/m, 1/m^2, m
 N_BEND = 8
@@ -145,6 +146,99 @@ def centreline(fit: SurfaceFit, s: torch.Tensor, *, length_m: float, reference_m
     on_axis = torch.stack([torch.zeros_like(s), torch.zeros_like(s), s], -1).to(fit.bend.dtype)
     c, _ = deform_template(on_axis, fit.bend, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
     return c @ fit.rotation.T + fit.translation
+
+
+def hand_zones(points: torch.Tensor, line: torch.Tensor, *, bin_m: float = 0.05,
+               off_axis_m: tuple[float, float] = (0.025, 0.08), min_points: int = 12, dilate_bins: int = 1,
+               heel_margin_m: float = 0.10) -> tuple[torch.Tensor, torch.Tensor]:
+    """The stretches of shaft a hand holds, found from the cloud, and the points outside them.
+
+    A glove wraps the shaft: where it holds, the shaft is hidden and the cloud's points there are
+    the glove's, 2.5-8 cm from the axis, many of them on the camera side within a few centimetres
+    of where the shaft's surface would be - close enough for a fit that bends the shaft the wrong
+    way to explain some of them. (On generated wrist shots the motion-pruned cloud near the stick
+    holds more glove points than stick points, and a fit that leaves them in under-reads a 13 deg
+    bend by 4-6 deg.) A ``bin_m`` stretch of the given centreline with at least ``min_points``
+    points in the ``off_axis_m`` band around it (the shaft's own points lie within its 18 mm
+    half-diagonal plus the depth noise) is held, with ``dilate_bins`` stretches either side; every
+    point within the band's outer radius of a held stretch is dropped. The blade's end is left out
+    of the search (``heel_margin_m``: the blade and hosel stand off the axis there).
+
+    Args:
+        points: (N, 3) cloud, world metres.
+        line: (S, 3) the shaft's centreline from butt to heel (the fit's start), world metres.
+        bin_m, off_axis_m, min_points, dilate_bins, heel_margin_m: see above (metres, count).
+
+    Returns:
+        ``(keep (N,) bool, held (K,) bool)``: the points outside every held stretch, and which of
+        the ``K = ceil(length / bin_m)`` stretches from the butt are held.
+
+    Example:
+        >>> import torch
+        >>> line = torch.stack([torch.zeros(30), torch.zeros(30), torch.linspace(0, 1.45, 30)], 1).double()
+        >>> ring = torch.stack([0.05 * torch.cos(torch.arange(40.)), 0.05 * torch.sin(torch.arange(40.)),
+        ...                     0.6 + 0.001 * torch.arange(40.)], 1).double()      # a glove at 0.6 m
+        >>> shaft = torch.stack([torch.full((60,), 0.01), torch.zeros(60), torch.linspace(0, 1.4, 60)], 1).double()
+        >>> keep, held = hand_zones(torch.cat([shaft, ring]), line)
+        >>> int(keep[60:].sum()), int((~keep[:60]).sum()), held.nonzero().flatten().tolist()
+        (0, 6, [11, 12, 13])
+    """
+    if points.ndim != 2 or points.shape[-1] != 3 or line.ndim != 2 or line.shape[-1] != 3 or line.shape[0] < 2:
+        raise ValueError(f"hand_zones: expected (N, 3) points and an (S >= 2, 3) centreline, got "
+                         f"{tuple(points.shape)}, {tuple(line.shape)}")
+    p, c = points.to(line.dtype), line
+    a, ab = c[:-1], c[1:] - c[:-1]
+    seg = ab.norm(dim=-1)
+    s0 = torch.cat([torch.zeros(1, dtype=c.dtype, device=c.device), torch.cumsum(seg, 0)])
+    length = float(s0[-1])
+    n_bins = max(int(math.ceil(length / bin_m)), 1)
+    keep = torch.ones(p.shape[0], dtype=torch.bool, device=p.device)
+    held = torch.zeros(n_bins, dtype=torch.bool, device=p.device)
+    if p.shape[0] == 0:
+        return keep, held
+    # each point's nearest point on the polyline: its arc length and its distance from the axis
+    rel = p[:, None, :] - a[None]
+    u = ((rel * ab[None]).sum(-1) / (seg * seg).clamp_min(1e-18)[None]).clamp(0.0, 1.0)
+    d = (rel - u[..., None] * ab[None]).norm(dim=-1)
+    dist, j = d.min(dim=1)
+    s = s0[j] + u.gather(1, j[:, None])[:, 0] * seg[j]
+    interior = (s > 1e-6) & (s < length - heel_margin_m)
+    band = interior & (dist >= off_axis_m[0]) & (dist <= off_axis_m[1])
+    k = (s / bin_m).long().clamp(0, n_bins - 1)
+    counts = torch.zeros(n_bins, dtype=torch.long, device=p.device).index_add_(0, k[band], torch.ones_like(k[band]))
+    held = counts >= min_points
+    if dilate_bins > 0 and bool(held.any()):
+        h = held.float()[None, None]
+        held = torch.nn.functional.max_pool1d(h, 2 * dilate_bins + 1, stride=1, padding=dilate_bins)[0, 0] > 0
+    keep = ~(held[k] & (dist <= off_axis_m[1]))
+    return keep, held
+
+
+def scaled_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
+                 scale: float, *, length_m: float, reference_m: float = 0.6) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Another start for :func:`fit_surface_bend`: the bend's curvature times ``scale`` (knots kept),
+    posed where it best overlays the given start's surface (least-squares rigid fit, Kabsch).
+
+    Args:
+        rest: (V, 3) rest vertices, template frame, metres (a subsample is enough).
+        rotation, translation, bend: (3, 3), (3,), (8,) the start.
+        scale: the curvature's factor.
+
+    Returns:
+        ``(rotation (3, 3), translation (3,), bend (8,))``.
+    """
+    dt = rest.dtype
+    target = deform_template(rest, bend.to(dt), length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
+        + translation.to(dt)
+    b = bend.to(dt).clone()
+    b[_KAPPA] = b[_KAPPA] * scale
+    moved = deform_template(rest, b, length_m=length_m, reference_m=reference_m)[0]
+    ca, cb = moved.mean(0), target.mean(0)
+    U, _, Vt = torch.linalg.svd((moved - ca).T @ (target - cb))
+    D = torch.eye(3, dtype=dt, device=rest.device)
+    D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
+    R = Vt.T @ D @ U.T
+    return R, cb - R @ ca, b
 
 
 def surface_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
@@ -283,7 +377,7 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
 def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, rotation: torch.Tensor,
                      translation: torch.Tensor, bend: torch.Tensor, viewpoint: torch.Tensor, *, length_m: float,
                      radii_m: tuple[float, ...] = (0.02, 0.015, 0.012, 0.01), iterations_per_radius: int = 3,
-                     occluder_m: float = 0.008, crop_m: float = 0.05, exclude_below_m: float | None = 0.15,
+                     occluder_m: float = 0.008, crop_m: float | None = 0.05, exclude_below_m: float | None = 0.15,
                      damping: float = 1e-3, knot_sd_m: float = 0.15, curvature_sd_per_m: float = 2.0,
                      slope_sd_per_m2: float = 10.0, prior_scale_m: float = 0.002, reference_m: float = 0.6,
                      table_samples: int = 129, min_gap_m: float = 0.05, association: str | tuple[str, ...] = "nearest", second_component_scale: float = 1.0,
@@ -303,9 +397,10 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         iterations_per_radius: Gauss-Newton iterations per pass.
         occluder_m: a cloud point this far in front of its vertex along the camera ray is an
             occluder (glove, arm), metres.
-        crop_m: cloud points further than this from the start surface take no part, metres.
-        exclude_below_m: vertices with rest z under this take no part (the top hand's glove wraps
-            the butt); ``None``: all.
+        crop_m: cloud points further than this from the start surface take no part, metres (``None``:
+            the caller cropped them, e.g. once for several starts whose costs are compared).
+        exclude_below_m: vertices with rest z under this take no part, as a vertex to pair or as the
+            hit of a camera ray (the top hand's glove wraps the butt); ``None``: all.
         damping: Levenberg-Marquardt damping relative to the normal matrix's diagonal.
         association: ``nearest`` (each camera-facing vertex pairs with its nearest cloud point, as
             :func:`stickwarp.pipeline.refine.refine_visible`) or ``raycast`` (each cloud point with
@@ -358,7 +453,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     v_start, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
                                  arc_m=arc)
     v_start = v_start @ R.T + t
-    if p.shape[0]:
+    if p.shape[0] and crop_m is not None:
         p = p[_within(p, v_start, crop_m, 4096)]
     mean, inv_var = _bend_prior(b, knot_sd_m=knot_sd_m, curvature_sd_per_m=curvature_sd_per_m,
                                 slope_sd_per_m2=slope_sd_per_m2)
@@ -411,7 +506,10 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             nf = torch.where(((nf * rf).sum(-1) > 0)[:, None], -nf, nf)  # toward the camera
             front = (p - eye).norm(dim=-1) < ht - occluder_m
             r = ((x_hit - p) * nf).sum(-1)
-            ok = hit & ~front & ((r / radius).abs() < 1.0)
+            # a hit on the top hand's stretch (``exclude_below_m``) pairs nothing: the glove wraps the
+            # butt there, and its points 2-5 cm off the axis let a fit that turns the butt into the
+            # glove explain them (generated wrist shots: a 13 deg bend read 5-6 deg low)
+            ok = hit & ~front & ((r / radius).abs() < 1.0) & usable[hvc].any(dim=-1)
             return hvc, hb, nf, r, ok
     if p.shape[0] >= 10:
         for radius, pairing in zip(radii_m, passes):

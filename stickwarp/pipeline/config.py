@@ -160,6 +160,29 @@ class RunConfig:
             generated shots at 2 deg / 10 mm: worse than free on every mean (slap peak error 4.21 / 5.93
             against 3.77 / 5.10 deg, RMS 1.69 / 1.74 against 1.49 / 1.39; wrist RMS 2.04 / 2.05 against
             1.98 / 1.90): the fit's gain is in its pose.
+        surface_fit_exclude_below_m: the template's stretch from the butt to this arc length (metres)
+            takes no part in the surface fit: neither as a vertex to pair nor as a camera ray's hit (the
+            top hand's glove wraps it, its points 2-5 cm off the axis out to ~0.21 m on generated shots,
+            and a fit that turns the butt into the glove explains some of them and reads the bend low).
+            ``None``: ``skeleton_butt_exclude_m``. Replayed on generated slap seed 0 / wrist seed 3, angle RMS
+            A-B/A-C: 1.40/1.31 and 2.58/2.26 deg with the vertices below 0.15 m left out but their ray
+            hits kept (before); 1.30/1.25 and 2.25/1.90 leaving the hits out too; 1.27/1.20 and 1.93/1.60
+            at 0.20 m; 1.26/1.23 and 2.02/1.71 at 0.25 m.
+        surface_fit_start_scales: the fit runs from the curve's bend with its curvature times each of
+            these (posed over the curve's surface, :func:`stickwarp.bendfit.surface.scaled_start`) and
+            keeps the result of lowest robust cost on one common crop of the cloud. The cost's valley
+            along the bend's size is flat and the fit stops near its start; the curve reads loaded
+            frames low (glove points pull its skeleton), so a start with more bend reaches the deeper
+            minimum. Replayed on generated slap seed 0 / wrist seed 3 with the hand zones on: angle
+            RMS 1.37/1.28 and 2.38/2.04 deg from (1.0,) against 1.31/1.26 and 2.20/1.87 from (1.0, 1.5);
+            each start costs one more fit (about 0.15-0.25 s a frame on the 2-core CPU).
+        surface_fit_hand_zones: before the surface fit, drop the cloud's points along the stretches of
+            shaft a hand holds (:func:`stickwarp.bendfit.surface.hand_zones`: at least
+            ``surface_fit_hand_min_points`` points per 5 cm in the ``surface_fit_hand_band_m`` band
+            around the curve's centreline, metres): the shaft is hidden there, and the glove's points
+            near it let a wrongly bent fit explain them (generated wrist shots keep more glove than
+            stick points near the shaft). Replayed on wrist seed 3: angle RMS 2.58/2.26 -> 2.38/2.04 deg;
+            with every glove and arm point removed by label it would be 1.77/1.59.
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -214,6 +237,11 @@ class RunConfig:
     surface_fit_pose: bool = False
     surface_fit_pose_prior_deg: float | None = None
     surface_fit_pose_prior_m: float | None = None
+    surface_fit_exclude_below_m: float | None = 0.20
+    surface_fit_start_scales: tuple[float, ...] = (1.0,)
+    surface_fit_hand_zones: bool = False
+    surface_fit_hand_band_m: tuple[float, float] = (0.03, 0.065)
+    surface_fit_hand_min_points: int = 30
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

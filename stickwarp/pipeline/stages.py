@@ -495,15 +495,47 @@ class Pipeline:
                                     bottom_knot_candidates_m=(0.40, 0.50, 0.60, 0.70, 0.80))
         passes = len(run.surface_fit_radii_m)
         k = min(max(run.surface_fit_raycast_passes, 0), passes)
-        fit = S.fit_surface_bend(frame.data["motion_points"], rest, self._rest_normals, R, t, b, self.viewpoint,
-                                 length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),
-                                 iterations_per_radius=run.surface_fit_iterations,
-                                 association=("nearest",) * (passes - k) + ("raycast",) * k, faces=self._faces_t,
-                                 second_component_scale=run.surface_fit_out_of_plane,
-                                 exclude_below_m=run.skeleton_butt_exclude_m,
-                                 pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
-                                 else math.radians(run.surface_fit_pose_prior_deg),
-                                 pose_translation_sd_m=run.surface_fit_pose_prior_m)
+        points = frame.data["motion_points"]
+        if run.surface_fit_hand_zones and points.shape[0]:
+            line = S.centreline(S.SurfaceFit(R, t, b, None, None, None), self.curve_u.double() * self.shaft_length,
+                                length_m=self.shaft_length)
+            keep, held = S.hand_zones(points, line, off_axis_m=tuple(run.surface_fit_hand_band_m),
+                                      min_points=run.surface_fit_hand_min_points, dilate_bins=0)
+            points = points[keep]
+            frame.quality["surface_hand_bins"] = float(held.sum())
+        scales = tuple(run.surface_fit_start_scales) or (1.0,)
+        starts = [(R, t, b) if sc == 1.0 else S.scaled_start(rest[every], R, t, b, sc, length_m=self.shaft_length)
+                  for sc in scales]
+        crop_m = 0.05
+        if len(starts) > 1 and points.shape[0]:
+            # one crop for every start, so that their costs count the same points
+            from stickwarp.pipeline.refine import _within
+
+            near = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
+            for Rk, tk, bk in starts:
+                vk = S.deform_template(rest[every], bk, length_m=self.shaft_length)[0] @ Rk.T + tk
+                near |= _within(points.double(), vk, crop_m, 4096)
+            points, crop_m = points[near], None
+        fits = []
+        for Rk, tk, bk in starts:
+            fits.append(S.fit_surface_bend(points, rest, self._rest_normals, Rk, tk, bk, self.viewpoint,
+                                           length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),
+                                           iterations_per_radius=run.surface_fit_iterations, crop_m=crop_m,
+                                           association=("nearest",) * (passes - k) + ("raycast",) * k,
+                                           faces=self._faces_t, second_component_scale=run.surface_fit_out_of_plane,
+                                           exclude_below_m=run.skeleton_butt_exclude_m
+                                           if run.surface_fit_exclude_below_m is None else run.surface_fit_exclude_below_m,
+                                           pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
+                                           else math.radians(run.surface_fit_pose_prior_deg),
+                                           pose_translation_sd_m=run.surface_fit_pose_prior_m))
+        if len(fits) > 1:
+            costs = torch.stack([f.cost for f in fits])
+            costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
+            best = int(torch.argmin(costs))  # one small host sync per frame
+            frame.quality["surface_start_scale"] = float(scales[best])
+            fit = fits[best]
+        else:
+            fit = fits[0]
         inliers, rms, Rf, tf, Rs = _to_host(fit.inliers, fit.residual_rms_m, fit.rotation, fit.translation, R)
         inliers, rms = float(inliers), float(rms)
         fitted, start = np.eye(4), np.eye(4)

@@ -179,3 +179,73 @@ def test_pose_prior_holds_the_pose_near_its_start(device):
     assert turned < 0.05 and moved < 2e-4, (turned, moved)
     turned, moved = departure(free)
     assert turned > 0.5 or moved > 0.003, (turned, moved)
+
+
+def _glove_scene(device, seed: int = 0):
+    """A straight shaft's camera-side points (every 1 cm, 2 mm noise) with a 5 cm glove ring around
+    0.55-0.70 m (where the shaft's own points are hidden) and an arm-like line 7-14 cm off the axis."""
+    g = torch.Generator().manual_seed(seed)
+    z = torch.arange(0.0, 1.45, 0.01, dtype=torch.float64)
+    z = z[(z < 0.545) | (z > 0.705)]
+    noise = 0.002 * torch.randn(len(z), 2, generator=g, dtype=torch.float64)  # across the shaft
+    shaft = torch.stack([0.01 + noise[:, 0], noise[:, 1], z], 1)
+    a = torch.rand(300, generator=g, dtype=torch.float64) * 2 * math.pi
+    zg = 0.55 + 0.15 * torch.rand(300, generator=g, dtype=torch.float64)
+    glove = torch.stack([0.05 * torch.cos(a), 0.05 * torch.sin(a), zg], 1)
+    t = torch.linspace(0.07, 0.14, 40, dtype=torch.float64)
+    arm = torch.stack([t, torch.zeros_like(t), 0.3 + t], 1)
+    line = torch.stack([torch.zeros(60), torch.zeros(60), torch.linspace(0, 1.45, 60)], 1).double()
+    return [x.to(device) for x in (shaft, glove, arm, line)]
+
+
+def test_hand_zones_drop_the_glove_and_keep_the_shaft(device):
+    shaft, glove, arm, line = _glove_scene(device)
+    keep, held = S.hand_zones(torch.cat([shaft, glove, arm]), line, dilate_bins=0)
+    ks, kg, ka = keep[:len(shaft)], keep[len(shaft):len(shaft) + len(glove)], keep[len(shaft) + len(glove):]
+    assert held.nonzero().flatten().tolist() == [11, 12, 13]  # 0.55-0.70 m
+    assert not bool(kg.any())  # every glove point within 8 cm of the axis there
+    assert bool(ks.all()) and bool(ka.all())  # the shaft's points are outside the zone; the arm is sparse
+    # no glove: nothing is held, nothing dropped (the shaft's noise stays inside the band's inner radius)
+    keep0, held0 = S.hand_zones(shaft, line)
+    assert bool(keep0.all()) and not bool(held0.any())
+    # the threshold is a count: a sparser glove than min_points per stretch is not a hand
+    keep1, held1 = S.hand_zones(torch.cat([shaft, glove[:20]]), line, min_points=12, dilate_bins=0)
+    assert not bool(held1.any())
+    empty_keep, _ = S.hand_zones(shaft[:0], line)
+    assert empty_keep.shape == (0,)
+    with pytest.raises(ValueError, match="centreline"):
+        S.hand_zones(shaft, line[:1])
+
+
+def test_scaled_start_keeps_the_surface_in_place_and_scales_the_curvature(device):
+    rest = torch.stack([torch.zeros(80), torch.zeros(80), torch.linspace(0, 1.45, 80)], 1).double().to(device)
+    b = torch.tensor([0.2, -0.1, 0.05, 0.01, 0.0, 0.0, 0.1, 0.55], dtype=torch.float64, device=device)
+    R = torch.as_tensor(M.rotation_vector_matrix(torch.tensor([0.1, -0.3, 0.2], dtype=torch.float64)), device=device)
+    t = torch.tensor([0.2, 0.5, 1.0], dtype=torch.float64, device=device)
+    R1, t1, b1 = S.scaled_start(rest, R, t, b, 1.0, length_m=1.45)
+    assert torch.allclose(R1, R, atol=1e-9) and torch.allclose(t1, t, atol=1e-9) and torch.equal(b1, b)
+    R2, t2, b2 = S.scaled_start(rest, R, t, b, 1.5, length_m=1.45)
+    assert torch.allclose(b2[:6], 1.5 * b[:6]) and torch.equal(b2[6:], b[6:])
+    v0 = S.deform_template(rest, b, length_m=1.45)[0] @ R.T + t
+    v2 = S.deform_template(rest, b2, length_m=1.45)[0] @ R2.T + t2
+    # overlaid: the centroids coincide and the scaled shape stays within its bend's sagitta change
+    assert float((v2.mean(0) - v0.mean(0)).norm()) < 1e-9
+    assert float((v2 - v0).norm(dim=1).max()) < 0.05
+    assert abs(float(torch.det(R2)) - 1.0) < 1e-9
+
+
+def test_raycast_hits_on_the_excluded_butt_pair_nothing(device):
+    """``exclude_below_m`` holds for the rays' hits too: the points seen on the butt's first 0.2 m
+    alone give no pair and each costs 1 (a glove there cannot be explained by turning the butt into
+    it); with the exclusion off they are the surface's inliers."""
+    c = _one_sided(device, np.random.default_rng(7), arc=True, sample=None, sigma_m=0.001)
+    butt = np.asarray(c.g.arc_s)[c.seen] < 0.2
+    cloud = torch.as_tensor(c.points[butt], device=device)
+    assert len(cloud) >= 20
+    view = torch.as_tensor(c.eye, device=device)
+    kw = dict(length_m=c.L, arc_m=c.arc, association="raycast", faces=c.faces, radii_m=(0.01,),
+              iterations_per_radius=0)
+    off = S.fit_surface_bend(cloud, c.rest, c.normals, c.R0, c.t0, c.b_true, view, exclude_below_m=0.2, **kw)
+    on = S.fit_surface_bend(cloud, c.rest, c.normals, c.R0, c.t0, c.b_true, view, exclude_below_m=None, **kw)
+    assert float(off.cost) == pytest.approx(len(cloud))
+    assert float(on.cost) < 0.2 * len(cloud)

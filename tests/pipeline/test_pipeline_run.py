@@ -188,6 +188,49 @@ def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, d
     assert e.vertex_rms_m < 0.03, e.vertex_rms_m
 
 
+def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Path, device: str, monkeypatch) -> None:
+    """``run.surface_fit_start_scales``: one fit per start on one common crop, the lowest robust cost
+    kept; ``run.surface_fit_hand_zones``: the points along held stretches are gone before the fit."""
+    from stickwarp.bendfit import surface as S
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    calls: list = []
+    real = S.fit_surface_bend
+
+    def recording(points, *args, **kwargs):
+        fit = real(points, *args, **kwargs)
+        calls.append((points.shape[0], kwargs.get("crop_m"), float(fit.cost)))
+        return fit
+
+    monkeypatch.setattr(S, "fit_surface_bend", recording)
+    seen = []
+
+    def on_frame(f):
+        seen.append((f.status, dict(f.quality), list(calls), f.data.get("motion_points")))
+        calls.clear()
+
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                          surface_fit_start_scales=(1.0, 1.5), surface_fit_hand_zones=True))
+    run_shot(shot_dir, tmp_path / "ms", device=device, frames=(0, 3), config=config, on_frame=on_frame)
+    ok = [(q, c, m) for s, q, c, m in seen if s == "ok"]
+    assert len(ok) >= 2
+    for q, c, m in ok:
+        assert len(c) == 2 and c[0][0] == c[1][0] and c[0][1] is None  # the same cropped points for both
+        assert c[0][0] <= m.shape[0]
+        assert q["surface_start_scale"] == (1.0, 1.5)[int(np.argmin([x[2] for x in c]))]
+        assert "surface_hand_bins" in q
+    one = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                          surface_fit_start_scales=(1.0,), surface_fit_hand_zones=False))
+    run_shot(shot_dir, tmp_path / "one", device=device, frames=(0, 2), config=config,
+             on_frame=lambda f: (one.append((f.status, dict(f.quality), list(calls))), calls.clear()))
+    for s, q, c in one:
+        if s == "ok":
+            assert len(c) == 1 and c[0][1] == 0.05  # the fit crops around its one start itself
+            assert "surface_start_scale" not in q and "surface_hand_bins" not in q
+
+
 @pytest.mark.parametrize("window", [3, 0])
 def test_a_lost_frame_is_reacquired_by_tracking(generated_shot, tmp_path: Path, device: str, window: int) -> None:
     """A frame whose cloud holds no stick fails; the next one tracks again from the last measured
