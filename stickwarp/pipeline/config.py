@@ -174,15 +174,20 @@ class RunConfig:
             along the bend's size is flat and the fit stops near its start; the curve reads loaded
             frames low (glove points pull its skeleton), so a start with more bend reaches the deeper
             minimum. Replayed on generated slap seed 0 / wrist seed 3 with the hand zones on: angle
-            RMS 1.37/1.28 and 2.38/2.04 deg from (1.0,) against 1.31/1.26 and 2.20/1.87 from (1.0, 1.5);
-            each start costs one more fit (about 0.15-0.25 s a frame on the 2-core CPU).
+            RMS 1.37/1.28 and 2.38/2.04 deg from (1.0,) against 1.31/1.26 and 2.20/1.87 from (1.0, 1.5).
+            On the 20 generated shots (``perf/results/2026-12-16-cpu-pipeline-accuracy-gloves.md``) with
+            (1.0, 1.5): wrist peak error 1.66/1.69 -> 1.17/1.27 deg, but the near-straight frames over-read
+            (true bend 0.5-3 deg: RMS 1.9 -> 2.6-2.9) and slap RMS rises a little; each start costs one more
+            fit (0.12-0.2 s a frame on the 2-core CPU). Default (1.0,).
         surface_fit_hand_zones: before the surface fit, drop the cloud's points along the stretches of
             shaft a hand holds (:func:`stickwarp.bendfit.surface.hand_zones`: at least
             ``surface_fit_hand_min_points`` points per 5 cm in the ``surface_fit_hand_band_m`` band
             around the curve's centreline, metres): the shaft is hidden there, and the glove's points
             near it let a wrongly bent fit explain them (generated wrist shots keep more glove than
             stick points near the shaft). Replayed on wrist seed 3: angle RMS 2.58/2.26 -> 2.38/2.04 deg;
-            with every glove and arm point removed by label it would be 1.77/1.59.
+            with every glove and arm point removed by label it would be 1.77/1.59. Off: on the 20 shots it
+            held arms as hands too, dropped the stick's points with them, and slap read worse (peak error
+            2.17/2.96 -> 2.55/3.55 deg before the butt's ray exclusion).
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
