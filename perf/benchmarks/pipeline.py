@@ -21,6 +21,13 @@ frame, ``diagnosis.json`` beside the run::
 
     python perf/benchmarks/pipeline.py diagnose --shot slap --seed 0 --root /tmp/sw [--config FILE]
 
+``replay`` (a command of this file): other surface-fit settings on the pipeline's own frames, the
+tracking held fixed (:func:`stickwarp.pipeline.diagnose.replay_surface_fit`); ``--variants`` is a JSON
+object of name -> ``fit_surface_bend`` keyword overrides; prints each variant's angle RMS and bias::
+
+    python perf/benchmarks/pipeline.py replay --shot wrist --seed 3 --root /tmp/sw \
+        --variants '{"now": {}, "butt 0.25": {"exclude_below_m": 0.25}}'
+
 ``accuracy`` (a command of this file, not a timed benchmark): generates shots (slap and wrist,
 several seeds, the generator's occlusion and clutter on), runs the pipeline, and prints the
 table of :func:`stickwarp.pipeline.evaluate.format_table` against the issue's targets. ``--config FILE``
@@ -190,6 +197,28 @@ def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_
     return f"## {name} ({time.perf_counter() - t0:.0f} s)\n\n" + format_diagnosis(rows)
 
 
+def replay(shot: str, seed: int, frames: int, device: str, root: Path, variants: dict,
+           config_file: Path | None = None) -> str:
+    """Generates (once) one shot, replays the surface-fit variants on its frames; a Markdown table."""
+    from stickwarp.pipeline.diagnose import replay_surface_fit
+    from stickwarp.synth import generate_shot
+
+    name = f"{shot}-seed{seed}"
+    shot_dir, truth_dir = root / name, root / f"{name}_truth"
+    if not (truth_dir / "truth.json").is_file():
+        generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir)
+    config = _config_file(config_file) if config_file else None
+    t0 = time.perf_counter()
+    got = replay_surface_fit(shot_dir, truth_dir, root / f"{name}_replay", variants, config=config, device=device)
+    lines = [f"## {name}: surface-fit variants on the pipeline's frames ({time.perf_counter() - t0:.0f} s)", "",
+             "| variant | frames | angle RMS deg | bias deg |", "|---|---|---|---|"]
+    for v, r in got.items():
+        rms = " / ".join(f"{x:.2f}" for x in r["angle_rms_deg"].values())
+        bias = " / ".join(f"{x:+.2f}" for x in r["angle_bias_deg"].values())
+        lines.append(f"| {v} | {r['frames']} | {rms} | {bias} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -208,6 +237,14 @@ def main(argv: list[str] | None = None) -> int:
     dg.add_argument("--frames", type=int, default=30)
     dg.add_argument("--root", type=Path, required=True, help="where the shot and the run go (reused)")
     dg.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
+    rp = sub.add_parser("replay", help="surface-fit variants on one generated shot's frames, tracking held fixed")
+    rp.add_argument("--device", default="cpu")
+    rp.add_argument("--shot", default="slap")
+    rp.add_argument("--seed", type=int, default=0)
+    rp.add_argument("--frames", type=int, default=30)
+    rp.add_argument("--root", type=Path, required=True, help="where the shot and the run go (reused)")
+    rp.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
+    rp.add_argument("--variants", required=True, help="JSON: name -> fit_surface_bend keyword overrides")
     args = p.parse_args(argv)
     import warp as wp
 
@@ -215,6 +252,12 @@ def main(argv: list[str] | None = None) -> int:
     from stickwarp.device import resolve_device
 
     device = resolve_device(args.device)
+    if args.command == "replay":
+        import json
+
+        args.root.mkdir(parents=True, exist_ok=True)
+        print(replay(args.shot, args.seed, args.frames, device, args.root, json.loads(args.variants), args.config))
+        return 0
     if args.command == "diagnose":
         args.root.mkdir(parents=True, exist_ok=True)
         print(diagnose(args.shot, args.seed, args.frames, device, args.root, args.config))

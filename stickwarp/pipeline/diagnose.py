@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["diagnose_shot", "format_diagnosis", "point_polyline_distance"]
+__all__ = ["diagnose_shot", "format_diagnosis", "point_polyline_distance", "tangent_at", "replay_surface_fit"]
 
 
 def point_polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -242,3 +242,70 @@ def format_diagnosis(rows: list[FrameDiagnosis]) -> str:
         lines.append(f"ok {len(ok)}/{len(rows)}; medians over ok frames: " +
                      ", ".join(f"{k} {v:.3g}" for k, v in summary.items()))
     return "\n".join(lines)
+
+
+def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Path,
+                       variants: dict[str, dict[str, Any]], *, config: Any = None, device: str = "cpu",
+                       frames: tuple[int, int] | None = None) -> dict[str, dict[str, Any]]:
+    """Other surface-fit settings on the pipeline's own frames, the tracking held fixed.
+
+    The pipeline runs as configured; on every frame the surface fit ran on, each variant refits the
+    same points from the same first start with ``fit_surface_bend``'s keyword arguments overridden by
+    the variant's (e.g. ``{"exclude_below_m": 0.25}``, ``{"radii_m": [0.03, 0.02, 0.02]}``), and its
+    centreline's tangent angles between the marker frames are compared with the truth's. Nothing a
+    variant finds reaches the pipeline, so every variant sees the same frames: a comparison of fit
+    settings without the tracking's carry-over (a change on a few frames moves the rest of a run).
+
+    Args:
+        shot_dir, truth_dir: a generated shot and its truth; out_dir: the pipeline's run folder.
+        variants: name -> keyword overrides (``{}``: the pipeline's own settings, a check).
+        config, device, frames: as :func:`stickwarp.pipeline.run_shot`.
+
+    Returns:
+        name -> ``{"frames": n, "angle_rms_deg": {pair: RMS}, "angle_bias_deg": {pair: mean},
+        "errors_deg": {frame: {pair: error}}}``.
+    """
+    import torch
+
+    from stickwarp.bendfit import surface as S
+    from stickwarp.io import open_shot
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+    from stickwarp.synth import read_truth
+
+    truth = read_truth(truth_dir)
+    shot = open_shot(shot_dir)
+    marker_s = {n: 0.5 * float(np.asarray(m, np.float64)[:2, 2].sum()) for n, m in shot.acquisition.markers.items()}
+    pairs = [k for k in truth.angles_deg if all(n in marker_s for n in k.split("_"))]
+    config = config or PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                                    write_stage_data=False))
+    errors: dict[str, dict[int, dict[str, float]]] = {name: {} for name in variants}
+
+    def angles(line: np.ndarray) -> dict[str, float]:
+        return {k: _angle_deg(tangent_at(line, marker_s[k.split("_")[0]]), tangent_at(line, marker_s[k.split("_")[1]]))
+                for k in pairs}
+
+    def on_frame(frame: Any) -> None:
+        inputs = frame.data.get("surface_fit_inputs")
+        if inputs is None:
+            return
+        i = frame.index
+        true = angles(truth.centreline[i].astype(np.float64))
+        R, t, b = inputs["starts"][0]
+        length = inputs["kwargs"]["length_m"]
+        s = torch.linspace(0.0, length, 129, dtype=torch.float64, device=b.device)
+        for name, override in variants.items():
+            kw = {**inputs["kwargs"], **{k: tuple(v) if isinstance(v, list) else v for k, v in override.items()}}
+            fit = S.fit_surface_bend(inputs["points"], inputs["rest"], inputs["rest_normals"], R, t, b,
+                                     inputs["viewpoint"], **kw)
+            got = angles(S.centreline(fit, s, length_m=length).double().cpu().numpy())
+            errors[name][i] = {k: got[k] - true[k] for k in pairs}
+
+    run_shot(shot_dir, out_dir, config=config, device=device, frames=frames, on_frame=on_frame)
+    out: dict[str, dict[str, Any]] = {}
+    for name, per in errors.items():
+        e = np.array([[v[k] for k in pairs] for v in per.values()]).reshape(-1, len(pairs))
+        out[name] = {"frames": len(per),
+                     "angle_rms_deg": {k: _rms(e[:, j]) for j, k in enumerate(pairs)},
+                     "angle_bias_deg": {k: float(e[:, j].mean()) if len(e) else math.nan for j, k in enumerate(pairs)},
+                     "errors_deg": per}
+    return out

@@ -516,18 +516,21 @@ class Pipeline:
                 vk = S.deform_template(rest[every], bk, length_m=self.shaft_length)[0] @ Rk.T + tk
                 near |= _within(points.double(), vk, crop_m, 4096)
             points, crop_m = points[near], None
-        fits = []
-        for Rk, tk, bk in starts:
-            fits.append(S.fit_surface_bend(points, rest, self._rest_normals, Rk, tk, bk, self.viewpoint,
-                                           length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),
-                                           iterations_per_radius=run.surface_fit_iterations, crop_m=crop_m,
-                                           association=("nearest",) * (passes - k) + ("raycast",) * k,
-                                           faces=self._faces_t, second_component_scale=run.surface_fit_out_of_plane,
-                                           exclude_below_m=run.skeleton_butt_exclude_m
-                                           if run.surface_fit_exclude_below_m is None else run.surface_fit_exclude_below_m,
-                                           pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
-                                           else math.radians(run.surface_fit_pose_prior_deg),
-                                           pose_translation_sd_m=run.surface_fit_pose_prior_m))
+        kwargs = dict(length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),
+                      iterations_per_radius=run.surface_fit_iterations, crop_m=crop_m,
+                      association=("nearest",) * (passes - k) + ("raycast",) * k,
+                      faces=self._faces_t, second_component_scale=run.surface_fit_out_of_plane,
+                      exclude_below_m=run.skeleton_butt_exclude_m
+                      if run.surface_fit_exclude_below_m is None else run.surface_fit_exclude_below_m,
+                      pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
+                      else math.radians(run.surface_fit_pose_prior_deg),
+                      pose_translation_sd_m=run.surface_fit_pose_prior_m)
+        # the fit's inputs, by reference (no copies), for replays of other fit settings on the
+        # same frames (perf/benchmarks/pipeline.py replay)
+        frame.data["surface_fit_inputs"] = {"points": points, "rest": rest, "rest_normals": self._rest_normals,
+                                            "starts": starts, "viewpoint": self.viewpoint, "kwargs": kwargs}
+        fits = [S.fit_surface_bend(points, rest, self._rest_normals, Rk, tk, bk, self.viewpoint, **kwargs)
+                for Rk, tk, bk in starts]
         if len(fits) > 1:
             costs = torch.stack([f.cost for f in fits])
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))

@@ -30,3 +30,18 @@ def test_point_polyline_distance():
     d, s = point_polyline_distance(np.array([[0.1, 0, 0.5], [0, 0.2, 2.0]]), line)
     np.testing.assert_allclose(d, [0.1, math.hypot(0.2, 1.0)])
     np.testing.assert_allclose(s, [0.5, 1.0])
+
+
+def test_replay_refits_the_pipelines_own_frames(generated_shot, tmp_path, device):
+    """Variants refit the same inputs: two identical variants agree exactly, the unfitted start
+    (no iterations) differs, and the pipeline's own setting stays near the truth."""
+    from stickwarp.pipeline.diagnose import replay_surface_fit
+
+    shot_dir, truth_dir = generated_shot
+    got = replay_surface_fit(shot_dir, truth_dir, tmp_path / "replay",
+                             {"same": {}, "again": {}, "start": {"iterations_per_radius": 0}}, device=device,
+                             frames=(0, 3))
+    assert got["same"]["frames"] >= 2
+    assert got["same"]["errors_deg"] == got["again"]["errors_deg"]
+    assert got["start"]["errors_deg"] != got["same"]["errors_deg"]
+    assert all(0.0 <= v < 3.0 for v in got["same"]["angle_rms_deg"].values()), got["same"]["angle_rms_deg"]
