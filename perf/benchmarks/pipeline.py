@@ -147,17 +147,13 @@ def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root:
              config_file: Path | None = None, tag: str = "run") -> str:
     """Generates, runs and evaluates each (shot, seed); returns the Markdown table."""
     from stickwarp.pipeline.evaluate import TARGETS, evaluate_run, format_table, write_evaluation
-    from stickwarp.synth import generate_shot
 
     config = _config_file(config_file)
 
     results, lines = {}, []
     for shot in shots:
         for seed in seeds:
-            name = f"{shot}-seed{seed}"
-            shot_dir, truth_dir = root / name, root / f"{name}_truth"
-            if not (truth_dir / "truth.json").is_file():
-                generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir)
+            name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root)
             t0 = time.perf_counter()
             out = root / f"{name}_{tag}"
             figures = timed_run(shot_dir, out, device, config=config)
@@ -171,17 +167,24 @@ def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root:
     return table + f"\n\ntargets: {TARGETS}\n" + "\n".join(lines)
 
 
-def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None) -> str:
-    """Generates (once) and runs one shot with the per-stage diagnosis against its truth
-    (:mod:`stickwarp.pipeline.diagnose`); returns the Markdown table."""
-    from stickwarp.pipeline.config import load_config
-    from stickwarp.pipeline.diagnose import diagnose_shot, format_diagnosis
+def _generated(shot: str, seed: int, frames: int, device: str, root: Path) -> tuple[str, Path, Path]:
+    """``(name, shot folder, truth folder)`` of a generated shot under ``root``, generated once."""
     from stickwarp.synth import generate_shot
 
     name = f"{shot}-seed{seed}"
     shot_dir, truth_dir = root / name, root / f"{name}_truth"
     if not (truth_dir / "truth.json").is_file():
         generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir)
+    return name, shot_dir, truth_dir
+
+
+def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None) -> str:
+    """Generates (once) and runs one shot with the per-stage diagnosis against its truth
+    (:mod:`stickwarp.pipeline.diagnose`); returns the Markdown table."""
+    from stickwarp.pipeline.config import load_config
+    from stickwarp.pipeline.diagnose import diagnose_shot, format_diagnosis
+
+    name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root)
     config = load_config(config_file) if config_file else None
     if config is not None:
         import dataclasses
@@ -201,12 +204,8 @@ def replay(shot: str, seed: int, frames: int, device: str, root: Path, variants:
            config_file: Path | None = None) -> str:
     """Generates (once) one shot, replays the surface-fit variants on its frames; a Markdown table."""
     from stickwarp.pipeline.diagnose import replay_surface_fit
-    from stickwarp.synth import generate_shot
 
-    name = f"{shot}-seed{seed}"
-    shot_dir, truth_dir = root / name, root / f"{name}_truth"
-    if not (truth_dir / "truth.json").is_file():
-        generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir)
+    name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root)
     config = _config_file(config_file) if config_file else None
     t0 = time.perf_counter()
     got = replay_surface_fit(shot_dir, truth_dir, root / f"{name}_replay", variants, config=config, device=device)
@@ -230,20 +229,16 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--root", type=Path, default=None, help="where shots and runs go (default: a temporary folder)")
     a.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
     a.add_argument("--tag", default="run", help="runs go to ROOT/SHOT-seedN_TAG (compare configs side by side)")
-    dg = sub.add_parser("diagnose", help="per-stage figures against the truth on one generated shot")
-    dg.add_argument("--device", default="cpu")
-    dg.add_argument("--shot", default="slap")
-    dg.add_argument("--seed", type=int, default=0)
-    dg.add_argument("--frames", type=int, default=30)
-    dg.add_argument("--root", type=Path, required=True, help="where the shot and the run go (reused)")
-    dg.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
-    rp = sub.add_parser("replay", help="surface-fit variants on one generated shot's frames, tracking held fixed")
-    rp.add_argument("--device", default="cpu")
-    rp.add_argument("--shot", default="slap")
-    rp.add_argument("--seed", type=int, default=0)
-    rp.add_argument("--frames", type=int, default=30)
-    rp.add_argument("--root", type=Path, required=True, help="where the shot and the run go (reused)")
-    rp.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
+    one_shot = argparse.ArgumentParser(add_help=False)  # the options of the one-shot commands
+    one_shot.add_argument("--device", default="cpu")
+    one_shot.add_argument("--shot", default="slap")
+    one_shot.add_argument("--seed", type=int, default=0)
+    one_shot.add_argument("--frames", type=int, default=30)
+    one_shot.add_argument("--root", type=Path, required=True, help="where the shot and the run go (reused)")
+    one_shot.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
+    sub.add_parser("diagnose", parents=[one_shot], help="per-stage figures against the truth on one generated shot")
+    rp = sub.add_parser("replay", parents=[one_shot],
+                        help="surface-fit variants on one generated shot's frames, tracking held fixed")
     rp.add_argument("--variants", required=True, help="JSON: name -> fit_surface_bend keyword overrides")
     args = p.parse_args(argv)
     import warp as wp

@@ -70,6 +70,21 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return math.degrees(math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b)))
 
 
+def _marker_arcs(shot: Any) -> dict[str, float]:
+    """Each marker frame's arc length on the shaft (metres): the mid-point of its rows o and a, which
+    span its tangent."""
+    return {n: 0.5 * float(np.asarray(m, np.float64)[:2, 2].sum()) for n, m in shot.acquisition.markers.items()}
+
+
+def _tangent_angles(line: np.ndarray, marker_s: dict[str, float], pairs: list[str]) -> dict[str, float]:
+    """Per pair key ``"A_B"``, the angle between the polyline's tangents at the two markers, degrees."""
+    out = {}
+    for key in pairs:
+        a, b = key.split("_")
+        out[key] = _angle_deg(tangent_at(line, marker_s[a]), tangent_at(line, marker_s[b]))
+    return out
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
 
@@ -95,9 +110,10 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
 
     shot = open_shot(shot_dir)
     eye = np.asarray(shot.rig.left.center, np.float64)
-    # each marker frame's arc length on the shaft (rows o and a span its tangent), for the centreline
-    # tangent angles: the bend the curve / surface fit found, before the FEM follows it
-    marker_s = {n: 0.5 * float(np.asarray(m, np.float64)[:2, 2].sum()) for n, m in shot.acquisition.markers.items()}
+    # the centreline's tangent angles between the marker frames: the bend the curve / surface fit
+    # found, before the FEM follows it
+    marker_s = _marker_arcs(shot)
+    pairs = [k for k in truth.angles_deg if all(n in marker_s for n in k.split("_"))]
     rest = None
     config = config or PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
                                                     write_stage_data=False))
@@ -170,12 +186,8 @@ def diagnose_shot(shot_dir: str | Path, truth_dir: str | Path, out_dir: str | Pa
             c = cp.double().cpu().numpy()
             dist, _ = point_polyline_distance(c, centre)
             v["curve_rms_mm"] = _rms(dist) * 1e3
-            for key in truth.angles_deg:
-                a, b = key.split("_")
-                if a in marker_s and b in marker_s:
-                    cur = _angle_deg(tangent_at(c, marker_s[a]), tangent_at(c, marker_s[b]))
-                    tru = _angle_deg(tangent_at(centre, marker_s[a]), tangent_at(centre, marker_s[b]))
-                    v[f"curve_err_{key}"] = cur - tru
+            cur, tru = _tangent_angles(c, marker_s, pairs), _tangent_angles(centre, marker_s, pairs)
+            v.update({f"curve_err_{key}": cur[key] - tru[key] for key in pairs})
         if "surface_vertices" in d:
             sv = d["surface_vertices"].double().cpu().numpy()
             v["fem_rms_mm"] = _rms(np.linalg.norm(sv - tv, axis=1)) * 1e3
@@ -274,22 +286,18 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
 
     truth = read_truth(truth_dir)
     shot = open_shot(shot_dir)
-    marker_s = {n: 0.5 * float(np.asarray(m, np.float64)[:2, 2].sum()) for n, m in shot.acquisition.markers.items()}
+    marker_s = _marker_arcs(shot)
     pairs = [k for k in truth.angles_deg if all(n in marker_s for n in k.split("_"))]
     config = config or PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
                                                     write_stage_data=False))
     errors: dict[str, dict[int, dict[str, float]]] = {name: {} for name in variants}
-
-    def angles(line: np.ndarray) -> dict[str, float]:
-        return {k: _angle_deg(tangent_at(line, marker_s[k.split("_")[0]]), tangent_at(line, marker_s[k.split("_")[1]]))
-                for k in pairs}
 
     def on_frame(frame: Any) -> None:
         inputs = frame.data.get("surface_fit_inputs")
         if inputs is None:
             return
         i = frame.index
-        true = angles(truth.centreline[i].astype(np.float64))
+        true = _tangent_angles(truth.centreline[i].astype(np.float64), marker_s, pairs)
         R, t, b = inputs["starts"][0]
         length = inputs["kwargs"]["length_m"]
         s = torch.linspace(0.0, length, 129, dtype=torch.float64, device=b.device)
@@ -297,7 +305,7 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
             kw = {**inputs["kwargs"], **{k: tuple(v) if isinstance(v, list) else v for k, v in override.items()}}
             fit = S.fit_surface_bend(inputs["points"], inputs["rest"], inputs["rest_normals"], R, t, b,
                                      inputs["viewpoint"], **kw)
-            got = angles(S.centreline(fit, s, length_m=length).double().cpu().numpy())
+            got = _tangent_angles(S.centreline(fit, s, length_m=length).double().cpu().numpy(), marker_s, pairs)
             errors[name][i] = {k: got[k] - true[k] for k in pairs}
 
     run_shot(shot_dir, out_dir, config=config, device=device, frames=frames, on_frame=on_frame)

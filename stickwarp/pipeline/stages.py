@@ -125,6 +125,7 @@ class Pipeline:
         self._normals_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (global source, its normals)
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
         self._rest_normals = torch.as_tensor(rest_normals, device=device)
+        self._rest_surface64 = self.rest_surface.double()  # the surface fit's, allocated once
         self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
@@ -489,16 +490,16 @@ class Pipeline:
         R0 = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
         t0 = torch.as_tensor(pose[:3, 3], dtype=torch.float64, device=self.device)
         skin = self.skin(curve, R0).double()
-        rest = self.rest_surface.double()
+        rest = self._rest_surface64
         every = self._surface_subsample  # the skin is smooth: a few hundred vertices fix its parameters
         R, t, b = S.fit_to_vertices(rest[every], skin[every], R0, t0, length_m=self.shaft_length,
                                     bottom_knot_candidates_m=(0.40, 0.50, 0.60, 0.70, 0.80))
         passes = len(run.surface_fit_radii_m)
         k = min(max(run.surface_fit_raycast_passes, 0), passes)
         points = frame.data["motion_points"]
+        s = self.curve_u.double() * self.shaft_length
         if run.surface_fit_hand_zones and points.shape[0]:
-            line = S.centreline(S.SurfaceFit(R, t, b, None, None, None), self.curve_u.double() * self.shaft_length,
-                                length_m=self.shaft_length)
+            line = S.centreline(S.SurfaceFit(R, t, b, None, None, None), s, length_m=self.shaft_length)
             keep, held = S.hand_zones(points, line, off_axis_m=tuple(run.surface_fit_hand_band_m),
                                       min_points=run.surface_fit_hand_min_points, dilate_bins=0)
             points = points[keep]
@@ -551,7 +552,6 @@ class Pipeline:
         if inliers < 50 or not math.isfinite(rms) or turn > run.surface_fit_max_turn_deg:
             frame.quality["surface_fit_used"] = 0.0
             return
-        s = self.curve_u.double() * self.shaft_length
         frame.data["curve_points"] = S.centreline(fit, s, length_m=self.shaft_length).float()
         if run.surface_fit_pose:
             frame.data["pose"] = fitted
