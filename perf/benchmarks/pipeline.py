@@ -144,7 +144,7 @@ def _config_file(config_file: Path | None):
 
 
 def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root: Path,
-             config_file: Path | None = None, tag: str = "run") -> str:
+             config_file: Path | None = None, tag: str = "run", load_profile: str = "cantilever") -> str:
     """Generates, runs and evaluates each (shot, seed); returns the Markdown table."""
     from stickwarp.pipeline.evaluate import TARGETS, evaluate_run, format_table, write_evaluation
 
@@ -153,7 +153,7 @@ def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root:
     results, lines = {}, []
     for shot in shots:
         for seed in seeds:
-            name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root)
+            name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root, load_profile)
             t0 = time.perf_counter()
             out = root / f"{name}_{tag}"
             figures = timed_run(shot_dir, out, device, config=config)
@@ -167,24 +167,28 @@ def accuracy(shots: list[str], seeds: list[int], frames: int, device: str, root:
     return table + f"\n\ntargets: {TARGETS}\n" + "\n".join(lines)
 
 
-def _generated(shot: str, seed: int, frames: int, device: str, root: Path) -> tuple[str, Path, Path]:
-    """``(name, shot folder, truth folder)`` of a generated shot under ``root``, generated once."""
-    from stickwarp.synth import generate_shot
+def _generated(shot: str, seed: int, frames: int, device: str, root: Path,
+               load_profile: str = "cantilever") -> tuple[str, Path, Path]:
+    """``(name, shot folder, truth folder)`` of a generated shot under ``root``, generated once
+    (``SHOT-seedN``; ``SHOT3p-seedN`` with three-point loading)."""
+    from stickwarp.synth import SynthConfig, generate_shot
 
-    name = f"{shot}-seed{seed}"
+    name = f"{shot}{'' if load_profile == 'cantilever' else '3p'}-seed{seed}"
     shot_dir, truth_dir = root / name, root / f"{name}_truth"
     if not (truth_dir / "truth.json").is_file():
-        generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir)
+        generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir,
+                      config=SynthConfig(load_profile=load_profile))
     return name, shot_dir, truth_dir
 
 
-def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None) -> str:
+def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None,
+             load_profile: str = "cantilever") -> str:
     """Generates (once) and runs one shot with the per-stage diagnosis against its truth
     (:mod:`stickwarp.pipeline.diagnose`); returns the Markdown table."""
     from stickwarp.pipeline.config import load_config
     from stickwarp.pipeline.diagnose import diagnose_shot, format_diagnosis
 
-    name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root)
+    name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root, load_profile)
     config = load_config(config_file) if config_file else None
     if config is not None:
         import dataclasses
@@ -201,11 +205,11 @@ def diagnose(shot: str, seed: int, frames: int, device: str, root: Path, config_
 
 
 def replay(shot: str, seed: int, frames: int, device: str, root: Path, variants: dict,
-           config_file: Path | None = None) -> str:
+           config_file: Path | None = None, load_profile: str = "cantilever") -> str:
     """Generates (once) one shot, replays the surface-fit variants on its frames; a Markdown table."""
     from stickwarp.pipeline.diagnose import replay_surface_fit
 
-    name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root)
+    name, shot_dir, truth_dir = _generated(shot, seed, frames, device, root, load_profile)
     config = _config_file(config_file) if config_file else None
     t0 = time.perf_counter()
     got = replay_surface_fit(shot_dir, truth_dir, root / f"{name}_replay", variants, config=config, device=device)
@@ -229,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--root", type=Path, default=None, help="where shots and runs go (default: a temporary folder)")
     a.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
     a.add_argument("--tag", default="run", help="runs go to ROOT/SHOT-seedN_TAG (compare configs side by side)")
+    a.add_argument("--load-profile", default="cantilever", choices=["cantilever", "three_point"],
+                   help="the generator's beam loading (three_point shots are named SHOT3p-seedN)")
     one_shot = argparse.ArgumentParser(add_help=False)  # the options of the one-shot commands
     one_shot.add_argument("--device", default="cpu")
     one_shot.add_argument("--shot", default="slap")
@@ -236,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     one_shot.add_argument("--frames", type=int, default=30)
     one_shot.add_argument("--root", type=Path, required=True, help="where the shot and the run go (reused)")
     one_shot.add_argument("--config", type=Path, default=None, help="a pipeline config file (JSON/TOML)")
+    one_shot.add_argument("--load-profile", default="cantilever", choices=["cantilever", "three_point"])
     sub.add_parser("diagnose", parents=[one_shot], help="per-stage figures against the truth on one generated shot")
     rp = sub.add_parser("replay", parents=[one_shot],
                         help="surface-fit variants on one generated shot's frames, tracking held fixed")
@@ -251,18 +258,21 @@ def main(argv: list[str] | None = None) -> int:
         import json
 
         args.root.mkdir(parents=True, exist_ok=True)
-        print(replay(args.shot, args.seed, args.frames, device, args.root, json.loads(args.variants), args.config))
+        print(replay(args.shot, args.seed, args.frames, device, args.root, json.loads(args.variants), args.config,
+                     args.load_profile))
         return 0
     if args.command == "diagnose":
         args.root.mkdir(parents=True, exist_ok=True)
-        print(diagnose(args.shot, args.seed, args.frames, device, args.root, args.config))
+        print(diagnose(args.shot, args.seed, args.frames, device, args.root, args.config, args.load_profile))
         return 0
     if args.root is None:
         with tempfile.TemporaryDirectory(prefix="stickwarp-accuracy-") as tmp:
-            print(accuracy(args.shots, args.seeds, args.frames, device, Path(tmp), args.config, args.tag))
+            print(accuracy(args.shots, args.seeds, args.frames, device, Path(tmp), args.config, args.tag,
+                           args.load_profile))
     else:
         args.root.mkdir(parents=True, exist_ok=True)
-        print(accuracy(args.shots, args.seeds, args.frames, device, args.root, args.config, args.tag))
+        print(accuracy(args.shots, args.seeds, args.frames, device, args.root, args.config, args.tag,
+                           args.load_profile))
     return 0
 
 

@@ -52,7 +52,7 @@ import warp as wp
 from stickwarp.bendfit import model as M
 
 __all__ = ["N_BEND", "SurfaceFit", "deform_template", "fit_to_vertices", "fit_surface_bend", "centreline",
-           "surface_normals", "hand_zones", "scaled_start"]
+           "surface_normals", "hand_zones", "scaled_start", "profile_start"]
 
 #: bend parameters: ``kappa_1 (a, b, c)``, ``kappa_2 (a, b, c)``, ``(s_t, s_b)``; units 1/m, 1/m^2, m
 N_BEND = 8
@@ -227,18 +227,72 @@ def scaled_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.
     Returns:
         ``(rotation (3, 3), translation (3,), bend (8,))``.
     """
+    b = bend.to(rest.dtype).clone()
+    b[_KAPPA] = b[_KAPPA] * scale
+    return _overlay(rest, rotation, translation, bend, b, length_m=length_m, reference_m=reference_m)
+
+
+def profile_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
+                  profile: str, *, length_m: float, load_arc_m: float, reference_m: float = 0.6
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Another start for :func:`fit_surface_bend`: the start's turn from the top knot to the heel,
+    per bending component, redistributed along one loading's curvature profile (knots kept), posed
+    where it best overlays the start's surface (Kabsch).
+
+    The cloud fixes the shaft's position where it sees it, but a start whose curvature lies in the
+    wrong place (a hump at the bottom knot where the load is a cantilever's, or the reverse) sits in
+    a basin of its own: the robust cut-off ignores the points that would pull it out.
+
+    Args:
+        rest: (V, 3) rest vertices, template frame, metres (a subsample is enough).
+        rotation, translation, bend: (3, 3), (3,), (8,) the start.
+        profile: ``"cantilever"`` (curvature largest at the top knot, falling linearly to zero at
+            ``load_arc_m``) or ``"three_point"`` (zero at the top knot, largest at the bottom knot,
+            zero at ``load_arc_m``).
+        length_m: the heel's arc length; load_arc_m: where the blade's load acts (> the bottom
+            knot), metres.
+
+    Returns:
+        ``(rotation (3, 3), translation (3,), bend (8,))``.
+    """
+    if profile not in ("cantilever", "three_point"):
+        raise ValueError(f"profile_start: profile: expected 'cantilever' or 'three_point', got {profile!r}")
+    dt = rest.dtype
+    b0 = bend.to(dt)
+    st, sb = float(b0[6]), float(b0[7])
+    sl, L = max(float(load_arc_m), sb + 1e-3), float(length_m)
+    heel = torch.tensor([L], dtype=dt, device=rest.device)
+    turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0]  # (2,) rad
+    b = b0.clone()
+    for comp in range(2):
+        if profile == "cantilever":  # kappa = k0 (s_L - s) / (s_L - s_t) below the top knot
+            unit = ((sl - st) ** 2 - (sl - L) ** 2) / (2.0 * (sl - st))
+            k0 = float(turn[comp]) / unit
+            slope = -k0 / (sl - st)
+            a, c = k0 + slope * (reference_m - st), 0.0
+        else:  # 0 at the top knot, k_p at the bottom knot, 0 at the load
+            unit = 0.5 * (sb - st) + ((sl - sb) ** 2 - (sl - L) ** 2) / (2.0 * (sl - sb))
+            kp = float(turn[comp]) / unit
+            slope = kp / (sb - st)
+            a, c = slope * (reference_m - st), -slope - kp / (sl - sb)
+        b[3 * comp:3 * comp + 3] = torch.tensor([a, slope, c], dtype=dt, device=rest.device)
+    return _overlay(rest, rotation, translation, b0, b, length_m=length_m, reference_m=reference_m)
+
+
+def _overlay(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
+             moved_bend: torch.Tensor, *, length_m: float, reference_m: float
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The pose of ``moved_bend``'s surface that best overlays ``bend``'s posed one (Kabsch)."""
     dt = rest.dtype
     target = deform_template(rest, bend.to(dt), length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
         + translation.to(dt)
-    b = bend.to(dt).clone()
-    b[_KAPPA] = b[_KAPPA] * scale
-    moved = deform_template(rest, b, length_m=length_m, reference_m=reference_m)[0]
+    moved = deform_template(rest, moved_bend, length_m=length_m, reference_m=reference_m)[0]
     ca, cb = moved.mean(0), target.mean(0)
     U, _, Vt = torch.linalg.svd((moved - ca).T @ (target - cb))
     D = torch.eye(3, dtype=dt, device=rest.device)
     D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
     R = Vt.T @ D @ U.T
-    return R, cb - R @ ca, b
+    return R, cb - R @ ca, moved_bend
 
 
 def surface_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
@@ -383,7 +437,8 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                      table_samples: int = 129, min_gap_m: float = 0.05, association: str | tuple[str, ...] = "nearest", second_component_scale: float = 1.0,
                      arc_m: torch.Tensor | None = None,
                      faces: torch.Tensor | None = None, pose_rotation_sd_rad: float | None = None,
-                     pose_translation_sd_m: float | None = None) -> SurfaceFit:
+                     pose_translation_sd_m: float | None = None, load_arc_m: float | None = None,
+                     load_curvature_sd_per_m: float = 0.05) -> SurfaceFit:
     """Pose and bend of the template fitted to a one-sided, cluttered cloud (see the module doc).
 
     Args:
@@ -421,6 +476,15 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         knot_sd_m, curvature_sd_per_m, slope_sd_per_m2: standard deviations of the weak priors (knots
             toward their start, curvature and its slopes toward zero), each scaled so that one sd
             costs as much as every weighted pair off by ``prior_scale_m``.
+        load_arc_m: the arc length where the blade's load acts (past the heel), metres: a prior holds
+            both curvature components near zero there, with sd ``load_curvature_sd_per_m`` (1/m),
+            scaled as the other priors; ``None``: none. Beyond the bottom hand the blade's load is
+            the only one, so the bending moment, and with it the curvature, falls linearly to zero
+            at its point of action, wherever the hands are (cantilever and three-point loading
+            alike). The cloud sees the lower shaft sparsely (the bottom glove, the blade's motion
+            blur), and without it the curvature's slope there trades against where the bend is:
+            loaded generated wrist frames read 4-6 deg low from a start with a hump at the bottom
+            knot whose robust cost was barely higher than the truth's.
 
     Returns:
         :class:`SurfaceFit`.
@@ -566,6 +630,21 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 k = w.sum() * prior_scale_m ** 2
                 prior = torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var])
                 g = g + torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var * (b - mean)])
+                if load_arc_m is not None:
+                    # kappa_i(s_L) = a + b (s_L - s_r) + c max(0, s_L - s_b) toward zero, per component
+                    sl = float(load_arc_m)
+                    for comp in range(2):
+                        a_, b_, c_ = b[3 * comp:3 * comp + 3]
+                        hinge = (sl - b[7]).clamp_min(0.0)
+                        e_l = a_ + b_ * (sl - reference_m) + c_ * hinge
+                        jl = torch.zeros(14, dtype=dt, device=dev)
+                        jl[6 + 3 * comp] = 1.0
+                        jl[7 + 3 * comp] = sl - reference_m
+                        jl[8 + 3 * comp] = hinge
+                        jl[13] = torch.where(hinge > 0, -c_, torch.zeros_like(c_))
+                        kl = k / load_curvature_sd_per_m ** 2
+                        A = A + kl * torch.outer(jl, jl)
+                        g = g + kl * e_l * jl
                 if pose_inv_var is not None:
                     # the pose's departure from the start (rotation vector, the template centroid's move),
                     # to first order in the step

@@ -179,6 +179,28 @@ class RunConfig:
             (1.0, 1.5): wrist peak error 1.66/1.69 -> 1.17/1.27 deg, but the near-straight frames over-read
             (true bend 0.5-3 deg: RMS 1.9 -> 2.6-2.9) and slap RMS rises a little; each start costs one more
             fit (0.12-0.2 s a frame on the 2-core CPU). Default (1.0,).
+        surface_fit_start_profiles: more starts, after the scaled ones: the curve's turn from the top
+            knot to the heel redistributed along each named loading's curvature
+            (:func:`stickwarp.bendfit.surface.profile_start`: ``cantilever``, ``three_point``); the
+            lowest robust cost on the common crop wins, per frame. The cloud hardly sees the shaft
+            above marker A (the top glove, ``surface_fit_exclude_below_m``), where the two loadings
+            differ most, and the fit keeps its start's distribution of the bend there. Replayed on
+            generated shots (angle RMS A-B/A-C, deg; the load prior on in all): slap seed 0
+            (cantilever loading) 1.31/1.19 from the curve alone, 0.75/0.75 from the cantilever start,
+            0.88/0.85 with the three starts; slap seed 0 three-point 1.09/1.12, 0.55/0.69 from the
+            three-point start, 0.76/0.86 with three; wrist seed 3 2.06/1.73, 1.60/1.42, 1.74/1.52. The
+            cost picks the loading imperfectly per frame, and summed over the frames it picked the
+            cantilever on the three-point shot (1.07/1.10): per frame is the default. Each start costs
+            one more fit.
+        surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
+            metres: a prior holds the curvature near zero there (``load_arc_m`` of
+            :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
+            the only one, and the moment falls linearly to zero at it). The blade is ~0.3 m long; the
+            puck meets it between the heel and the toe. ``None``: no prior. From the true bend the fit
+            then keeps to 0.57/0.70 deg (slap seed 0) and 0.69/0.79 (wrist seed 3) against 0.88/0.93
+            and 0.80/0.86 without.
+        surface_fit_load_curvature_sd_per_m: that prior's standard deviation, 1/m (scaled as the fit's
+            other priors).
         surface_fit_hand_zones: before the surface fit, drop the cloud's points along the stretches of
             shaft a hand holds (:func:`stickwarp.bendfit.surface.hand_zones`: at least
             ``surface_fit_hand_min_points`` points per 5 cm in the ``surface_fit_hand_band_m`` band
@@ -244,6 +266,9 @@ class RunConfig:
     surface_fit_pose_prior_m: float | None = None
     surface_fit_exclude_below_m: float | None = 0.20
     surface_fit_start_scales: tuple[float, ...] = (1.0,)
+    surface_fit_start_profiles: tuple[str, ...] = ("cantilever", "three_point")
+    surface_fit_load_beyond_heel_m: float | None = 0.14
+    surface_fit_load_curvature_sd_per_m: float = 0.05
     surface_fit_hand_zones: bool = False
     surface_fit_hand_band_m: tuple[float, float] = (0.03, 0.065)
     surface_fit_hand_min_points: int = 30

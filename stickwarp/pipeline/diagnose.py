@@ -282,6 +282,8 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
     from stickwarp.bendfit import surface as S
     from stickwarp.io import open_shot
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+    from stickwarp.pipeline.refine import _within
+    from stickwarp.synth import labels as LB
     from stickwarp.synth import read_truth
 
     truth = read_truth(truth_dir)
@@ -291,6 +293,7 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
     config = config or PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
                                                     write_stage_data=False))
     errors: dict[str, dict[int, dict[str, float]]] = {name: {} for name in variants}
+    running: dict[str, np.ndarray] = {}
 
     def on_frame(frame: Any) -> None:
         inputs = frame.data.get("surface_fit_inputs")
@@ -301,10 +304,54 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
         R, t, b = inputs["starts"][0]
         length = inputs["kwargs"]["length_m"]
         s = torch.linspace(0.0, length, 129, dtype=torch.float64, device=b.device)
+        fits: dict[str, Any] = {}
         for name, override in variants.items():
-            kw = {**inputs["kwargs"], **{k: tuple(v) if isinstance(v, list) else v for k, v in override.items()}}
-            fit = S.fit_surface_bend(inputs["points"], inputs["rest"], inputs["rest_normals"], R, t, b,
-                                     inputs["viewpoint"], **kw)
+            if "_best_of" in override:
+                continue
+            kw = {**inputs["kwargs"], **{k: tuple(v) if isinstance(v, list) else v for k, v in override.items()
+                                         if not k.startswith("_")}}
+            start, points = (R, t, b), inputs["points"]
+            how = override.get("_start")
+            if how == "truth":
+                true_v = torch.as_tensor(truth.vertices[i], dtype=torch.float64, device=b.device)
+                start = S.fit_to_vertices(inputs["rest"], true_v, R, t, b, length_m=length)
+            elif how in ("cantilever", "three_point"):
+                start = S.profile_start(inputs["rest"], R, t, b, how, length_m=length,
+                                        load_arc_m=kw.get("load_arc_m") or length + 0.14)
+            elif how is not None:
+                raise ValueError(f"replay_surface_fit: '_start': expected 'truth', 'cantilever' or 'three_point', "
+                                 f"got {how!r}")
+            if override.get("_points") == "stick":
+                if points is not frame.data["motion_points"]:
+                    raise ValueError("replay_surface_fit: '_points': 'stick' needs the fit to see the motion-pruned "
+                                     "cloud itself (run.surface_fit_hand_zones off, one start)")
+                labels = truth.labels(i).cloud[frame.data["motion_keep"].bool().cpu().numpy()]
+                stick = ~np.isin(labels, (LB.GLOVE, LB.ARM))
+                points = points[torch.as_tensor(stick, device=points.device)]
+            fits[name] = (S.fit_surface_bend(points, inputs["rest"], inputs["rest_normals"], *start,
+                                             inputs["viewpoint"], **kw), points, kw)
+        for name, override in variants.items():
+            if "_best_of" not in override:
+                continue
+            # the members' costs over one crop (points near any member's result), each at its result
+            # (no iterations), so that they count the same points
+            members = [fits[m] for m in override["_best_of"]]
+            pts = members[0][1]
+            near = torch.zeros(pts.shape[0], dtype=torch.bool, device=pts.device)
+            for fit, _, _ in members:
+                near |= _within(pts.double(), fit.vertices, 0.05, 4096)
+            costs = [float(S.fit_surface_bend(pts[near], inputs["rest"], inputs["rest_normals"], fit.rotation,
+                                              fit.translation, fit.bend, inputs["viewpoint"],
+                                              **{**kw, "crop_m": None, "iterations_per_radius": 0}).cost)
+                     for fit, _, kw in members]
+            costs = np.where(np.isfinite(costs), costs, np.inf)
+            if override.get("_running"):  # the members' costs summed over the frames so far
+                total = running.setdefault(name, np.zeros(len(costs)))
+                total += np.where(np.isfinite(costs), costs, 1e6)
+                costs = total
+            best = int(np.argmin(costs))
+            fits[name] = members[best]
+        for name, (fit, _, _) in fits.items():
             got = _tangent_angles(S.centreline(fit, s, length_m=length).double().cpu().numpy(), marker_s, pairs)
             errors[name][i] = {k: got[k] - true[k] for k in pairs}
 

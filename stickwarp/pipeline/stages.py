@@ -507,6 +507,11 @@ class Pipeline:
         scales = tuple(run.surface_fit_start_scales) or (1.0,)
         starts = [(R, t, b) if sc == 1.0 else S.scaled_start(rest[every], R, t, b, sc, length_m=self.shaft_length)
                   for sc in scales]
+        load_arc = None if run.surface_fit_load_beyond_heel_m is None \
+            else self.shaft_length + float(run.surface_fit_load_beyond_heel_m)
+        starts += [S.profile_start(rest[every], R, t, b, prof, length_m=self.shaft_length,
+                                   load_arc_m=self.shaft_length + 0.14 if load_arc is None else load_arc)
+                   for prof in run.surface_fit_start_profiles]
         crop_m = 0.05
         if len(starts) > 1 and points.shape[0]:
             # one crop for every start, so that their costs count the same points
@@ -525,7 +530,8 @@ class Pipeline:
                       if run.surface_fit_exclude_below_m is None else run.surface_fit_exclude_below_m,
                       pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
                       else math.radians(run.surface_fit_pose_prior_deg),
-                      pose_translation_sd_m=run.surface_fit_pose_prior_m)
+                      pose_translation_sd_m=run.surface_fit_pose_prior_m, load_arc_m=load_arc,
+                      load_curvature_sd_per_m=run.surface_fit_load_curvature_sd_per_m)
         # the fit's inputs, by reference (no copies), for replays of other fit settings on the
         # same frames (perf/benchmarks/pipeline.py replay)
         frame.data["surface_fit_inputs"] = {"points": points, "rest": rest, "rest_normals": self._rest_normals,
@@ -536,7 +542,7 @@ class Pipeline:
             costs = torch.stack([f.cost for f in fits])
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
             best = int(torch.argmin(costs))  # one small host sync per frame
-            frame.quality["surface_start_scale"] = float(scales[best])
+            frame.quality["surface_start"] = float(best)  # index into scales, then profiles
             fit = fits[best]
         else:
             fit = fits[0]

@@ -249,3 +249,67 @@ def test_raycast_hits_on_the_excluded_butt_pair_nothing(device):
     on = S.fit_surface_bend(cloud, c.rest, c.normals, c.R0, c.t0, c.b_true, view, exclude_below_m=None, **kw)
     assert float(off.cost) == pytest.approx(len(cloud))
     assert float(on.cost) < 0.2 * len(cloud)
+
+
+def _kappa_at(bend: torch.Tensor, s: float, reference_m: float = 0.6) -> torch.Tensor:
+    """Both curvature components (2,) of bend parameters (8,) at arc length ``s``, 1/m."""
+    k = bend[:6].reshape(2, 3)
+    if s < float(bend[6]):
+        return torch.zeros(2, dtype=bend.dtype)
+    return k[:, 0] + k[:, 1] * (s - reference_m) + k[:, 2] * max(0.0, s - float(bend[7]))
+
+
+@pytest.mark.parametrize("profile", ["cantilever", "three_point"])
+def test_profile_start_redistributes_the_turn(profile, device):
+    """The start's turn from the top knot to the heel kept per component, along the named loading's
+    curvature (zero at the load point; zero slope change for the cantilever, zero at the top knot for
+    three-point); the generator's own loading comes back as it is, the other one does not."""
+    for source in ("cantilever", "three_point"):
+        m, st = _state(source)
+        g = m.stick
+        L, sl = g.heel_s_m, m.s_load_m
+        rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+        pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+        R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
+                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10)
+        R, t, b = S.profile_start(rest, R0, t0, b0, profile, length_m=L, load_arc_m=sl)
+        heel = torch.tensor([L], dtype=torch.float64, device=device)
+        turn0 = M.curvature_integral(heel, b0[6:], b0[:6].reshape(2, 3), 0.6)[:, 0]
+        turn = M.curvature_integral(heel, b[6:], b[:6].reshape(2, 3), 0.6)[:, 0]
+        assert torch.allclose(turn, turn0, atol=1e-9) and torch.equal(b[6:], b0[6:])
+        assert float(_kappa_at(b.cpu(), sl).abs().max()) < 1e-9
+        if profile == "cantilever":
+            assert float(b[[2, 5]].abs().max()) == 0.0
+        else:
+            assert float(_kappa_at(b.cpu(), float(b[6]) + 1e-9).abs().max()) < 1e-6
+        # posed over the start (Kabsch): the same centroid
+        v0 = S.deform_template(rest, b0, length_m=L)[0] @ R0.T + t0
+        v = S.deform_template(rest, b, length_m=L)[0] @ R.T + t
+        assert float((v.mean(0) - v0.mean(0)).norm()) < 1e-9
+        got = _angles(R, t, b, g.markers, L, m.pairs)
+        err = max(abs(got[k] - st.angles_deg[k]) for k in st.angles_deg)
+        if source == profile:
+            assert err < 0.3, (source, profile, got, st.angles_deg)
+        else:  # the same turn to the heel, another distribution: the marker angles move by degrees
+            assert err > 1.0, (source, profile, got, st.angles_deg)
+
+
+def test_load_prior_holds_the_curvature_at_the_load_point(device):
+    """``load_arc_m``: a tight prior puts both curvature components to zero at the load point; at the
+    true load point (where the generator's curvature is zero) it costs the fit no accuracy."""
+    rng = np.random.default_rng(5)
+    c = _one_sided(device, rng, arc=False, sample=400, sigma_m=0.003)
+    sl = c.m.s_load_m
+    R1, t1 = _offset_pose(c.R0, c.t0)
+    b0 = c.b_true.clone()
+    b0[:6] *= 0.9
+    eye = torch.as_tensor(c.eye, device=device)
+    kw = dict(length_m=c.L, exclude_below_m=None)
+    free = S.fit_surface_bend(torch.as_tensor(c.points, device=device), c.rest, c.normals, R1, t1, b0, eye, **kw)
+    held = S.fit_surface_bend(torch.as_tensor(c.points, device=device), c.rest, c.normals, R1, t1, b0, eye, **kw,
+                              load_arc_m=sl, load_curvature_sd_per_m=1e-3)
+    assert float(_kappa_at(held.bend.cpu(), sl).abs().max()) < 2e-3
+    assert float(_kappa_at(free.bend.cpu(), sl).abs().max()) > 2.0 * float(_kappa_at(held.bend.cpu(), sl).abs().max())
+    got = _angles(held.rotation, held.translation, held.bend, c.g.markers, c.L, c.m.pairs)
+    for key, true in c.st.angles_deg.items():
+        assert abs(got[key] - true) < 0.4, (key, got[key], true)

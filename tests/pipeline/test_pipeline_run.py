@@ -189,8 +189,9 @@ def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, d
 
 
 def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Path, device: str, monkeypatch) -> None:
-    """``run.surface_fit_start_scales``: one fit per start on one common crop, the lowest robust cost
-    kept; ``run.surface_fit_hand_zones``: the points along held stretches are gone before the fit."""
+    """``run.surface_fit_start_scales`` and ``surface_fit_start_profiles``: one fit per start on one
+    common crop, the lowest robust cost kept; ``run.surface_fit_hand_zones``: the points along held
+    stretches are gone before the fit."""
     from stickwarp.bendfit import surface as S
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
 
@@ -211,24 +212,26 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
         calls.clear()
 
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
-                                          surface_fit_start_scales=(1.0, 1.5), surface_fit_hand_zones=True))
+                                          surface_fit_start_scales=(1.0, 1.5), surface_fit_hand_zones=True,
+                                          surface_fit_start_profiles=("cantilever",)))
     run_shot(shot_dir, tmp_path / "ms", device=device, frames=(0, 3), config=config, on_frame=on_frame)
     ok = [(q, c, m) for s, q, c, m in seen if s == "ok"]
     assert len(ok) >= 2
     for q, c, m in ok:
-        assert len(c) == 2 and c[0][0] == c[1][0] and c[0][1] is None  # the same cropped points for both
+        assert len(c) == 3 and c[0][0] == c[1][0] == c[2][0] and c[0][1] is None  # the same cropped points
         assert c[0][0] <= m.shape[0]
-        assert q["surface_start_scale"] == (1.0, 1.5)[int(np.argmin([x[2] for x in c]))]
+        assert q["surface_start"] == int(np.argmin([x[2] for x in c]))
         assert "surface_hand_bins" in q
     one = []
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
-                                          surface_fit_start_scales=(1.0,), surface_fit_hand_zones=False))
+                                          surface_fit_start_scales=(1.0,), surface_fit_hand_zones=False,
+                                          surface_fit_start_profiles=()))
     run_shot(shot_dir, tmp_path / "one", device=device, frames=(0, 2), config=config,
              on_frame=lambda f: (one.append((f.status, dict(f.quality), list(calls))), calls.clear()))
     for s, q, c in one:
         if s == "ok":
             assert len(c) == 1 and c[0][1] == 0.05  # the fit crops around its one start itself
-            assert "surface_start_scale" not in q and "surface_hand_bins" not in q
+            assert "surface_start" not in q and "surface_hand_bins" not in q
 
 
 @pytest.mark.parametrize("window", [3, 0])
