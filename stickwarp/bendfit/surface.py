@@ -591,6 +591,8 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                     # normal, where the depth noise (along the ray) shows; a point whose ray misses the
                     # template, or that lies in front of the hit (glove, arm), takes no part
                     hvc, hb, nf, r, ok = ray_pairs(v, radius)
+                    if not bool(ok.any()):  # no ray meets the surface within the cut-off: nothing pulls
+                        break
                     q = p
                     u = r / radius
                     fi = None

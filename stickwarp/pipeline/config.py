@@ -178,7 +178,8 @@ class RunConfig:
             On the 20 generated shots (``perf/results/2026-12-16-cpu-pipeline-accuracy-gloves.md``) with
             (1.0, 1.5): wrist peak error 1.66/1.69 -> 1.17/1.27 deg, but the near-straight frames over-read
             (true bend 0.5-3 deg: RMS 1.9 -> 2.6-2.9) and slap RMS rises a little; each start costs one more
-            fit (0.12-0.2 s a frame on the 2-core CPU). Default (1.0,).
+            fit (0.12-0.2 s a frame on the 2-core CPU). Default ``()``: the profiles' starts alone (with
+            neither, the curve's own start, ``(1.0,)``).
         surface_fit_start_profiles: more starts, after the scaled ones: the curve's turn from the top
             knot to the heel redistributed along each named loading's curvature
             (:func:`stickwarp.bendfit.surface.profile_start`: ``cantilever``, ``three_point``); the
@@ -187,11 +188,12 @@ class RunConfig:
             differ most, and the fit keeps its start's distribution of the bend there. Replayed on
             generated shots (angle RMS A-B/A-C, deg; the load prior on in all): slap seed 0
             (cantilever loading) 1.31/1.19 from the curve alone, 0.75/0.75 from the cantilever start,
-            0.88/0.85 with the three starts; slap seed 0 three-point 1.09/1.12, 0.55/0.69 from the
-            three-point start, 0.76/0.86 with three; wrist seed 3 2.06/1.73, 1.60/1.42, 1.74/1.52. The
+            0.88/0.85 with the curve's and the two; slap seed 0 three-point 1.09/1.12, 0.55/0.69 from the
+            three-point start, 0.76/0.86 with the three; wrist seed 3 2.06/1.73, 1.60/1.42, 1.74/1.52. The
             cost picks the loading imperfectly per frame, and summed over the frames it picked the
-            cantilever on the three-point shot (1.07/1.10): per frame is the default. Each start costs
-            one more fit.
+            cantilever on the three-point shot (1.07/1.10): per frame is the default. The curve's own
+            start (``surface_fit_start_scales=(1.0,)``) beside the two adds nothing (0.88/0.85 against
+            0.87/0.88, 0.76/0.86 against 0.76/0.86, 1.74/1.52 against 1.71/1.50) and costs one more fit.
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -265,7 +267,7 @@ class RunConfig:
     surface_fit_pose_prior_deg: float | None = None
     surface_fit_pose_prior_m: float | None = None
     surface_fit_exclude_below_m: float | None = 0.20
-    surface_fit_start_scales: tuple[float, ...] = (1.0,)
+    surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[str, ...] = ("cantilever", "three_point")
     surface_fit_load_beyond_heel_m: float | None = 0.14
     surface_fit_load_curvature_sd_per_m: float = 0.05

@@ -504,7 +504,9 @@ class Pipeline:
                                       min_points=run.surface_fit_hand_min_points, dilate_bins=0)
             points = points[keep]
             frame.quality["surface_hand_bins"] = float(held.sum())
-        scales = tuple(run.surface_fit_start_scales) or (1.0,)
+        scales = tuple(run.surface_fit_start_scales)
+        if not scales and not run.surface_fit_start_profiles:
+            scales = (1.0,)
         starts = [(R, t, b) if sc == 1.0 else S.scaled_start(rest[every], R, t, b, sc, length_m=self.shaft_length)
                   for sc in scales]
         load_arc = None if run.surface_fit_load_beyond_heel_m is None \

@@ -313,3 +313,15 @@ def test_load_prior_holds_the_curvature_at_the_load_point(device):
     got = _angles(held.rotation, held.translation, held.bend, c.g.markers, c.L, c.m.pairs)
     for key, true in c.st.angles_deg.items():
         assert abs(got[key] - true) < 0.4, (key, got[key], true)
+
+
+def test_a_start_that_no_ray_meets_returns_the_start(device):
+    """Every cloud point 1 m off the start (no crop): no camera ray meets the surface within the
+    cut-off, nothing pulls, and the fit returns its start instead of failing."""
+    rng = np.random.default_rng(2)
+    c = _one_sided(device, rng, arc=False, sample=200, sigma_m=0.002)
+    far = torch.as_tensor(c.points + np.array([1.0, 0.0, 0.0]), device=device)
+    fit = S.fit_surface_bend(far, c.rest, c.normals, c.R0, c.t0, c.b_true, torch.as_tensor(c.eye, device=device),
+                             length_m=c.L, crop_m=None, association="raycast", faces=c.faces, exclude_below_m=None)
+    assert torch.allclose(fit.bend, c.b_true) and torch.allclose(fit.rotation, c.R0)
+    assert float(fit.cost) == far.shape[0]  # every point off the surface costs 1
