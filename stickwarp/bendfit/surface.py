@@ -36,9 +36,17 @@ the stick's points - a basin, not the data; restarts from a straight or half ben
 In the pipeline (``run.surface_fit``) the fitted pose is noisy from frame to frame (4-10 deg on
 near-straight frames), which makes tracking slip on some shots.
 
+The cloud hardly sees the shaft above marker A (the top glove hides it), and there a cantilever's
+curvature (largest at the top hand) and a three-point loading's (zero at the top hand) differ most:
+the fit keeps its start's distribution of the bend. :func:`profile_start` gives a start of each
+loading with the curve's turn, and the pipeline keeps the lowest robust cost of the two; a prior
+on the curvature at the blade's load point (zero moment there, ``load_arc_m``) holds the lower
+shaft's slope, which the sparse points there leave loose.
+
 Functional core: :func:`deform_template` (the model), :func:`fit_to_vertices` (the model's
-parameters of a given bent surface, e.g. the curve route's, as a start), :func:`fit_surface_bend`
-(the fit to the cloud), :func:`centreline` (for the FEM).
+parameters of a given bent surface, e.g. the curve route's, as a start), :func:`profile_start` and
+:func:`scaled_start` (other starts), :func:`fit_surface_bend` (the fit to the cloud),
+:func:`centreline` (for the FEM).
 """
 
 from __future__ import annotations
