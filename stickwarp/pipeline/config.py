@@ -149,8 +149,11 @@ class RunConfig:
         surface_fit_iterations: Gauss-Newton iterations per pass.
         surface_fit_out_of_plane: the bend toward the blade (out of the shot's load plane) is held
             this many times tighter to zero than the bend across the blade face.
-        surface_fit_max_turn_deg: a fit that turns the butt's section further from the curve's (degrees)
-            is not used (the curve's result stands).
+        surface_fit_max_turn_deg: a fit that turns the butt's section further from its start's (degrees)
+            is not used (the curve's result stands): a guard against fits that turned the stick 40-50
+            deg about the shaft on generated wrist shots (the next frame's tracking then jumped). At 8
+            deg it rejected sound fits on loaded frames, where the curve's result stood 5-14 deg off
+            (generated slap 3p seeds 7 and 9: angle RMS A-B 3.13 and 3.85 deg; at 25, 1.21 and 1.39).
         surface_fit_pose: the fit's pose (the butt's section) becomes the frame's pose (the FEM's rigid
             warm start, the next frame's tracking start); off (the default): the alignment's stays, the
             FEM follows the fit's centreline only. On, the fitted poses jitter from frame to frame and
@@ -262,7 +265,7 @@ class RunConfig:
     surface_fit_raycast_passes: int = 2
     surface_fit_iterations: int = 4
     surface_fit_out_of_plane: float = 0.02
-    surface_fit_max_turn_deg: float = 8.0
+    surface_fit_max_turn_deg: float = 25.0
     surface_fit_pose: bool = False
     surface_fit_pose_prior_deg: float | None = None
     surface_fit_pose_prior_m: float | None = None

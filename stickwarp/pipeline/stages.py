@@ -545,16 +545,20 @@ class Pipeline:
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
             best = int(torch.argmin(costs))  # one small host sync per frame
             frame.quality["surface_start"] = float(best)  # index into scales, then profiles
-            fit = fits[best]
         else:
-            fit = fits[0]
-        inliers, rms, Rf, tf, Rs = _to_host(fit.inliers, fit.residual_rms_m, fit.rotation, fit.translation, R)
+            best = 0
+        fit = fits[best]
+        # the turn from the fit's own start: a loading's start is posed over the curve's surface, and
+        # its butt section is already turned from the curve's by the bend it moved (measured against
+        # the curve's, 8-22 deg on loaded generated frames, and the curve's result stood: 13 deg off)
+        inliers, rms, Rf, tf, Rs = _to_host(fit.inliers, fit.residual_rms_m, fit.rotation, fit.translation,
+                                            starts[best][0])
         inliers, rms = float(inliers), float(rms)
         fitted, start = np.eye(4), np.eye(4)
         fitted[:3, :3], fitted[:3, 3], start[:3, :3] = Rf, tf, Rs
         turn, _ = self._pose_change(fitted, start)
         frame.quality.update(surface_inliers=inliers, surface_rms_m=rms, surface_turn_deg=turn)
-        # too little of the surface seen, or a fit that turned the stick away from the curve's pose
+        # too little of the surface seen, or a fit that turned the stick away from its start's pose
         # (generated wrist shots: 40-50 deg about the shaft, and the next frame's tracking jumped): the
         # curve's result stands
         if inliers < 50 or not math.isfinite(rms) or turn > run.surface_fit_max_turn_deg:

@@ -201,7 +201,8 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
 
     def recording(points, *args, **kwargs):
         fit = real(points, *args, **kwargs)
-        calls.append((points.shape[0], kwargs.get("crop_m"), float(fit.cost)))
+        calls.append((points.shape[0], kwargs.get("crop_m"), float(fit.cost), args[2].cpu().numpy(),
+                      fit.rotation.cpu().numpy()))
         return fit
 
     monkeypatch.setattr(S, "fit_surface_bend", recording)
@@ -220,7 +221,12 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
     for q, c, m in ok:
         assert len(c) == 3 and c[0][0] == c[1][0] == c[2][0] and c[0][1] is None  # the same cropped points
         assert c[0][0] <= m.shape[0]
-        assert q["surface_start"] == int(np.argmin([x[2] for x in c]))
+        best = int(np.argmin([x[2] for x in c]))
+        assert q["surface_start"] == best
+        # the turn that may reject the fit is measured from the winning start's butt section
+        rel = c[best][4] @ c[best][3].T
+        turn = np.degrees(np.arccos(np.clip((np.trace(rel) - 1.0) / 2.0, -1.0, 1.0)))
+        assert abs(q["surface_turn_deg"] - turn) < 1e-3, (q["surface_turn_deg"], turn)
         assert "surface_hand_bins" in q
     one = []
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
