@@ -255,16 +255,24 @@ def profile_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch
         rest: (V, 3) rest vertices, template frame, metres (a subsample is enough).
         rotation, translation, bend: (3, 3), (3,), (8,) the start.
         profile: ``"cantilever"`` (curvature largest at the top knot, falling linearly to zero at
-            ``load_arc_m``) or ``"three_point"`` (zero at the top knot, largest at the bottom knot,
-            zero at ``load_arc_m``).
+            ``load_arc_m``), ``"three_point"`` (zero at the top knot, largest at the bottom knot,
+            zero at ``load_arc_m``) or ``"between"`` (their average: a top hand holding half a
+            cantilever's moment).
         length_m: the heel's arc length; load_arc_m: where the blade's load acts (> the bottom
             knot), metres.
 
     Returns:
         ``(rotation (3, 3), translation (3,), bend (8,))``.
     """
+    if profile == "between":  # the two loadings' curvatures averaged: the same turn, half the top hand's moment
+        kw = dict(length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m)
+        bc = profile_start(rest, rotation, translation, bend, "cantilever", **kw)[2]
+        b3 = profile_start(rest, rotation, translation, bend, "three_point", **kw)[2]
+        b = bc.clone()
+        b[_KAPPA] = 0.5 * (bc[_KAPPA] + b3[_KAPPA])
+        return _overlay(rest, rotation, translation, bend.to(rest.dtype), b, length_m=length_m, reference_m=reference_m)
     if profile not in ("cantilever", "three_point"):
-        raise ValueError(f"profile_start: profile: expected 'cantilever' or 'three_point', got {profile!r}")
+        raise ValueError(f"profile_start: profile: expected 'cantilever', 'three_point' or 'between', got {profile!r}")
     dt = rest.dtype
     b0 = bend.to(dt)
     st, sb = float(b0[6]), float(b0[7])

@@ -315,11 +315,11 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
             if how == "truth":
                 true_v = torch.as_tensor(truth.vertices[i], dtype=torch.float64, device=b.device)
                 start = S.fit_to_vertices(inputs["rest"], true_v, R, t, b, length_m=length)
-            elif how in ("cantilever", "three_point"):
+            elif how in ("cantilever", "three_point", "between"):
                 start = S.profile_start(inputs["rest"], R, t, b, how, length_m=length,
                                         load_arc_m=kw.get("load_arc_m") or length + 0.14)
             elif how is not None:
-                raise ValueError(f"replay_surface_fit: '_start': expected 'truth', 'cantilever' or 'three_point', "
+                raise ValueError(f"replay_surface_fit: '_start': expected 'truth', 'cantilever', 'three_point' or 'between', "
                                  f"got {how!r}")
             if override.get("_points") == "stick":
                 if points is not frame.data["motion_points"]:

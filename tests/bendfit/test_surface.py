@@ -259,7 +259,7 @@ def _kappa_at(bend: torch.Tensor, s: float, reference_m: float = 0.6) -> torch.T
     return k[:, 0] + k[:, 1] * (s - reference_m) + k[:, 2] * max(0.0, s - float(bend[7]))
 
 
-@pytest.mark.parametrize("profile", ["cantilever", "three_point"])
+@pytest.mark.parametrize("profile", ["cantilever", "three_point", "between"])
 def test_profile_start_redistributes_the_turn(profile, device):
     """The start's turn from the top knot to the heel kept per component, along the named loading's
     curvature (zero at the load point; zero slope change for the cantilever, zero at the top knot for
@@ -280,7 +280,7 @@ def test_profile_start_redistributes_the_turn(profile, device):
         assert float(_kappa_at(b.cpu(), sl).abs().max()) < 1e-9
         if profile == "cantilever":
             assert float(b[[2, 5]].abs().max()) == 0.0
-        else:
+        elif profile == "three_point":
             assert float(_kappa_at(b.cpu(), float(b[6]) + 1e-9).abs().max()) < 1e-6
         # posed over the start (Kabsch): the same centroid
         v0 = S.deform_template(rest, b0, length_m=L)[0] @ R0.T + t0
@@ -290,7 +290,7 @@ def test_profile_start_redistributes_the_turn(profile, device):
         err = max(abs(got[k] - st.angles_deg[k]) for k in st.angles_deg)
         if source == profile:
             assert err < 0.3, (source, profile, got, st.angles_deg)
-        else:  # the same turn to the heel, another distribution: the marker angles move by degrees
+        elif profile != "between":  # the same turn to the heel, another distribution: degrees off
             assert err > 1.0, (source, profile, got, st.angles_deg)
 
 
