@@ -185,7 +185,8 @@ class RunConfig:
             neither, the curve's own start, ``(1.0,)``).
         surface_fit_start_profiles: more starts, after the scaled ones: the curve's turn from the top
             knot to the heel redistributed along each named loading's curvature
-            (:func:`stickwarp.bendfit.surface.profile_start`: ``cantilever``, ``three_point``); the
+            (:func:`stickwarp.bendfit.surface.profile_start`: ``cantilever``, ``three_point``,
+            ``between``); the
             lowest robust cost on the common crop wins, per frame. The cloud hardly sees the shaft
             above marker A (the top glove, ``surface_fit_exclude_below_m``), where the two loadings
             differ most, and the fit keeps its start's distribution of the bend there. Replayed on
