@@ -16,7 +16,7 @@ import json
 import types
 import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from stickwarp.io.errors import ShotFormatError
 
@@ -272,7 +272,7 @@ class RunConfig:
     surface_fit_pose_prior_m: float | None = None
     surface_fit_exclude_below_m: float | None = 0.20
     surface_fit_start_scales: tuple[float, ...] = ()
-    surface_fit_start_profiles: tuple[str, ...] = ("cantilever", "three_point")
+    surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
     surface_fit_load_beyond_heel_m: float | None = 0.14
     surface_fit_load_curvature_sd_per_m: float = 0.05
     surface_fit_hand_zones: bool = False
