@@ -264,35 +264,41 @@ def profile_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch
     Returns:
         ``(rotation (3, 3), translation (3,), bend (8,))``.
     """
+    b0 = bend.to(rest.dtype)
+    b = _profile_bend(b0, profile, length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m)
+    return _overlay(rest, rotation, translation, b0, b, length_m=length_m, reference_m=reference_m)
+
+
+def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m: float,
+                  reference_m: float) -> torch.Tensor:
+    """The bend parameters (8,) of :func:`profile_start`: ``b0``'s turn to the heel and knots, the
+    curvature along ``profile``'s shape."""
     if profile == "between":  # the two loadings' curvatures averaged: the same turn, half the top hand's moment
         kw = dict(length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m)
-        bc = profile_start(rest, rotation, translation, bend, "cantilever", **kw)[2]
-        b3 = profile_start(rest, rotation, translation, bend, "three_point", **kw)[2]
-        b = bc.clone()
-        b[_KAPPA] = 0.5 * (bc[_KAPPA] + b3[_KAPPA])
-        return _overlay(rest, rotation, translation, bend.to(rest.dtype), b, length_m=length_m, reference_m=reference_m)
+        b = _profile_bend(b0, "cantilever", **kw)
+        b[_KAPPA] = 0.5 * (b[_KAPPA] + _profile_bend(b0, "three_point", **kw)[_KAPPA])
+        return b
     if profile not in ("cantilever", "three_point"):
         raise ValueError(f"profile_start: profile: expected 'cantilever', 'three_point' or 'between', got {profile!r}")
-    dt = rest.dtype
-    b0 = bend.to(dt)
+    dt, dev = b0.dtype, b0.device
     st, sb = float(b0[6]), float(b0[7])
     sl, L = max(float(load_arc_m), sb + 1e-3), float(length_m)
-    heel = torch.tensor([L], dtype=dt, device=rest.device)
-    turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0]  # (2,) rad
+    heel = torch.tensor([L], dtype=dt, device=dev)
+    turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0].tolist()  # (2,) rad
     b = b0.clone()
     for comp in range(2):
         if profile == "cantilever":  # kappa = k0 (s_L - s) / (s_L - s_t) below the top knot
             unit = ((sl - st) ** 2 - (sl - L) ** 2) / (2.0 * (sl - st))
-            k0 = float(turn[comp]) / unit
+            k0 = turn[comp] / unit
             slope = -k0 / (sl - st)
             a, c = k0 + slope * (reference_m - st), 0.0
         else:  # 0 at the top knot, k_p at the bottom knot, 0 at the load
             unit = 0.5 * (sb - st) + ((sl - sb) ** 2 - (sl - L) ** 2) / (2.0 * (sl - sb))
-            kp = float(turn[comp]) / unit
+            kp = turn[comp] / unit
             slope = kp / (sb - st)
             a, c = slope * (reference_m - st), -slope - kp / (sl - sb)
-        b[3 * comp:3 * comp + 3] = torch.tensor([a, slope, c], dtype=dt, device=rest.device)
-    return _overlay(rest, rotation, translation, b0, b, length_m=length_m, reference_m=reference_m)
+        b[3 * comp:3 * comp + 3] = torch.tensor([a, slope, c], dtype=dt, device=dev)
+    return b
 
 
 def _overlay(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
@@ -649,20 +655,19 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 prior = torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var])
                 g = g + torch.cat([torch.zeros(6, dtype=dt, device=dev), k * inv_var * (b - mean)])
                 if load_arc_m is not None:
-                    # kappa_i(s_L) = a + b (s_L - s_r) + c max(0, s_L - s_b) toward zero, per component
+                    # kappa_i(s_L) = a + b (s_L - s_r) + c max(0, s_L - s_b) toward zero, both components
                     sl = float(load_arc_m)
-                    for comp in range(2):
-                        a_, b_, c_ = b[3 * comp:3 * comp + 3]
-                        hinge = (sl - b[7]).clamp_min(0.0)
-                        e_l = a_ + b_ * (sl - reference_m) + c_ * hinge
-                        jl = torch.zeros(14, dtype=dt, device=dev)
-                        jl[6 + 3 * comp] = 1.0
-                        jl[7 + 3 * comp] = sl - reference_m
-                        jl[8 + 3 * comp] = hinge
-                        jl[13] = torch.where(hinge > 0, -c_, torch.zeros_like(c_))
-                        kl = k / load_curvature_sd_per_m ** 2
-                        A = A + kl * torch.outer(jl, jl)
-                        g = g + kl * e_l * jl
+                    kap = b[_KAPPA].reshape(2, 3)
+                    hinge = (sl - b[7]).clamp_min(0.0)
+                    e_l = kap[:, 0] + kap[:, 1] * (sl - reference_m) + kap[:, 2] * hinge
+                    jk = torch.stack([torch.ones_like(hinge), torch.full_like(hinge, sl - reference_m), hinge])
+                    jl = torch.zeros(2, 14, dtype=dt, device=dev)
+                    jl[0, 6:9], jl[1, 9:12] = jk, jk
+                    jl[:, 13] = torch.where(hinge > 0, -kap[:, 2], torch.zeros_like(kap[:, 2]))
+                    kl = k / load_curvature_sd_per_m ** 2
+                    for comp in range(2):  # per component, in order: the tracking carries rounding on
+                        A = A + kl * torch.outer(jl[comp], jl[comp])
+                        g = g + kl * e_l[comp] * jl[comp]
                 if pose_inv_var is not None:
                     # the pose's departure from the start (rotation vector, the template centroid's move),
                     # to first order in the step

@@ -317,7 +317,7 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
                 start = S.fit_to_vertices(inputs["rest"], true_v, R, t, b, length_m=length)
             elif how in ("cantilever", "three_point", "between"):
                 start = S.profile_start(inputs["rest"], R, t, b, how, length_m=length,
-                                        load_arc_m=kw.get("load_arc_m") or length + 0.14)
+                                        load_arc_m=kw.get("load_arc_m") or inputs["profile_load_arc_m"])
             elif how is not None:
                 raise ValueError(f"replay_surface_fit: '_start': expected 'truth', 'cantilever', 'three_point' or 'between', "
                                  f"got {how!r}")
@@ -344,10 +344,10 @@ def replay_surface_fit(shot_dir: str | Path, truth_dir: str | Path, out_dir: str
                                               fit.translation, fit.bend, inputs["viewpoint"],
                                               **{**kw, "crop_m": None, "iterations_per_radius": 0}).cost)
                      for fit, _, kw in members]
-            costs = np.where(np.isfinite(costs), costs, np.inf)
+            costs = np.nan_to_num(np.asarray(costs), nan=np.inf)
             if override.get("_running"):  # the members' costs summed over the frames so far
                 total = running.setdefault(name, np.zeros(len(costs)))
-                total += np.where(np.isfinite(costs), costs, 1e6)
+                total += np.minimum(costs, 1e6)  # a member with no cost this frame: a large one, not inf
                 costs = total
             best = int(np.argmin(costs))
             fits[name] = members[best]

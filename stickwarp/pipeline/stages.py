@@ -27,7 +27,7 @@ import torch
 import warp as wp
 
 from stickwarp.io.shot import Shot
-from stickwarp.pipeline.config import PipelineConfig
+from stickwarp.pipeline.config import PipelineConfig, RunConfig
 from stickwarp.pipeline.frame import STATUS_OK, Frame
 
 __all__ = ["Pipeline", "build_pipeline", "vertex_normals"]
@@ -127,6 +127,7 @@ class Pipeline:
         self._rest_normals = torch.as_tensor(rest_normals, device=device)
         self._rest_surface64 = self.rest_surface.double()  # the surface fit's, allocated once
         self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
+        self._rest_sub64 = self._rest_surface64[self._surface_subsample]  # its starts' (a smooth skin)
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
 
@@ -491,8 +492,8 @@ class Pipeline:
         t0 = torch.as_tensor(pose[:3, 3], dtype=torch.float64, device=self.device)
         skin = self.skin(curve, R0).double()
         rest = self._rest_surface64
-        every = self._surface_subsample  # the skin is smooth: a few hundred vertices fix its parameters
-        R, t, b = S.fit_to_vertices(rest[every], skin[every], R0, t0, length_m=self.shaft_length,
+        rest_sub = self._rest_sub64  # the skin is smooth: a few hundred vertices fix its parameters
+        R, t, b = S.fit_to_vertices(rest_sub, skin[self._surface_subsample], R0, t0, length_m=self.shaft_length,
                                     bottom_knot_candidates_m=(0.40, 0.50, 0.60, 0.70, 0.80))
         passes = len(run.surface_fit_radii_m)
         k = min(max(run.surface_fit_raycast_passes, 0), passes)
@@ -507,12 +508,15 @@ class Pipeline:
         scales = tuple(run.surface_fit_start_scales)
         if not scales and not run.surface_fit_start_profiles:
             scales = (1.0,)
-        starts = [(R, t, b) if sc == 1.0 else S.scaled_start(rest[every], R, t, b, sc, length_m=self.shaft_length)
+        starts = [(R, t, b) if sc == 1.0 else S.scaled_start(rest_sub, R, t, b, sc, length_m=self.shaft_length)
                   for sc in scales]
-        load_arc = None if run.surface_fit_load_beyond_heel_m is None \
-            else self.shaft_length + float(run.surface_fit_load_beyond_heel_m)
-        starts += [S.profile_start(rest[every], R, t, b, prof, length_m=self.shaft_length,
-                                   load_arc_m=self.shaft_length + 0.14 if load_arc is None else load_arc)
+        # the blade's load point: the prior's (None: no prior) and the loadings' starts' (the
+        # config's default point when the prior is off)
+        beyond = run.surface_fit_load_beyond_heel_m
+        load_arc = None if beyond is None else self.shaft_length + float(beyond)
+        profile_load_arc = self.shaft_length + float(RunConfig.surface_fit_load_beyond_heel_m if beyond is None
+                                                     else beyond)
+        starts += [S.profile_start(rest_sub, R, t, b, prof, length_m=self.shaft_length, load_arc_m=profile_load_arc)
                    for prof in run.surface_fit_start_profiles]
         crop_m = 0.05
         if len(starts) > 1 and points.shape[0]:
@@ -520,9 +524,10 @@ class Pipeline:
             from stickwarp.pipeline.refine import _within
 
             near = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
+            points64 = points.double()
             for Rk, tk, bk in starts:
-                vk = S.deform_template(rest[every], bk, length_m=self.shaft_length)[0] @ Rk.T + tk
-                near |= _within(points.double(), vk, crop_m, 4096)
+                vk = S.deform_template(rest_sub, bk, length_m=self.shaft_length)[0] @ Rk.T + tk
+                near |= _within(points64, vk, crop_m, 4096)
             points, crop_m = points[near], None
         kwargs = dict(length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),
                       iterations_per_radius=run.surface_fit_iterations, crop_m=crop_m,
@@ -537,7 +542,8 @@ class Pipeline:
         # the fit's inputs, by reference (no copies), for replays of other fit settings on the
         # same frames (perf/benchmarks/pipeline.py replay)
         frame.data["surface_fit_inputs"] = {"points": points, "rest": rest, "rest_normals": self._rest_normals,
-                                            "starts": starts, "viewpoint": self.viewpoint, "kwargs": kwargs}
+                                            "starts": starts, "viewpoint": self.viewpoint, "kwargs": kwargs,
+                                            "profile_load_arc_m": profile_load_arc}
         fits = [S.fit_surface_bend(points, rest, self._rest_normals, Rk, tk, bk, self.viewpoint, **kwargs)
                 for Rk, tk, bk in starts]
         if len(fits) > 1:
