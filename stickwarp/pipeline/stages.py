@@ -142,6 +142,21 @@ class Pipeline:
         frame.data["motion_keep"] = result.keep  # (N,) bool view of the stage's buffer (diagnostics)
         frame.data["mask_left"], frame.data["mask_right"] = result.mask_left, result.mask_right
         frame.quality["motion_points"] = float(moving.shape[0])
+        if self.config.run.still_support_fraction is not None and moving.shape[0] >= self.min_motion_points:
+            near = self._near_tracked(frame)
+            if near is not None and int(near.sum()) >= self.config.run.still_min_points:
+                # the share of the points around the tracked stick that the motion mask kept: a stick
+                # slowing down after the shot fades from the mask while the arms still move (generated
+                # wrist shots: 50-80 % of its points kept, and the tracking slipped 3-40 cm)
+                keep = result.keep.to(near.device)
+                support = float((near & keep).sum()) / float(near.sum())
+                frame.quality["motion_stick_support"] = support
+                if support < self.config.run.still_support_fraction:
+                    union = keep | near
+                    frame.data["motion_points"] = self.motion.kept_points(frame.points, union)
+                    frame.data["motion_keep"] = union
+                    frame.quality["motion_still_points"] = float(int((near & ~keep).sum()))
+            return
         if moving.shape[0] < self.min_motion_points:
             still = self._still_points(frame)
             if still is not None:
@@ -156,6 +171,18 @@ class Pipeline:
         bent template instead, ``(points (M, 3), keep (N,) bool)``, or ``None`` (no recent
         tracking, option off, or fewer than ``run.still_min_points``). On a generated 100-frame slap
         shot the motion stage kept 0-20 of the stick's ~170 points from frame 41 on."""
+        run = self.config.run
+        near = self._near_tracked(frame)
+        if near is None:
+            return None
+        count = int(near.sum())
+        if count < run.still_min_points:
+            return None
+        return frame.points[near].contiguous(), near
+
+    def _near_tracked(self, frame: Frame) -> torch.Tensor | None:
+        """(N,) bool: the cloud's points within ``run.still_crop_m`` of the last tracked bent
+        template, or ``None`` (no recent tracking, or the option off)."""
         run = self.config.run
         tr = self.tracking if self.tracking.pose is not None else self._last_track
         if run.still_crop_m is None or tr is None or tr.pose is None or frame.points is None:
@@ -174,10 +201,7 @@ class Pipeline:
         for k in range(0, idx.shape[0], 16384):  # bounded memory: chunks of the box's points
             part = idx[k:k + 16384]
             near[part] = torch.cdist(pts[part], surface).min(dim=1).values < crop
-        count = int(near.sum())
-        if count < run.still_min_points:
-            return None
-        return pts[near].contiguous(), near
+        return near
 
     def _align(self, frame: Frame) -> None:
         """Tracks the template onto the frame's motion-pruned cloud, or aligns it globally on the

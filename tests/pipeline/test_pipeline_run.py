@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from stickwarp.pipeline.evaluate import TARGETS, evaluate_run
 
@@ -292,6 +293,48 @@ def test_a_still_stick_is_tracked_on_the_cloud_near_it(generated_shot, tmp_path:
         assert status[3] == "ok" and q3["motion_still_points"] >= 60, (status, q3)
     else:
         assert status[3] == "no_stick_points", status
+
+
+@pytest.mark.parametrize("fraction", [0.85, None])
+def test_a_stick_fading_from_the_motion_mask_is_tracked_on_the_cloud_near_it(generated_shot, tmp_path: Path,
+                                                                             device: str, monkeypatch,
+                                                                             fraction) -> None:
+    """``run.still_support_fraction``: when the motion mask keeps the arms but loses most of the
+    stick (a stick slowing down after the shot), the cloud's points near the tracked stick join the
+    motion-pruned points; off, the frame sees only what moved."""
+    from stickwarp.motion.stage import MotionStage
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+    from stickwarp.synth import labels as L
+    from stickwarp.synth import read_truth
+
+    shot_dir, truth_dir = generated_shot
+    lab3 = read_truth(truth_dir).labels(3).cloud
+    stick3 = torch.as_tensor(np.isin(lab3, np.array(L.STICK_LABELS)))
+    original = MotionStage.__call__
+
+    def drop_stick_on_frame_3(self, *args, **kwargs):
+        result = original(self, *args, **kwargs)
+        if result.keep.shape[0] == stick3.shape[0]:  # frame 3's cloud: the mask loses its stick points
+            result.keep.logical_and_(~stick3.to(result.keep.device))
+        return result
+
+    monkeypatch.setattr(MotionStage, "__call__", drop_stick_on_frame_3)
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_crop_m=0.05,
+                                          still_support_fraction=fraction))
+    run_shot(shot_dir, tmp_path / "out", device=device, frames=(1, 4), config=config,
+             on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality), int(f.data["motion_points"].shape[0])
+                                             if "motion_points" in f.data else 0)))
+    q = {i: (s, qq, n) for i, s, qq, n in seen}
+    assert q[3][1]["motion_points"] >= 200, q[3]  # the arms and gloves still move
+    if fraction is None:
+        assert "motion_stick_support" not in q[3][1], q[3][1]
+        return
+    assert q[2][1]["motion_stick_support"] > 0.85, q[2][1]  # a moving stick: its points kept
+    # the gloves and arms around the stick still move: about 60 % of the points near it on this frame
+    assert q[3][1]["motion_stick_support"] < min(0.85, q[2][1]["motion_stick_support"] - 0.2), q[3][1]
+    assert q[3][1]["motion_still_points"] >= 60 and q[3][2] > q[3][1]["motion_points"], q[3]
+    assert q[3][0] == "ok", q[3]
 
 
 def test_a_failing_surface_fit_falls_back_to_the_curve(generated_shot, tmp_path: Path, device: str, monkeypatch) -> None:
