@@ -143,7 +143,7 @@ class Pipeline:
         frame.data["mask_left"], frame.data["mask_right"] = result.mask_left, result.mask_right
         frame.quality["motion_points"] = float(moving.shape[0])
         if self.config.run.still_support_fraction is not None and moving.shape[0] >= self.min_motion_points:
-            near = self._near_tracked(frame)
+            near = self._near_tracked(frame) if self._slow_tracked() else None
             if near is not None and int(near.sum()) >= self.config.run.still_min_points:
                 # the share of the points around the tracked stick that the motion mask kept: a stick
                 # slowing down after the shot fades from the mask while the arms still move (generated
@@ -179,6 +179,16 @@ class Pipeline:
         if count < run.still_min_points:
             return None
         return frame.points[near].contiguous(), near
+
+    def _slow_tracked(self) -> bool:
+        """Whether the tracked stick's centroid moved less than ``run.still_crop_m`` over its last
+        frame: only then does the crop around its last pose still hold it (at a slap shot's impact
+        it moves 10-18 cm a frame, and the crop around the last pose held the ice and the arms:
+        tracking jumped on 3 of 4 generated slap shots)."""
+        tr = self.tracking if self.tracking.pose is not None else self._last_track
+        if tr is None or tr.pose is None or tr.prev_pose is None or self.config.run.still_crop_m is None:
+            return False
+        return self._pose_change(tr.pose, tr.prev_pose)[1] < float(self.config.run.still_crop_m)
 
     def _near_tracked(self, frame: Frame) -> torch.Tensor | None:
         """(N,) bool: the cloud's points within ``run.still_crop_m`` of the last tracked bent

@@ -308,33 +308,35 @@ def test_a_stick_fading_from_the_motion_mask_is_tracked_on_the_cloud_near_it(gen
     from stickwarp.synth import read_truth
 
     shot_dir, truth_dir = generated_shot
-    lab3 = read_truth(truth_dir).labels(3).cloud
-    stick3 = torch.as_tensor(np.isin(lab3, np.array(L.STICK_LABELS)))
+    lab4 = read_truth(truth_dir).labels(4).cloud
+    stick4 = torch.as_tensor(np.isin(lab4, np.array(L.STICK_LABELS)))
     original = MotionStage.__call__
 
-    def drop_stick_on_frame_3(self, *args, **kwargs):
+    def drop_stick_on_frame_4(self, *args, **kwargs):
         result = original(self, *args, **kwargs)
-        if result.keep.shape[0] == stick3.shape[0]:  # frame 3's cloud: the mask loses its stick points
-            result.keep.logical_and_(~stick3.to(result.keep.device))
+        if result.keep.shape[0] == stick4.shape[0]:  # frame 4's cloud: the mask loses its stick points
+            result.keep.logical_and_(~stick4.to(result.keep.device))
         return result
 
-    monkeypatch.setattr(MotionStage, "__call__", drop_stick_on_frame_3)
+    monkeypatch.setattr(MotionStage, "__call__", drop_stick_on_frame_4)
     seen = []
-    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_crop_m=0.05,
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_crop_m=0.06,
                                           still_support_fraction=fraction))
-    run_shot(shot_dir, tmp_path / "out", device=device, frames=(1, 4), config=config,
+    run_shot(shot_dir, tmp_path / "out", device=device, frames=(1, 5), config=config,
              on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality), int(f.data["motion_points"].shape[0])
                                              if "motion_points" in f.data else 0)))
     q = {i: (s, qq, n) for i, s, qq, n in seen}
-    assert q[3][1]["motion_points"] >= 200, q[3]  # the arms and gloves still move
+    assert q[4][1]["motion_points"] >= 200, q[4]  # the arms and gloves still move
     if fraction is None:
-        assert "motion_stick_support" not in q[3][1], q[3][1]
+        assert "motion_stick_support" not in q[4][1], q[4][1]
         return
-    assert q[2][1]["motion_stick_support"] > 0.85, q[2][1]  # a moving stick: its points kept
+    # frame 2 follows the first frame: no speed known yet, no check
+    assert "motion_stick_support" not in q[2][1], q[2][1]
+    assert q[3][1]["motion_stick_support"] > 0.85, q[3][1]  # a moving stick: its points kept
     # the gloves and arms around the stick still move: about 60 % of the points near it on this frame
-    assert q[3][1]["motion_stick_support"] < min(0.85, q[2][1]["motion_stick_support"] - 0.2), q[3][1]
-    assert q[3][1]["motion_still_points"] >= 60 and q[3][2] > q[3][1]["motion_points"], q[3]
-    assert q[3][0] == "ok", q[3]
+    assert q[4][1]["motion_stick_support"] < min(0.85, q[3][1]["motion_stick_support"] - 0.2), q[4][1]
+    assert q[4][1]["motion_still_points"] >= 60 and q[4][2] > q[4][1]["motion_points"], q[4]
+    assert q[4][0] == "ok", q[4]
 
 
 def test_a_failing_surface_fit_falls_back_to_the_curve(generated_shot, tmp_path: Path, device: str, monkeypatch) -> None:
