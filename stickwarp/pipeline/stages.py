@@ -181,14 +181,15 @@ class Pipeline:
         return frame.points[near].contiguous(), near
 
     def _slow_tracked(self) -> bool:
-        """Whether the tracked stick's centroid moved less than ``run.still_crop_m`` over its last
-        frame: only then does the crop around its last pose still hold it (at a slap shot's impact
-        it moves 10-18 cm a frame, and the crop around the last pose held the ice and the arms:
-        tracking jumped on 3 of 4 generated slap shots)."""
+        """Whether the tracked stick's centroid moved less than half ``run.still_crop_m`` over its
+        last frame: only then does the crop around its last pose still hold it, with room for it to
+        speed up (at a slap shot's impact it moves 10-18 cm a frame, up from 4-6 cm: with the whole
+        crop as the limit the crop around the last pose held the ice and the arms, and tracking
+        jumped on 4 of 10 generated slap shots)."""
         tr = self.tracking if self.tracking.pose is not None else self._last_track
         if tr is None or tr.pose is None or tr.prev_pose is None or self.config.run.still_crop_m is None:
             return False
-        return self._pose_change(tr.pose, tr.prev_pose)[1] < float(self.config.run.still_crop_m)
+        return self._pose_change(tr.pose, tr.prev_pose)[1] < 0.5 * float(self.config.run.still_crop_m)
 
     def _near_tracked(self, frame: Frame) -> torch.Tensor | None:
         """(N,) bool: the cloud's points within ``run.still_crop_m`` of the last tracked bent

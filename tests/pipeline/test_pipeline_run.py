@@ -320,7 +320,7 @@ def test_a_stick_fading_from_the_motion_mask_is_tracked_on_the_cloud_near_it(gen
 
     monkeypatch.setattr(MotionStage, "__call__", drop_stick_on_frame_4)
     seen = []
-    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_crop_m=0.06,
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_crop_m=0.12,
                                           still_support_fraction=fraction))
     run_shot(shot_dir, tmp_path / "out", device=device, frames=(1, 5), config=config,
              on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality), int(f.data["motion_points"].shape[0])
@@ -333,8 +333,8 @@ def test_a_stick_fading_from_the_motion_mask_is_tracked_on_the_cloud_near_it(gen
     # frame 2 follows the first frame: no speed known yet, no check
     assert "motion_stick_support" not in q[2][1], q[2][1]
     assert q[3][1]["motion_stick_support"] > 0.85, q[3][1]  # a moving stick: its points kept
-    # the gloves and arms around the stick still move: about 60 % of the points near it on this frame
-    assert q[4][1]["motion_stick_support"] < min(0.85, q[3][1]["motion_stick_support"] - 0.2), q[4][1]
+    # the gloves and arms around the stick still move: 60-80 % of the points near it on this frame
+    assert q[4][1]["motion_stick_support"] < min(0.85, q[3][1]["motion_stick_support"] - 0.1), q[4][1]
     assert q[4][1]["motion_still_points"] >= 60 and q[4][2] > q[4][1]["motion_points"], q[4]
     assert q[4][0] == "ok", q[4]
 
