@@ -111,13 +111,17 @@ class RunConfig:
             100-frame slap shot 0.08 m kept 96 of 100 frames ok (43 without), but the still frames read
             +3 to +5 deg with a true bend of 0 (the gloves' points on the unloaded shaft, the bias
             the slowly moving frames after the shot show too), and the angle RMS rose 2.4 -> 3.4 deg.
-        still_support_fraction: with ``still_crop_m`` set, a frame whose motion mask kept fewer than
-            this share of the cloud's points within ``still_crop_m`` of the last tracked bent
-            template (``motion_stick_support``) takes those points too, beside the moving ones: a
-            stick slowing down after the shot fades from the mask while the arms still move (more
-            than the 200 moving points, so the rule above does not apply); on
-            generated wrist shots the mask kept 50-80 % of the points near the stick from the shot's
-            peak on, and the tracking slipped 3-40 cm. ``None``: off.
+        still_support_fraction, still_support_crop_m: a frame whose motion mask kept fewer than
+            this share of the cloud's points within ``still_support_crop_m`` (m) of the last tracked
+            bent template (quality ``motion_stick_support``) takes those points too, beside the
+            moving ones, while the tracked stick moved less than half that crop over its last frame.
+            A stick slowing down after the shot fades from the mask while the arms still move (more
+            than the 200 moving points of the rule above): on generated wrist shots the mask kept
+            50-80 % of the points near the stick from the shot's peak on, and the tracking slipped
+            3-40 cm. Measured on the 40 generated shots (10 seeds each of slap and wrist, cantilever
+            and three-point): wrist ok 92.0 -> 94.3 %, angle RMS A-B/A-C 1.66/2.10 -> 1.47/1.63 deg;
+            wrist three-point 93.0 -> 96.7 %, 1.62/2.10 -> 1.19/1.45; slap within 0.04 deg (its stick
+            moves too fast for the gate until the shot is over). ``None``: off.
         recover_window_frames: after a loss, the global step also tries the last measured frame's
             bend when that frame is at most this many frames old (0: the rest template only), with
             the bend scaled by each of ``recover_scales`` (0: the rest template); the best ICP fitness
@@ -260,7 +264,8 @@ class RunConfig:
     reacquire_window_frames: int = 3
     still_crop_m: float | None = None
     still_min_points: int = 60
-    still_support_fraction: float | None = None
+    still_support_fraction: float | None = 0.85
+    still_support_crop_m: float = 0.05
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
     track_bend_mode: bool = True
     track_bend_range: tuple[float, float] = (-0.35, 0.35)

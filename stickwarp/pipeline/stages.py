@@ -142,16 +142,18 @@ class Pipeline:
         frame.data["motion_keep"] = result.keep  # (N,) bool view of the stage's buffer (diagnostics)
         frame.data["mask_left"], frame.data["mask_right"] = result.mask_left, result.mask_right
         frame.quality["motion_points"] = float(moving.shape[0])
-        if self.config.run.still_support_fraction is not None and moving.shape[0] >= self.min_motion_points:
-            near = self._near_tracked(frame) if self._slow_tracked() else None
-            if near is not None and int(near.sum()) >= self.config.run.still_min_points:
+        run = self.config.run
+        if run.still_support_fraction is not None and moving.shape[0] >= self.min_motion_points:
+            crop = run.still_support_crop_m
+            near = self._near_tracked(frame, crop) if self._slow_tracked(0.5 * crop) else None
+            if near is not None and int(near.sum()) >= run.still_min_points:
                 # the share of the points around the tracked stick that the motion mask kept: a stick
                 # slowing down after the shot fades from the mask while the arms still move (generated
                 # wrist shots: 50-80 % of its points kept, and the tracking slipped 3-40 cm)
                 keep = result.keep.to(near.device)
                 support = float((near & keep).sum()) / float(near.sum())
                 frame.quality["motion_stick_support"] = support
-                if support < self.config.run.still_support_fraction:
+                if support < run.still_support_fraction:
                     union = keep | near
                     frame.data["motion_points"] = self.motion.kept_points(frame.points, union)
                     frame.data["motion_keep"] = union
@@ -172,7 +174,7 @@ class Pipeline:
         tracking, option off, or fewer than ``run.still_min_points``). On a generated 100-frame slap
         shot the motion stage kept 0-20 of the stick's ~170 points from frame 41 on."""
         run = self.config.run
-        near = self._near_tracked(frame)
+        near = self._near_tracked(frame, run.still_crop_m)
         if near is None:
             return None
         count = int(near.sum())
@@ -180,23 +182,23 @@ class Pipeline:
             return None
         return frame.points[near].contiguous(), near
 
-    def _slow_tracked(self) -> bool:
-        """Whether the tracked stick's centroid moved less than half ``run.still_crop_m`` over its
-        last frame: only then does the crop around its last pose still hold it, with room for it to
-        speed up (at a slap shot's impact it moves 10-18 cm a frame, up from 4-6 cm: with the whole
-        crop as the limit the crop around the last pose held the ice and the arms, and tracking
-        jumped on 4 of 10 generated slap shots)."""
+    def _slow_tracked(self, limit_m: float) -> bool:
+        """Whether the tracked stick's centroid moved less than ``limit_m`` over its last frame
+        (half the support's crop: only then does the crop around its last pose still hold it, with
+        room for it to speed up; at a slap shot's impact it moves 10-18 cm a frame, up from 4-6 cm,
+        and with the whole crop as the limit the crop around the last pose held the ice and the
+        arms: tracking jumped on 4 of 10 generated slap shots)."""
         tr = self.tracking if self.tracking.pose is not None else self._last_track
-        if tr is None or tr.pose is None or tr.prev_pose is None or self.config.run.still_crop_m is None:
+        if tr is None or tr.pose is None or tr.prev_pose is None:
             return False
-        return self._pose_change(tr.pose, tr.prev_pose)[1] < 0.5 * float(self.config.run.still_crop_m)
+        return self._pose_change(tr.pose, tr.prev_pose)[1] < limit_m
 
-    def _near_tracked(self, frame: Frame) -> torch.Tensor | None:
-        """(N,) bool: the cloud's points within ``run.still_crop_m`` of the last tracked bent
-        template, or ``None`` (no recent tracking, or the option off)."""
+    def _near_tracked(self, frame: Frame, crop_m: float | None) -> torch.Tensor | None:
+        """(N,) bool: the cloud's points within ``crop_m`` of the last tracked bent template, or
+        ``None`` (no recent tracking, or ``crop_m`` None)."""
         run = self.config.run
         tr = self.tracking if self.tracking.pose is not None else self._last_track
-        if run.still_crop_m is None or tr is None or tr.pose is None or frame.points is None:
+        if crop_m is None or tr is None or tr.pose is None or frame.points is None:
             return None
         if frame.index - tr.index > max(1, run.reacquire_window_frames):
             return None
@@ -205,7 +207,7 @@ class Pipeline:
         t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
         surface = tr.bent_template_frame[self._surface_subsample] @ R.T + t
         pts = frame.points
-        crop = float(run.still_crop_m)
+        crop = float(crop_m)
         box = ((pts >= surface.min(0).values - crop) & (pts <= surface.max(0).values + crop)).all(dim=1)
         idx = box.nonzero()[:, 0]
         near = torch.zeros(pts.shape[0], dtype=torch.bool, device=pts.device)

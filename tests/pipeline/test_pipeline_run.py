@@ -320,7 +320,7 @@ def test_a_stick_fading_from_the_motion_mask_is_tracked_on_the_cloud_near_it(gen
 
     monkeypatch.setattr(MotionStage, "__call__", drop_stick_on_frame_4)
     seen = []
-    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_crop_m=0.12,
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_support_crop_m=0.12,
                                           still_support_fraction=fraction))
     run_shot(shot_dir, tmp_path / "out", device=device, frames=(1, 5), config=config,
              on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality), int(f.data["motion_points"].shape[0])
