@@ -266,6 +266,7 @@ class RunConfig:
     still_min_points: int = 60
     still_support_fraction: float | None = 0.85
     still_support_crop_m: float = 0.05
+    still_support_blade: bool = True
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
     track_bend_mode: bool = True
     track_bend_range: tuple[float, float] = (-0.35, 0.35)

@@ -128,6 +128,8 @@ class Pipeline:
         self._rest_surface64 = self.rest_surface.double()  # the surface fit's, allocated once
         self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
         self._rest_sub64 = self._rest_surface64[self._surface_subsample]  # its starts' (a smooth skin)
+        # the shaft's part of that subsample (rest z up to the heel): the support's crop without the blade
+        self._shaft_subsample = self._surface_subsample[torch.as_tensor(surface[::8, 2] <= self.shaft_length, device=device)]
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
 
@@ -145,7 +147,8 @@ class Pipeline:
         run = self.config.run
         if run.still_support_fraction is not None and moving.shape[0] >= self.min_motion_points:
             crop = run.still_support_crop_m
-            near = self._near_tracked(frame, crop) if self._slow_tracked(0.5 * crop) else None
+            near = (self._near_tracked(frame, crop, shaft_only=not run.still_support_blade)
+                    if self._slow_tracked(0.5 * crop) else None)
             if near is not None and int(near.sum()) >= run.still_min_points:
                 # the share of the points around the tracked stick that the motion mask kept: a stick
                 # slowing down after the shot fades from the mask while the arms still move (generated
@@ -193,9 +196,9 @@ class Pipeline:
             return False
         return self._pose_change(tr.pose, tr.prev_pose)[1] < limit_m
 
-    def _near_tracked(self, frame: Frame, crop_m: float | None) -> torch.Tensor | None:
-        """(N,) bool: the cloud's points within ``crop_m`` of the last tracked bent template, or
-        ``None`` (no recent tracking, or ``crop_m`` None)."""
+    def _near_tracked(self, frame: Frame, crop_m: float | None, *, shaft_only: bool = False) -> torch.Tensor | None:
+        """(N,) bool: the cloud's points within ``crop_m`` of the last tracked bent template (its
+        shaft only: ``shaft_only``), or ``None`` (no recent tracking, or ``crop_m`` None)."""
         run = self.config.run
         tr = self.tracking if self.tracking.pose is not None else self._last_track
         if crop_m is None or tr is None or tr.pose is None or frame.points is None:
@@ -205,7 +208,8 @@ class Pipeline:
         pose = np.asarray(tr.pose)
         R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
         t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
-        surface = tr.bent_template_frame[self._surface_subsample] @ R.T + t
+        sub = self._shaft_subsample if shaft_only else self._surface_subsample
+        surface = tr.bent_template_frame[sub] @ R.T + t
         pts = frame.points
         crop = float(crop_m)
         box = ((pts >= surface.min(0).values - crop) & (pts <= surface.max(0).values + crop)).all(dim=1)
