@@ -65,9 +65,32 @@ def shared_stream(device: str):
     outer = torch.cuda.current_stream(device)
     stream = torch.cuda.Stream(device=device)
     stream.wait_stream(outer)
-    with torch.cuda.stream(stream), wp.ScopedStream(wp.stream_from_torch(stream)):
-        yield stream
-    outer.wait_stream(stream)
+    try:
+        with torch.cuda.stream(stream), wp.ScopedStream(warp_stream(stream)):
+            yield stream
+    finally:
+        outer.wait_stream(stream)
+        _WARP_STREAMS.pop(stream.cuda_stream, None)
+
+
+#: torch stream handle -> its one Warp wrapper (see :func:`warp_stream`)
+_WARP_STREAMS: dict = {}
+
+
+def warp_stream(torch_stream):
+    """The Warp stream of a torch CUDA stream: one wrapper per stream, kept while the stream is in use.
+
+    Warp registers an external stream's handle when a wrapper is made and unregisters it when any
+    wrapper of it is garbage-collected; a short-lived second wrapper (``wp.stream_from_torch`` per
+    call) left the frame loop's stream unknown to Warp, and the next CUDA graph capture on it failed
+    (``Warp error: unknown stream``: every frame's alignment on the H200, 2026-12-17).
+    """
+    import warp as wp
+
+    ws = _WARP_STREAMS.get(torch_stream.cuda_stream)
+    if ws is None:
+        ws = _WARP_STREAMS[torch_stream.cuda_stream] = wp.stream_from_torch(torch_stream)
+    return ws
 
 
 def _streams(device: str):
@@ -85,7 +108,7 @@ def warp_waits_for_torch(device: str) -> None:
 
     ts, ws = _streams(device)
     if ts.cuda_stream != ws.cuda_stream:
-        ws.wait_stream(wp.stream_from_torch(ts))
+        ws.wait_stream(warp_stream(ts))
 
 
 def torch_waits_for_warp(device: str) -> None:
@@ -96,7 +119,7 @@ def torch_waits_for_warp(device: str) -> None:
 
     ts, ws = _streams(device)
     if ts.cuda_stream != ws.cuda_stream:
-        wp.stream_from_torch(ts).wait_stream(ws)
+        warp_stream(ts).wait_stream(ws)
 
 
 def resolve_device(device: str = "auto") -> str:

@@ -307,7 +307,9 @@ class BendFitSolver:
             ts = torch.cuda.current_stream(torch.device(self.device))
             wts = self._torch_streams.get(ts.cuda_stream)
             if wts is None:
-                wts = self._torch_streams[ts.cuda_stream] = wp.stream_from_torch(ts)
+                from stickwarp.device import warp_stream
+
+                wts = self._torch_streams[ts.cuda_stream] = warp_stream(ts)  # see warp_stream
             ws = wp.get_stream(self.wp_device)
             same = wts.cuda_stream == ws.cuda_stream
             if not same:

@@ -244,7 +244,9 @@ class MOG2:
             wp.launch(w["rows_kernel"], dim=(stop - start) * self.height, device=w["device"],
                       inputs=[*inputs, self.width])
         else:
-            stream = wp.stream_from_torch(torch.cuda.current_stream(self.device))
+            from stickwarp.device import warp_stream
+
+            stream = warp_stream(torch.cuda.current_stream(self.device))  # one wrapper: see warp_stream
             wp.launch(w["kernel"], dim=(stop - start) * hw, device=w["device"], stream=stream, inputs=inputs)
         return self.mask
 

@@ -316,7 +316,9 @@ class Farneback:
         ts = torch.cuda.current_stream(self.device)
         key = ts.cuda_stream
         if key not in self._wp_streams:
-            self._wp_streams[key] = self._wp.stream_from_torch(ts)
+            from stickwarp.device import warp_stream
+
+            self._wp_streams[key] = warp_stream(ts)  # the one wrapper of the stream: see warp_stream
         return self._wp_streams[key]
 
     def _row_scratch(self, batch: int, kind: str = "vsum"):
