@@ -75,6 +75,7 @@ def timed_run(shot_dir: Path, out_dir: Path, device: str, *, steady_from: int = 
         rss.append(_rss_mib())
 
     if device.startswith("cuda"):
+        torch.cuda.init()  # in a fresh process the stats call fails otherwise ('Invalid device argument', H200)
         torch.cuda.reset_peak_memory_stats(device)
     result = run_shot(shot_dir, out_dir, device=device, config=config or _quiet_config(), on_frame=on_frame)
     # steady state: ok frames (every stage ran) after the background warm-up; failed frames stop
