@@ -295,10 +295,10 @@ def test_a_still_stick_is_tracked_on_the_cloud_near_it(generated_shot, tmp_path:
         assert status[3] == "no_stick_points", status
 
 
-@pytest.mark.parametrize("fraction", [0.85, None])
+@pytest.mark.parametrize("fraction,blade", [(0.85, False), (0.85, True), (None, False)])
 def test_a_stick_fading_from_the_motion_mask_is_tracked_on_the_cloud_near_it(generated_shot, tmp_path: Path,
                                                                              device: str, monkeypatch,
-                                                                             fraction) -> None:
+                                                                             fraction, blade) -> None:
     """``run.still_support_fraction``: when the motion mask keeps the arms but loses most of the
     stick (a stick slowing down after the shot), the cloud's points near the tracked stick join the
     motion-pruned points; off, the frame sees only what moved."""
@@ -321,7 +321,7 @@ def test_a_stick_fading_from_the_motion_mask_is_tracked_on_the_cloud_near_it(gen
     monkeypatch.setattr(MotionStage, "__call__", drop_stick_on_frame_4)
     seen = []
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, still_support_crop_m=0.12,
-                                          still_support_fraction=fraction))
+                                          still_support_fraction=fraction, still_support_blade=blade))
     run_shot(shot_dir, tmp_path / "out", device=device, frames=(1, 5), config=config,
              on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality), int(f.data["motion_points"].shape[0])
                                              if "motion_points" in f.data else 0)))
