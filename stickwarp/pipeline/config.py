@@ -111,17 +111,21 @@ class RunConfig:
             100-frame slap shot 0.08 m kept 96 of 100 frames ok (43 without), but the still frames read
             +3 to +5 deg with a true bend of 0 (the gloves' points on the unloaded shaft, the bias
             the slowly moving frames after the shot show too), and the angle RMS rose 2.4 -> 3.4 deg.
-        still_support_fraction, still_support_crop_m: a frame whose motion mask kept fewer than
-            this share of the cloud's points within ``still_support_crop_m`` (m) of the last tracked
-            bent template (quality ``motion_stick_support``) takes those points too, beside the
-            moving ones, while the tracked stick moved less than half that crop over its last frame.
-            A stick slowing down after the shot fades from the mask while the arms still move (more
-            than the 200 moving points of the rule above): on generated wrist shots the mask kept
-            50-80 % of the points near the stick from the shot's peak on, and the tracking slipped
-            3-40 cm. Measured on the 40 generated shots (10 seeds each of slap and wrist, cantilever
-            and three-point): wrist ok 92.0 -> 94.3 %, angle RMS A-B/A-C 1.66/2.10 -> 1.47/1.63 deg;
-            wrist three-point 93.0 -> 96.7 %, 1.62/2.10 -> 1.19/1.45; slap within 0.04 deg (its stick
-            moves too fast for the gate until the shot is over). ``None``: off.
+        still_support_fraction, still_support_crop_m, still_support_blade: a frame whose motion
+            mask kept fewer than this share of the cloud's points within ``still_support_crop_m`` (m)
+            of the last tracked bent template's shaft (and blade: ``still_support_blade``; quality
+            ``motion_stick_support``) takes those points too, beside the moving ones, while the
+            tracked stick moved less than half that crop over its last frame. A stick slowing down
+            after the shot fades from the mask while the arms still move (more than the 200 moving
+            points of the rule above): on generated wrist shots the mask kept 50-80 % of the points
+            near the stick from the shot's peak on, and the tracking slipped 3-40 cm. The blade's
+            crop holds the floor under it, static: left out by default. Measured on the 40
+            generated shots (10 seeds each of slap and wrist, cantilever and three-point, 2-core
+            CPU; ``perf/results/2026-12-17-cpu-pipeline-accuracy-support.md``), off -> shaft only:
+            wrist ok 92.0 -> 97.0 %, angle RMS A-B/A-C 1.66/2.10 -> 1.11/1.15 deg, vertex RMS 27.6 ->
+            13.8 mm; wrist three-point 93.0 -> 95.7 %, 1.62/2.10 -> 1.21/1.48, 25.2 -> 12.9 mm; slap
+            within 0.02 deg (its stick moves too fast for the gate until the shot is over); with the
+            blade's crop too, wrist 94.3 %, 1.47/1.63. ``still_support_fraction = None``: off.
         recover_window_frames: after a loss, the global step also tries the last measured frame's
             bend when that frame is at most this many frames old (0: the rest template only), with
             the bend scaled by each of ``recover_scales`` (0: the rest template); the best ICP fitness
@@ -266,7 +270,7 @@ class RunConfig:
     still_min_points: int = 60
     still_support_fraction: float | None = 0.85
     still_support_crop_m: float = 0.05
-    still_support_blade: bool = True
+    still_support_blade: bool = False
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
     track_bend_mode: bool = True
     track_bend_range: tuple[float, float] = (-0.35, 0.35)
