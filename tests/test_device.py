@@ -1,0 +1,38 @@
+"""stickwarp.device: one Warp wrapper per torch CUDA stream (CPU-checkable parts)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import stickwarp
+import stickwarp.device as D
+
+
+class _FakeTorchStream:
+    def __init__(self, handle: int) -> None:
+        self.cuda_stream = handle
+
+
+def test_warp_stream_makes_one_wrapper_per_stream(monkeypatch) -> None:
+    """A second wrapper of a stream, once garbage-collected, unregisters the handle from Warp and
+    the next graph capture on it fails ('Warp error: unknown stream'): warp_stream makes one."""
+    import warp as wp
+
+    made = []
+    monkeypatch.setattr(wp, "stream_from_torch", lambda ts: made.append(ts) or object())
+    monkeypatch.setattr(D, "_WARP_STREAMS", {})
+    a, b = _FakeTorchStream(11), _FakeTorchStream(12)
+    first = D.warp_stream(a)
+    assert D.warp_stream(a) is first and D.warp_stream(_FakeTorchStream(11)) is first
+    assert D.warp_stream(b) is not first
+    assert made == [a, b]
+
+
+def test_no_module_wraps_torch_streams_itself() -> None:
+    """Every Warp wrapper of a torch stream goes through stickwarp.device.warp_stream (a short-lived
+    wp.stream_from_torch per call broke every CUDA capture of the frame loop, 2026-12-17)."""
+    root = Path(stickwarp.__file__).parent
+    offenders = [str(p.relative_to(root)) for p in root.rglob("*.py")
+                 if p.name != "device.py" and "stream_from_torch" in p.read_text()]
+    offenders += [str(p) for p in (root.parent / "kernels").rglob("*.py") if "stream_from_torch" in p.read_text()]
+    assert not offenders, offenders
