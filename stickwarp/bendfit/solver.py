@@ -168,7 +168,6 @@ class BendFitSolver:
         # (set :attr:`samples_per_thread` before the first step to choose; the tests run the CUDA
         # layout on CPU too)
         self.samples_per_thread = 1 if self.wp_device.is_cuda else S
-        self._torch_streams: dict[int, object] = {}
         self._bins_in = None  # the bins' arrays the "bins" schedules read
         self._bins_staged = None  # the fitter's own copies of other bins
         self._schedules: dict[tuple, list] = {}
@@ -304,12 +303,9 @@ class BendFitSolver:
         if cuda:
             # torch's current stream and Warp's: the staging copies and the readers of the outputs
             # (torch ops) are ordered with the launches without a host sync
-            ts = torch.cuda.current_stream(torch.device(self.device))
-            wts = self._torch_streams.get(ts.cuda_stream)
-            if wts is None:
-                from stickwarp.device import warp_stream
+            from stickwarp.device import warp_stream
 
-                wts = self._torch_streams[ts.cuda_stream] = warp_stream(ts)  # see warp_stream
+            wts = warp_stream(torch.cuda.current_stream(torch.device(self.device)))
             ws = wp.get_stream(self.wp_device)
             same = wts.cuda_stream == ws.cuda_stream
             if not same:

@@ -277,7 +277,6 @@ class Farneback:
         wp.init()
         self._wp, self._km = wp, km
         self._wp_device = wp.device_from_torch(self.device)
-        self._wp_streams: dict[int, object] = {}
         # CPU, box window: OpenCV's row-streaming matrices + average + solve in one kernel
         # (farneback_update_box_solve_rows); its scratch rows are per launching thread and batch
         # size, made on first use.
@@ -309,17 +308,13 @@ class Farneback:
             level.wp_border = (wp.from_torch(level.border_x), wp.from_torch(level.border_y))  # shared memory
 
     def wp_stream(self):
-        """The Warp stream of torch's current CUDA stream (cached: safe to look up inside a capture
-        once seen outside), or None on CPU."""
+        """The Warp stream of torch's current CUDA stream (:func:`stickwarp.device.warp_stream`,
+        cached: safe to look up inside a capture once seen outside), or None on CPU."""
         if self.device.type != "cuda":
             return None
-        ts = torch.cuda.current_stream(self.device)
-        key = ts.cuda_stream
-        if key not in self._wp_streams:
-            from stickwarp.device import warp_stream
+        from stickwarp.device import warp_stream
 
-            self._wp_streams[key] = warp_stream(ts)  # the one wrapper of the stream: see warp_stream
-        return self._wp_streams[key]
+        return warp_stream(torch.cuda.current_stream(self.device))
 
     def _row_scratch(self, batch: int, kind: str = "vsum"):
         """The calling thread's row buffer for ``batch`` images (the widest level's size), made on

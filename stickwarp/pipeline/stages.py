@@ -129,7 +129,7 @@ class Pipeline:
         self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
         self._rest_sub64 = self._rest_surface64[self._surface_subsample]  # its starts' (a smooth skin)
         # the shaft's part of that subsample (rest z up to the heel): the support's crop without the blade
-        self._shaft_subsample = self._surface_subsample[torch.as_tensor(surface[::8, 2] <= self.shaft_length, device=device)]
+        self._shaft_subsample = self._surface_subsample[self.rest_surface[self._surface_subsample, 2] <= self.shaft_length]
         self.stages = [("motion", self._motion), ("align", self._align), ("skeleton", self._skeleton),
                        ("curve", self._curve), ("fem", self._fem), ("measure", self._measure)]
 
@@ -144,31 +144,41 @@ class Pipeline:
         frame.data["motion_keep"] = result.keep  # (N,) bool view of the stage's buffer (diagnostics)
         frame.data["mask_left"], frame.data["mask_right"] = result.mask_left, result.mask_right
         frame.quality["motion_points"] = float(moving.shape[0])
-        run = self.config.run
-        if run.still_support_fraction is not None and moving.shape[0] >= self.min_motion_points:
-            crop = run.still_support_crop_m
-            near = (self._near_tracked(frame, crop, shaft_only=not run.still_support_blade)
-                    if self._slow_tracked(0.5 * crop) else None)
-            if near is not None and int(near.sum()) >= run.still_min_points:
-                # the share of the points around the tracked stick that the motion mask kept: a stick
-                # slowing down after the shot fades from the mask while the arms still move (generated
-                # wrist shots: 50-80 % of its points kept, and the tracking slipped 3-40 cm)
-                keep = result.keep.to(near.device)
-                support = float((near & keep).sum()) / float(near.sum())
-                frame.quality["motion_stick_support"] = support
-                if support < run.still_support_fraction:
-                    union = keep | near
-                    frame.data["motion_points"] = self.motion.kept_points(frame.points, union)
-                    frame.data["motion_keep"] = union
-                    frame.quality["motion_still_points"] = float(int((near & ~keep).sum()))
+        if moving.shape[0] >= self.min_motion_points:
+            if self.config.run.still_support_fraction is not None:
+                self._support_stick(frame, result.keep)
             return
-        if moving.shape[0] < self.min_motion_points:
-            still = self._still_points(frame)
-            if still is not None:
-                frame.data["motion_points"], frame.data["motion_keep"] = still
-                frame.quality["motion_still_points"] = float(still[0].shape[0])
-                return
-            frame.fail("no_stick_points", f"only {moving.shape[0]} moving points (need {self.min_motion_points})")
+        still = self._still_points(frame)
+        if still is not None:
+            frame.data["motion_points"], frame.data["motion_keep"] = still
+            frame.quality["motion_still_points"] = float(still[0].shape[0])
+            return
+        frame.fail("no_stick_points", f"only {moving.shape[0]} moving points (need {self.min_motion_points})")
+
+    def _support_stick(self, frame: Frame, keep: torch.Tensor) -> None:
+        """``run.still_support_fraction``: the share of the cloud's points around the slowly moving
+        tracked stick that the motion mask kept (``motion_stick_support``); below the fraction those
+        points join the moving ones. A stick slowing down after the shot fades from the mask while
+        the arms still move (generated wrist shots: 50-80 % of its points kept, and the tracking
+        slipped 3-40 cm)."""
+        run = self.config.run
+        crop = run.still_support_crop_m
+        if not self._slow_tracked(0.5 * crop):
+            return
+        near = self._near_tracked(frame, crop, shaft_only=not run.still_support_blade)
+        if near is None:
+            return
+        keep = keep.to(near.device)
+        n_near, n_kept = torch.stack([near.sum(), (near & keep).sum()]).tolist()  # one host sync
+        if n_near < run.still_min_points:
+            return
+        support = n_kept / n_near
+        frame.quality["motion_stick_support"] = support
+        if support < run.still_support_fraction:
+            union = keep | near
+            frame.data["motion_points"] = self.motion.kept_points(frame.points, union)
+            frame.data["motion_keep"] = union
+            frame.quality["motion_still_points"] = float(n_near - n_kept)
 
     def _still_points(self, frame: Frame) -> tuple[torch.Tensor, torch.Tensor] | None:
         """When the stick hardly moves (before the swing, in the follow-through) the motion mask
