@@ -178,13 +178,14 @@ def _noisy_bins(profile: str, shot: str, seed: int, frames, n_bins: int = 64, no
 
 def _assert_same_fit(a: PhysicalBendFitter, b: PhysicalBendFitter) -> None:
     """The Warp fit and the torch reference agree to float64 rounding of the same algorithm (the
-    finite-difference Jacobians differ at 1e-11; over a warm-started run of frames the parameters
-    drift apart by up to 1.2e-7 on an AMD EPYC CI-class CPU, 1e-7 elsewhere: 1e-6 here, while the
-    centreline tables, what the angles are measured on, agree to 1e-9 m)."""
+    finite-difference Jacobians differ at 1e-11). Over a warm-started run of frames the rounding
+    adds up: on a 2-core AMD EPYC the parameters drift apart by 1.2e-7 (2 threads) to 2.5e-7 (1
+    thread), the tangents by 5e-9 to 1.1e-8, the points by 1.5e-9 m; the bounds leave 4-10x room
+    (a layout or schedule bug moves them by orders of magnitude more)."""
     assert torch.allclose(a.params.cpu(), b.params.cpu(), rtol=0.0, atol=1e-6), (a.params, b.params)
     assert torch.allclose(a.frame.cpu(), b.frame.cpu(), rtol=0.0, atol=1e-9)
     assert (a.points_table.cpu() - b.points_table.cpu()).abs().max() < 1e-8  # metres
-    assert (a.tangents_table.cpu() - b.tangents_table.cpu()).abs().max() < 1e-8
+    assert (a.tangents_table.cpu() - b.tangents_table.cpu()).abs().max() < 1e-7
     assert torch.allclose(a.quality.cpu(), b.quality.cpu(), rtol=1e-5, atol=1e-7), (a.quality, b.quality)
     assert torch.allclose(a.s_range.cpu(), b.s_range.cpu(), atol=1e-6)
     assert torch.allclose(a.weights.cpu(), b.weights.cpu(), atol=1e-6)
