@@ -1362,7 +1362,7 @@ def fem_cg_coarse_dense_kernel(
     inverse: wp.array(dtype=wp.float64),
     coarse_rhs: wp.array(dtype=wp.float64),
     n: int,
-    block: int,
+    lanes: int,
     tol_rel_sq: wp.float64,
     tol_abs_sq: wp.float64,
     max_iterations: int,
@@ -1372,20 +1372,28 @@ def fem_cg_coarse_dense_kernel(
     state: wp.array(dtype=wp.int32),
     iterations: wp.array(dtype=int),
 ):
-    """``yc = Ac^-1 (P^T r)`` with the explicit inverse (thread ``i`` reads column ``i``),
-    ``(P^T r).yc`` into slot k + 1, and the convergence test (thread 0). Only thread 0 reads the
-    condition (it writes it)."""
-    i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
+    """``yc = Ac^-1 (P^T r)`` with the explicit inverse, ``(P^T r).yc`` into slot k + 1, and the
+    convergence test (thread 0). One block of ``lanes`` threads a row: lane ``l`` sums the entries
+    ``l, l + lanes, ...`` of row ``i`` (the inverse is symmetric: consecutive lanes read consecutive
+    addresses), the block reduces. One thread a row (the earlier layout) left a 1.2k-row product to
+    ~10 blocks: 84 us a launch on the H200 for the pipeline's template, half the step. Only thread 0
+    reads the condition (it writes it)."""
+    t = wp.tid()  # launched over n * lanes threads in blocks of ``lanes``
+    i = t / lanes
+    lane = t - i * lanes
     k = state[1]
+    part = wp.float64(0.0)
+    for m in range(lane, n, lanes):
+        part += inverse[i * n + m] * coarse_rhs[m]
+    y = part
+    if lanes > 1:
+        y = wp.tile_sum(wp.tile(part))[0]
     v = wp.float64(0.0)
-    if i < n:
-        y = wp.float64(0.0)
-        for m in range(n):
-            y += inverse[m * n + i] * coarse_rhs[m]
+    if lane == 0:
         coarse[i] = y
         v = coarse_rhs[i] * y
-    block_add(scalars, CG_RZC + (k + 1) % 3, v, block)
-    if i == 0 and state[2] != 0:
+    block_add(scalars, CG_RZC + (k + 1) % 3, v, lanes)
+    if t == 0 and state[2] != 0:
         cg_test(scalars, state, k, tol_rel_sq, tol_abs_sq, max_iterations, iterations, outer)
 
 

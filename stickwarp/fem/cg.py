@@ -49,6 +49,8 @@ class CgWorkspace:
         V = s.num_nodes
         self.device = dev
         self.block = 256 if dev.is_cuda else 1  # CPU "blocks" hold one thread (plain atomics)
+        # threads per row of the dense coarse product (a warp pair: the rows are ~1k long)
+        self.coarse_lanes = 64 if dev.is_cuda else 1
         # CPU: p' = z + beta p stored by a per-node launch before the matvec (forming it per element,
         # four times a node, made the matvec 2.2x slower: 2.4 against 1.1 ms at 25.9k tets); CUDA:
         # formed per element (one launch fewer per iteration; the arithmetic is hidden by latency)
@@ -126,8 +128,10 @@ class FusedCG:
         pc = s._two_level
         if pc is not None and pc.explicit_inverse:
             n = 6 * pc.num_slices
-            self._coarse = tiled(K.fem_cg_coarse_dense_kernel, n,
-                                 [pc.inverse, w.coarse_rhs, n, B, *test, w.coarse, w.scalars, w.state, iterations])
+            lanes = w.coarse_lanes
+            self._coarse = wp.launch(K.fem_cg_coarse_dense_kernel, dim=n * lanes, block_dim=lanes, device=dev,
+                                     inputs=[pc.inverse, w.coarse_rhs, n, lanes, *test, w.coarse, w.scalars, w.state,
+                                             iterations], record_cmd=True, record_tape=False)
         else:
             count = pc.num_slices if pc is not None else 0
             fd, fo = (pc.factor_diag, pc.factor_off) if pc is not None else (s._cg_dummy66, s._cg_dummy66)

@@ -165,3 +165,28 @@ def test_launches_per_cg_iteration(device):
         wp.Launch.launch = replay
     # matvec, update, coarse solve + test; on CPU the search direction is a launch of its own
     assert count[0] == (4 if solver.device.is_cpu else 3)
+
+
+def test_coarse_solve_paths_agree(device, monkeypatch):
+    """The CG's coarse solve by the explicit inverse (CUDA's default: one block of lanes a row) and
+    by the factor's sweeps (CPU's) give the same iterations and solution."""
+    import functools
+
+    import stickwarp.fem.solver as solver_module
+    from stickwarp.fem.precond import TwoLevelPreconditioner
+
+    steps = {}
+    for explicit in (False, True):
+        monkeypatch.setattr(solver_module, "TwoLevelPreconditioner",
+                            functools.partial(TwoLevelPreconditioner, explicit_inverse=explicit))
+        solver, targets = _bent_beam(device, cg_tolerance=1e-7)
+        assert solver._two_level.explicit_inverse is explicit
+        steps[explicit] = [(solver.step(targets * f).numpy(), sum(solver.last_cg_iterations())) for f in (1.0, 1.01)]
+    rest = solver.rest.numpy()
+    for (x_s, it_s), (x_d, it_d) in zip(steps[False], steps[True]):
+        # measured on CPU: 56 and 51 iterations from both, bit-equal (the float64 coarse solves
+        # differ in the last bits, the float32 CG vectors round that away); on CUDA the lanes sum
+        # in another order
+        assert abs(it_s - it_d) <= 1
+        assert np.linalg.norm(x_s - x_d) <= 1e-7 * np.linalg.norm(x_s)
+        assert np.abs(x_s - x_d).max() <= 1e-6 * np.abs(x_s - rest).max()
