@@ -412,6 +412,14 @@ def fem_store_int_kernel(src: wp.array(dtype=int), index: int, dst: wp.array(dty
     dst[index] = src[0]
 
 
+@wp.func
+def rigid_fit_weight(con_stiffness: wp.array(dtype=float), con_proj: wp.array(dtype=wp.mat33), s: int):
+    k = con_stiffness[s]
+    if wp.trace(con_proj[s]) < 2.5:
+        k = 0.0  # directional constraints do not pin points
+    return k
+
+
 @wp.kernel
 def fem_rigid_fit_kernel(
     x: wp.array(dtype=wp.vec3d),
@@ -422,49 +430,52 @@ def fem_rigid_fit_kernel(
     targets: wp.array(dtype=wp.vec3),
     count: int,
     regularisation: float,
+    lanes: int,
     transform: wp.array(dtype=wp.mat33),
     translation: wp.array(dtype=wp.vec3),
 ):
-    """One thread: the rigid motion (weighted Kabsch) taking the constrained points to their targets.
+    """One block of ``lanes`` threads: the rigid motion (weighted Kabsch) taking the constrained
+    points to their targets (lane ``l`` sums constraints ``l, l + lanes, ...``; one thread for all
+    took 90 us on the H200 at the pipeline's 2k constraints).
 
     ``H + reg |H| I`` prefers the identity where the points leave a rotation undetermined (a straight
     shaft's twist), so the fit never spins the mesh about its axis.
     """
+    lane = wp.tid()
     wsum = float(0.0)
     cp = wp.vec3(0.0)
     ct = wp.vec3(0.0)
-    for s in range(count):
-        k = con_stiffness[s]
-        if wp.trace(con_proj[s]) < 2.5:
-            k = 0.0  # directional constraints do not pin points
+    for s in range(lane, count, lanes):
+        k = rigid_fit_weight(con_stiffness, con_proj, s)
         if k > 0.0:
-            n = con_nodes[s]
-            w = con_bary[s]
-            p = wp.vec3(embed_d(x, n, w))
+            p = wp.vec3(embed_d(x, con_nodes[s], con_bary[s]))
             wsum += k
             cp += k * p
             ct += k * targets[s]
+    if lanes > 1:
+        wsum = wp.tile_sum(wp.tile(wsum))[0]
+        cp = wp.tile_sum(wp.tile(cp, preserve_type=True))[0]
+        ct = wp.tile_sum(wp.tile(ct, preserve_type=True))[0]
     R = wp.identity(n=3, dtype=float)
     shift = wp.vec3(0.0)
-    if wsum > 0.0:
+    if wsum > 0.0:  # the same on every lane: all or none reach the reduction below
         cp = cp / wsum
         ct = ct / wsum
         H = wp.mat33(0.0)
-        for s in range(count):
-            k = con_stiffness[s]
-            if wp.trace(con_proj[s]) < 2.5:
-                k = 0.0
+        for s in range(lane, count, lanes):
+            k = rigid_fit_weight(con_stiffness, con_proj, s)
             if k > 0.0:
-                n = con_nodes[s]
-                w = con_bary[s]
-                p = wp.vec3(embed_d(x, n, w))
+                p = wp.vec3(embed_d(x, con_nodes[s], con_bary[s]))
                 H += (k / wsum) * wp.outer(p - cp, targets[s] - ct)
+        if lanes > 1:
+            H = wp.tile_sum(wp.tile(H, preserve_type=True))[0]
         H += regularisation * wp.sqrt(wp.ddot(H, H)) * wp.identity(n=3, dtype=float)
         # Kabsch: with H = U S V^T the rotation is V U^T, the polar rotation of H^T
         R = polar_rotation_svd(wp.transpose(H))
         shift = ct - R * cp
-    transform[0] = R
-    translation[0] = shift
+    if lane == 0:
+        transform[0] = R
+        translation[0] = shift
 
 
 @wp.kernel
@@ -734,24 +745,32 @@ def fem_coarse_centroid_kernel(
     x: wp.array(dtype=wp.vec3d),
     agg_offsets: wp.array(dtype=int),
     agg_nodes: wp.array(dtype=int),
+    lanes: int,
     centroid: wp.array(dtype=wp.vec3d),
     coarse_diag: wp.array(dtype=mat66d),
     coarse_off: wp.array(dtype=mat66d),
     coarse_rhs: wp.array(dtype=wp.float64),
 ):
-    """Slice ``j``'s centroid; also clears its blocks of the coarse matrix (assembled next by
+    """Slice ``j``'s centroid, one block of ``lanes`` threads a slice (lane ``l`` sums its nodes
+    ``l, l + lanes, ...``); also clears the slice's blocks of the coarse matrix (assembled next by
     atomics) and of the restriction buffer (three memsets fewer)."""
-    j = wp.tid()
-    coarse_diag[j] = mat66d()
-    coarse_off[j] = mat66d()
-    for m in range(6):
-        coarse_rhs[6 * j + m] = wp.float64(0.0)
+    t = wp.tid()
+    j = t / lanes
+    lane = t - j * lanes
+    if lane == 0:
+        coarse_diag[j] = mat66d()
+        coarse_off[j] = mat66d()
+        for m in range(6):
+            coarse_rhs[6 * j + m] = wp.float64(0.0)
     c = wp.vec3d()
     start = agg_offsets[j]
     stop = agg_offsets[j + 1]
-    for k in range(start, stop):
+    for k in range(start + lane, stop, lanes):
         c += x[agg_nodes[k]]
-    centroid[j] = c / wp.float64(wp.max(stop - start, 1))
+    if lanes > 1:
+        c = wp.tile_sum(wp.tile(c, preserve_type=True))[0]
+    if lane == 0:
+        centroid[j] = c / wp.float64(wp.max(stop - start, 1))
 
 
 @wp.kernel
@@ -934,14 +953,15 @@ def fem_coarse_factor_kernel(
 
 @wp.func
 def coarse_sweeps(factor_diag: wp.array(dtype=mat66d), factor_off: wp.array(dtype=mat66d), count: int,
-                  y: wp.array(dtype=wp.float64), stride: int, offset: int):
-    """In place ``y <- Ac^-1 y`` for the factor, ``y``'s block ``j`` at ``(6 j + m) * stride + offset``."""
+                  y: wp.array(dtype=wp.float64), stride: int, offset: int, first: int):
+    """In place ``y <- Ac^-1 y`` for the factor, ``y``'s block ``j`` at ``(6 j + m) * stride + offset``;
+    ``y``'s blocks before ``first`` are zero (the forward sweep starts there)."""
     prev = vec6d()
-    for j in range(count):
+    for j in range(first, count):
         r = vec6d()
         for m in range(6):
             r[m] = y[(6 * j + m) * stride + offset]
-        if j > 0:
+        if j > first:
             r = r - factor_off[j] * prev
         prev = forward66(factor_diag[j], r)
         for m in range(6):
@@ -963,7 +983,7 @@ def coarse_sweeps(factor_diag: wp.array(dtype=mat66d), factor_off: wp.array(dtyp
 def fem_coarse_solve_kernel(factor_diag: wp.array(dtype=mat66d), factor_off: wp.array(dtype=mat66d), count: int,
                             y: wp.array(dtype=wp.float64)):
     """One thread: ``y <- Ac^-1 y`` by the block forward and backward sweeps (CPU path)."""
-    coarse_sweeps(factor_diag, factor_off, count, y, 1, 0)
+    coarse_sweeps(factor_diag, factor_off, count, y, 1, 0, 0)
 
 
 @wp.kernel
@@ -977,7 +997,7 @@ def fem_coarse_inverse_kernel(factor_diag: wp.array(dtype=mat66d), factor_off: w
     for i in range(n):
         inverse[i * n + c] = wp.float64(0.0)
     inverse[c * n + c] = wp.float64(1.0)
-    coarse_sweeps(factor_diag, factor_off, count, inverse, n, c)
+    coarse_sweeps(factor_diag, factor_off, count, inverse, n, c, c / 6)  # L^-1 e_c is zero above block c / 6
 
 
 @wp.kernel
@@ -1419,7 +1439,7 @@ def fem_cg_coarse_sweep_kernel(
         if count > 0:
             for m in range(6 * count):
                 coarse[m] = coarse_rhs[m]
-            coarse_sweeps(factor_diag, factor_off, count, coarse, 1, 0)
+            coarse_sweeps(factor_diag, factor_off, count, coarse, 1, 0, 0)
             v = wp.float64(0.0)
             for m in range(6 * count):
                 v += coarse_rhs[m] * coarse[m]

@@ -82,8 +82,9 @@ class TwoLevelPreconditioner:
         s, dev, n = self.solver, self.device, self.num_slices
         # the centroids; the coarse matrix and ``coarse_rhs`` (kept zero between applications by
         # ``apply``) cleared by the same launch
-        wp.launch(K.fem_coarse_centroid_kernel, dim=n, device=dev,
-                  inputs=[x, self.agg_offsets, self.agg_nodes],
+        lanes = 32 if dev.is_cuda else 1  # ~70 nodes a slice at the pipeline's template
+        wp.launch(K.fem_coarse_centroid_kernel, dim=n * lanes, block_dim=lanes, device=dev,
+                  inputs=[x, self.agg_offsets, self.agg_nodes, lanes],
                   outputs=[self.centroid, self.coarse_diag, self.coarse_off, self.coarse_rhs], record_tape=False)
         wp.launch(K.fem_coarse_offset_kernel, dim=s.num_nodes, device=dev,
                   inputs=[x, self.aggregate, self.centroid], outputs=[self.offset], record_tape=False)

@@ -393,10 +393,11 @@ class FemSolver:
     def _prealign(self, x: wp.array) -> None:
         if not (self.config.rigid_prealign and self.num_constraints):
             return
-        wp.launch(K.fem_rigid_fit_kernel, dim=1, device=self.device,
+        lanes = 256 if self.device.is_cuda else 1
+        wp.launch(K.fem_rigid_fit_kernel, dim=lanes, block_dim=lanes, device=self.device,
                   inputs=[x, self.con_nodes, self.con_bary, self.constraint_stiffness, self.constraint_projection,
                           self.targets, self.num_constraints,
-                          float(self.config.rigid_prealign_regularisation)],
+                          float(self.config.rigid_prealign_regularisation), lanes],
                   outputs=[self._rigid_R, self._rigid_t], record_tape=False)
         wp.launch(K.fem_apply_rigid_kernel, dim=self.num_nodes, device=self.device,
                   inputs=[self._rigid_R, self._rigid_t], outputs=[x], record_tape=False)
