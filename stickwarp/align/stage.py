@@ -148,6 +148,16 @@ class AlignStage:
         self._global_frame = self.frame
         self._checked = self.frame - 1
 
+    @property
+    def last_slot(self) -> int | None:
+        """The ring slot of the last call (what the next call tracks from), or ``None``."""
+        return self._last_slot
+
+    def slot_pose(self, slot: int) -> np.ndarray:
+        """(4, 4) float64 host copy of the pose in ring ``slot`` (valid for ``RING - 1`` calls after
+        its own; synchronises): with :meth:`resume`, a call tried again from where it started."""
+        return self.poses[slot : slot + 1].numpy()[0].astype(np.float64)
+
     def adopt(self, result: AlignResult) -> AlignResult:
         """Makes ``result``, a global alignment of one of the last ``RING - 1`` calls, the stage's
         last call again, as a call with the same cloud, template and seed would (the next call

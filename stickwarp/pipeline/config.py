@@ -140,6 +140,12 @@ class RunConfig:
             frame's bend onto a bend that grew by 5-6 deg turned the pose by 9-11 deg and the blade
             left the skeleton's gate (slap seed 0: frames 5-11 failed or read 7 deg low). Both axes:
             the toward-the-blade mode trades with the slide along the shaft (50 mm off, measured).
+        track_retry_bend_deg: a tracked frame that jumps (``tracking_jump``) is tracked again from
+            the last bend plus each of these (degrees of heel tangent angle) along each mode of
+            ``bend_mode_axes``; the best ICP fitness of the tries that pass is kept
+            (``track_retry_bend_deg`` in the frame's quality). At a slap shot's bend rise the rigid
+            ICP of the last bend slipped (slap seed 7: 26 deg from its prediction, frames 6-11
+            lost). Each costs one tracking ICP, on jumping frames only; empty: off.
         bend_mode_top_m, bend_mode_load_m: the modes' clamp (arc length from the butt, m) and load
             point (past the heel, m): curvature falling linearly from the clamp to the load.
         skeleton_butt_exclude_m: cloud points whose nearest aligned-template vertex has rest z under
@@ -273,6 +279,7 @@ class RunConfig:
     still_support_blade: bool = False
     recover_scales: tuple[float, ...] = (0.0, 0.5, 1.0)
     track_bend_mode: bool = True
+    track_retry_bend_deg: tuple[float, ...] = (-6.0, 6.0, -12.0, 12.0)
     track_bend_range: tuple[float, float] = (-0.35, 0.35)
     track_bend_prior_deg: float | None = 8.0
     bend_mode_axes: tuple[int, ...] = (1,)

@@ -247,7 +247,7 @@ class Pipeline:
             for predict in (True, False) if last.prev_pose is not None and run.predict_motion else (False,):
                 self.tracking = dataclasses.replace(last)
                 self.align.resume(last.pose)
-                self._align_from(frame, predict=predict)
+                self._track(frame, predict=predict)
                 if frame.ok:
                     frame.quality.update(align_reacquired_gap=float(gap), align_reacquired_predicted=float(predict))
                     return
@@ -259,11 +259,55 @@ class Pipeline:
                 frame.data.pop("pose", None)
             self.align.lose()
             self.tracking = _Tracking()
-        self._align_from(frame)
+        if self.tracking.pose is not None:
+            self._track(frame)
+        else:
+            self._align_from(frame)
 
-    def _align_from(self, frame: Frame, *, predict: bool = True) -> None:
+    def _track(self, frame: Frame, *, predict: bool = True) -> None:
+        """Tracking from ``self.tracking``; where it jumps (``tracking_jump``), again from sources
+        bent further by each of ``run.track_retry_bend_deg`` along the bend modes, the best ICP
+        fitness of the tries that pass kept. At a slap shot's bend rise (5-6 deg a frame) the rigid
+        ICP of the last frame's bend slipped: generated slap seed 7 turned 26 deg from its
+        prediction at frame 6, and frames 6-11 (the peak among them) were lost."""
+        run = self.config.run
+        slot = self.align.last_slot
+        before = dict(frame.quality)
+        self._align_from(frame, predict=predict)
+        if frame.status != "tracking_jump" or not run.track_retry_bend_deg or slot is None:
+            return
+        start = self.align.slot_pose(slot)  # one call since: still in the ring
+        first = (frame.status, frame.detail, dict(frame.quality))
+        tries = [(axis, math.radians(deg)) for axis in run.bend_mode_axes for deg in run.track_retry_bend_deg]
+
+        def attempt(offset):
+            frame.quality = dict(before)
+            frame.status, frame.detail = STATUS_OK, ""
+            frame.data.pop("pose", None)
+            self.align.resume(start)
+            self._align_from(frame, predict=predict, bend_offset=offset)
+            return frame.quality.get("align_fitness", -1.0) if frame.ok else None
+
+        fits = [attempt(offset) for offset in tries]
+        passed = [k for k, f in enumerate(fits) if f is not None]
+        if not passed:
+            frame.status, frame.detail, frame.quality = first
+            frame.quality["track_retries_failed"] = float(len(tries))
+            frame.data.pop("pose", None)
+            self.align.resume(start)  # as after the first try: the frame fails, the next re-acquires
+            return
+        best = max(passed, key=lambda k: fits[k])
+        if best != len(tries) - 1:
+            attempt(tries[best])  # again, so that the align stage goes on from it (deterministic)
+        frame.quality["track_retry_bend_deg"] = math.degrees(tries[best][1])
+        frame.quality["track_retry_axis"] = float(tries[best][0])
+
+    def _align_from(self, frame: Frame, *, predict: bool = True, bend_offset: tuple[int, float] | None = None) -> None:
         tr = self.tracking
         source = tr.bent_template_frame if tr.pose is not None else None
+        if source is not None and bend_offset is not None:  # a retry of :meth:`_track`
+            axis, rad = bend_offset
+            source = (source.double() + rad * self.bend_modes[axis]).to(source.dtype)
         D = None  # predicted template-frame motion since the last frame (constant velocity)
         gap = frame.index - tr.index
         if source is not None and tr.prev_pose is not None and gap >= 1 and predict:
