@@ -362,3 +362,52 @@ def test_a_failing_surface_fit_falls_back_to_the_curve(generated_shot, tmp_path:
     assert all(q["surface_fit_error"] == 1.0 and q["surface_fit_used"] == 0.0 for _, q in seen)
     ours = [w for w in caught if "surface fit failed" in str(w.message)]
     assert len(ours) == 1 and "no mesh query" in str(ours[0].message)
+
+
+@pytest.mark.parametrize("retries,slip_all", [((-6.0, 6.0, -12.0, 12.0), False), ((-6.0, 6.0, -12.0, 12.0), True), ((), False)])
+def test_a_jumping_frame_is_tracked_again_from_further_bends(generated_shot, tmp_path: Path, device: str, monkeypatch,
+                                                             retries, slip_all) -> None:
+    """``run.track_retry_bend_deg``: a tracked frame that jumps is tracked again from the last bend
+    plus each offset along the bend mode; the best fitness of the tries that pass is kept and the
+    next frame tracks on from it. If every try jumps, or the option is off, the frame fails as
+    ``tracking_jump``. (The slip is simulated: frame 3's tracking is declared a jump.)"""
+    import stickwarp.pipeline.stages as stages
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    original = stages.Pipeline._align_from
+    tries = []
+
+    def slipping(self, frame, *, predict=True, bend_offset=None):
+        original(self, frame, predict=predict, bend_offset=bend_offset)
+        if frame.index == 3:
+            tries.append((bend_offset, frame.ok, frame.quality.get("align_fitness"),
+                          np.asarray(frame.data["pose"]).copy() if frame.ok else None))
+            if frame.ok and (bend_offset is None or slip_all):
+                frame.fail("tracking_jump", "simulated slip")
+
+    monkeypatch.setattr(stages.Pipeline, "_align_from", slipping)
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, track_retry_bend_deg=retries))
+    run_shot(generated_shot[0], tmp_path / "out", device=device, frames=(1, 6), config=config,
+             on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality), np.asarray(f.data["pose"]).copy()
+                                             if f.ok else None)))
+    frames = {i: (s, q, p) for i, s, q, p in seen}
+    assert tries[0][0] is None and frames[2][0] == "ok"
+    if not retries or slip_all:
+        assert len(tries) == 1 + (len(retries) if slip_all else 0)
+        assert frames[3][0] == "tracking_jump", frames[3][:2]
+        assert frames[3][1].get("track_retries_failed", 0.0) == float(len(retries))
+        assert frames[4][0] == "ok" and frames[4][1]["align_reacquired_gap"] == 2.0, frames[4][:2]
+        return
+    offsets = [math.radians(d) for d in retries]
+    assert [t[0][1] for t in tries[1:len(retries) + 1]] == pytest.approx(offsets)
+    passed = [t for t in tries[1:len(retries) + 1] if t[1]]
+    assert passed, tries  # measured: 3 of the 4 pass on this frame (+6 deg jumps)
+    best = max(passed, key=lambda t: t[2])
+    status, q3, _ = frames[3]
+    assert status == "ok" and q3["track_retry_bend_deg"] == pytest.approx(math.degrees(best[0][1])), q3
+    assert q3["align_fitness"] == pytest.approx(best[2])
+    # tried last (again if need be, to the same pose): the align stage goes on from it
+    assert tries[-1][0] == best[0] and tries[-1][2] == best[2]
+    np.testing.assert_allclose(tries[-1][3], best[3], atol=1e-12)
+    assert all(frames[i][0] == "ok" and frames[i][1]["align_global"] == 0.0 for i in (4, 5)), frames
