@@ -75,6 +75,10 @@ class RunConfig:
         global_confirm_seeds: further global alignments with other RANSAC seeds that must land
             on the same pose (``alignment_ambiguous`` otherwise); 0: off. Each costs one global
             alignment, on global frames only.
+        global_tiebreak_seeds: when the confirming seed disagrees, up to this many more seeds; the
+            first whose pose agrees with an earlier seed's (of fitness at least
+            ``global_min_fitness``) is accepted (``align_tiebreak_seeds`` in the frame's quality),
+            since wrong poses scatter from seed to seed. 0: the disagreement fails the frame.
         global_agree_deg, global_agree_m: what "the same pose" allows (rotation, centroid move).
         predict_motion: track from the pose predicted at constant velocity (the last frame's
             rigid motion once more) instead of the last pose.
@@ -260,6 +264,7 @@ class RunConfig:
     track_max_motion_m_per_frame: float = 0.15
     global_min_fitness: float = 0.7
     global_confirm_seeds: int = 1
+    global_tiebreak_seeds: int = 2
     global_agree_deg: float = 5.0
     global_agree_m: float = 0.03
     predict_motion: bool = True

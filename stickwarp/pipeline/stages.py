@@ -724,18 +724,42 @@ class Pipeline:
             return None
         pose = result.pose_numpy()
         for k in range(run.global_confirm_seeds):
-            self.align.lose()
-            other = self.align(frame.data["motion_points"], source=None,
-                               seed=self.config.align.seed + frame.index + 7919 * (k + 1),
-                               **self._global_kwargs(frame.data.get("global_source")))
-            angle, move = self._pose_change(other.pose_numpy(), pose)
+            other = self._global_seed(frame, k)
+            other_pose = other.pose_numpy()
+            angle, move = self._pose_change(other_pose, pose)
             frame.quality.update(align_confirm_deg=angle, align_confirm_m=move)
             if angle > run.global_agree_deg or move > run.global_agree_m:
-                frame.fail("alignment_ambiguous", f"global alignments with two RANSAC seeds differ by {angle:.1f} deg "
-                                                  f"and {move * 1e3:.0f} mm")
-                return None
+                seen = [(pose, fitness), (other_pose, float(other.quality.numpy()[0]))]
+                return self._tiebreak_global(frame, seen, k + 1, f"global alignments with two RANSAC seeds differ by "
+                                                                 f"{angle:.1f} deg and {move * 1e3:.0f} mm")
             result = other
         return result
+
+    def _global_seed(self, frame: Frame, k: int) -> Any:
+        """The frame's global alignment again with its ``k + 1``-th other RANSAC seed."""
+        self.align.lose()
+        return self.align(frame.data["motion_points"], source=None,
+                          seed=self.config.align.seed + frame.index + 7919 * (k + 1),
+                          **self._global_kwargs(frame.data.get("global_source")))
+
+    def _tiebreak_global(self, frame: Frame, seen: list, next_seed: int, detail: str) -> Any:
+        """After two seeds disagree, up to ``run.global_tiebreak_seeds`` more: the first that lands on
+        the pose of an earlier seed (one that reached ``run.global_min_fitness``) is accepted, since
+        wrong poses scatter from seed to seed and correct ones agree; else the frame is ambiguous.
+        Generated shots failed their first frame this way on 7 of 20 (slap and wrist, 10 seeds)."""
+        run = self.config.run
+        for k in range(next_seed, next_seed + run.global_tiebreak_seeds):
+            other = self._global_seed(frame, k)
+            other_pose = other.pose_numpy()
+            for p, f in seen:
+                angle, move = self._pose_change(other_pose, p)
+                if angle <= run.global_agree_deg and move <= run.global_agree_m and f >= run.global_min_fitness:
+                    frame.quality["align_tiebreak_seeds"] = float(k + 1 - next_seed)
+                    return other  # the align stage tracks on from its last call: this one
+            seen.append((other_pose, float(other.quality.numpy()[0])))
+        more = f", and {run.global_tiebreak_seeds} more agree with neither" if run.global_tiebreak_seeds else ""
+        frame.fail("alignment_ambiguous", detail + more)
+        return None
 
     def _bend_modes(self, surface: np.ndarray, top_m: float, load_beyond_m: float) -> np.ndarray:
         """Two linearised bend modes of the rest template, (2, V, 3) template-frame metres per radian

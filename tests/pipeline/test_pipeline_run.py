@@ -411,3 +411,45 @@ def test_a_jumping_frame_is_tracked_again_from_further_bends(generated_shot, tmp
     assert tries[-1][0] == best[0] and tries[-1][2] == best[2]
     np.testing.assert_allclose(tries[-1][3], best[3], atol=1e-12)
     assert all(frames[i][0] == "ok" and frames[i][1]["align_global"] == 0.0 for i in (4, 5)), frames
+
+
+@pytest.mark.parametrize("tiebreak,flipped", [(2, (1,)), (2, (1, 2, 3)), (0, (1,))])
+def test_disagreeing_global_seeds_are_settled_by_a_third(generated_shot, tmp_path: Path, device: str, monkeypatch,
+                                                          tiebreak, flipped) -> None:
+    """``run.global_tiebreak_seeds``: when the confirming RANSAC seed lands elsewhere, more seeds
+    are tried and the first that agrees with an earlier one is accepted; if none does (or there are
+    none), the frame fails as ``alignment_ambiguous``. (Wrong alignments are simulated: the seeds'
+    poses turned about the shaft, each by another angle, as wrong poses scatter.)"""
+    from stickwarp.align.stage import AlignStage
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    original = AlignStage.__call__
+    calls = []
+
+    def turned_over(self, points, *, source=None, seed=None, **kw):
+        result = original(self, points, source=source, seed=seed, **kw)
+        if result.mode == "global" and (seed - self.config.seed) % 7919 == 1:  # frame 1's seeds
+            k = (seed - self.config.seed) // 7919  # seed + 1 + 7919 k
+            calls.append(k)
+            if k in flipped:  # turned about the template's shaft (+z), each seed by its own angle
+                a = math.radians(180.0 - 50.0 * (k - 1))
+                turn = np.eye(4)
+                turn[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+                result.pose.assign((result.pose_numpy() @ turn)[None])
+        return result
+
+    monkeypatch.setattr(AlignStage, "__call__", turned_over)
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                          global_tiebreak_seeds=tiebreak))
+    run_shot(generated_shot[0], tmp_path / "out", device=device, frames=(1, 3), config=config,
+             on_frame=lambda f: seen.append((f.index, f.status, dict(f.quality))))
+    status, q = seen[0][1], seen[0][2]
+    assert calls[:2] == [0, 1] and q["align_confirm_deg"] > 170.0, (calls, q)
+    if tiebreak and len(flipped) == 1:
+        assert calls[:3] == [0, 1, 2], calls  # the first tie-break seed agrees with the first seed
+        assert status == "ok" and q["align_tiebreak_seeds"] == 1.0, (status, q)
+        assert seen[1][1] == "ok" and seen[1][2]["align_global"] == 0.0, seen[1]  # tracked on from it
+    else:
+        assert calls[:2 + tiebreak] == list(range(2 + tiebreak)), calls
+        assert status == "alignment_ambiguous" and "align_tiebreak_seeds" not in q, (status, q)
