@@ -179,6 +179,10 @@ class RunConfig:
             deg about the shaft on generated wrist shots (the next frame's tracking then jumped). At 8
             deg it rejected sound fits on loaded frames, where the curve's result stood 5-14 deg off
             (generated slap 3p seeds 7 and 9: angle RMS A-B 3.13 and 3.85 deg; at 25, 1.21 and 1.39).
+        surface_fit_max_shift_m: a fit whose centreline lies further than this (metres, the largest
+            distance over the shaft's samples) from the curve's is not used (``surface_shift_m`` in
+            the frame's quality; None: no limit): on wrist three-point seed 4 frame 27 a fit on 80
+            inliers of another surface put the stick 25 cm off and A-C read 138 deg, marked ok.
         surface_fit_pose: the fit's pose (the butt's section) becomes the frame's pose (the FEM's rigid
             warm start, the next frame's tracking start); off (the default): the alignment's stays, the
             FEM follows the fit's centreline only. On, the fitted poses jitter from frame to frame and
@@ -297,6 +301,7 @@ class RunConfig:
     surface_fit_iterations: int = 4
     surface_fit_out_of_plane: float = 0.02
     surface_fit_max_turn_deg: float = 25.0
+    surface_fit_max_shift_m: float | None = 0.10
     surface_fit_pose: bool = False
     surface_fit_pose_prior_deg: float | None = None
     surface_fit_pose_prior_m: float | None = None

@@ -652,20 +652,28 @@ class Pipeline:
         # the turn from the fit's own start: a loading's start is posed over the curve's surface, and
         # its butt section is already turned from the curve's by the bend it moved (measured against
         # the curve's, 8-22 deg on loaded generated frames, and the curve's result stood: 13 deg off)
-        inliers, rms, Rf, tf, Rs = _to_host(fit.inliers, fit.residual_rms_m, fit.rotation, fit.translation,
-                                            starts[best][0])
-        inliers, rms = float(inliers), float(rms)
+        line = S.centreline(fit, s, length_m=self.shaft_length).float()
+        # how far the curve's samples lie from the fit's centreline (nearest point: the two are
+        # parametrised over different lengths)
+        shift = torch.cdist(frame.data["curve_points"].float(), line).min(dim=1).values.max()
+        inliers, rms, Rf, tf, Rs, shift = _to_host(fit.inliers, fit.residual_rms_m, fit.rotation, fit.translation,
+                                                   starts[best][0], shift)
+        inliers, rms, shift = float(inliers), float(rms), float(shift)
         fitted, start = np.eye(4), np.eye(4)
         fitted[:3, :3], fitted[:3, 3], start[:3, :3] = Rf, tf, Rs
         turn, _ = self._pose_change(fitted, start)
-        frame.quality.update(surface_inliers=inliers, surface_rms_m=rms, surface_turn_deg=turn)
-        # too little of the surface seen, or a fit that turned the stick away from its start's pose
-        # (generated wrist shots: 40-50 deg about the shaft, and the next frame's tracking jumped): the
+        frame.quality.update(surface_inliers=inliers, surface_rms_m=rms, surface_turn_deg=turn, surface_shift_m=shift)
+        # too little of the surface seen, a fit that turned the stick away from its start's pose
+        # (generated wrist shots: 40-50 deg about the shaft, and the next frame's tracking jumped), or
+        # one whose centreline left the curve's (wrist three-point seed 4 frame 27: 80 inliers on
+        # another surface, the stick 25 cm off, A-C read 138 deg and the frame stayed ok): the
         # curve's result stands
-        if inliers < 50 or not math.isfinite(rms) or turn > run.surface_fit_max_turn_deg:
+        max_shift = run.surface_fit_max_shift_m
+        if (inliers < 50 or not math.isfinite(rms) or turn > run.surface_fit_max_turn_deg
+                or not math.isfinite(shift) or (max_shift is not None and shift > max_shift)):
             frame.quality["surface_fit_used"] = 0.0
             return
-        frame.data["curve_points"] = S.centreline(fit, s, length_m=self.shaft_length).float()
+        frame.data["curve_points"] = line
         if run.surface_fit_pose:
             frame.data["pose"] = fitted
         frame.data["aligned_vertices"] = fit.vertices.float()

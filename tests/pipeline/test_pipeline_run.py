@@ -184,6 +184,7 @@ def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, d
     assert len(ok) >= 3
     for q in ok:
         assert q["surface_fit_used"] == 1.0 and q["surface_inliers"] > 50 and q["surface_rms_m"] < 0.008
+        assert q["surface_shift_m"] < 0.06  # measured: 6-59 mm on a generated wrist shot's good frames
     e = evaluate_run(tmp_path / "sf", truth_dir)
     assert all(v < 3.0 for v in e.angle_rms_deg.values()), e.angle_rms_deg
     assert e.vertex_rms_m < 0.03, e.vertex_rms_m
@@ -453,3 +454,30 @@ def test_disagreeing_global_seeds_are_settled_by_a_third(generated_shot, tmp_pat
     else:
         assert calls[:2 + tiebreak] == list(range(2 + tiebreak)), calls
         assert status == "alignment_ambiguous" and "align_tiebreak_seeds" not in q, (status, q)
+
+
+def test_a_surface_fit_off_the_curve_is_not_used(generated_shot, tmp_path: Path, device: str, monkeypatch) -> None:
+    """``run.surface_fit_max_shift_m``: a surface fit whose centreline leaves the curve's (here moved
+    30 cm) is not used, and the frame keeps the curve's result."""
+    import dataclasses
+
+    from stickwarp.bendfit import surface as S
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    original = S.fit_surface_bend
+
+    def moved(*args, **kwargs):
+        fit = original(*args, **kwargs)
+        return dataclasses.replace(fit, translation=fit.translation + 0.3, vertices=fit.vertices + 0.3)
+
+    monkeypatch.setattr(S, "fit_surface_bend", moved)
+    runs = {}
+    for limit in (0.10, None):
+        seen = []
+        config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_max_shift_m=limit))
+        run_shot(generated_shot[0], tmp_path / f"out{limit}", device=device, frames=(1, 3), config=config,
+                 on_frame=lambda f: seen.append((f.status, dict(f.quality))))
+        runs[limit] = seen
+    for status, q in runs[0.10]:
+        assert status == "ok" and q["surface_shift_m"] > 0.25 and q["surface_fit_used"] == 0.0, q
+    assert all(q["surface_fit_used"] == 1.0 for _, q in runs[None][:1]), runs[None]
