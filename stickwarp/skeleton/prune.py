@@ -209,15 +209,24 @@ class ProximityPruner:
         """Number of valid points at the start of the next :meth:`launch`'s buffer (a device write)."""
         self.n_points.fill_(int(n_points))
 
-    def launch(self, points: wp.array, vertices: wp.array) -> None:
-        """The pruning's device work on fixed shapes (capturable): grid build, normals, prune."""
+    def build_grid(self, vertices: wp.array) -> None:
+        """The hash grid over the template's vertices, outside a graph capture: a ``HashGrid.build``
+        captured in a CUDA graph was not rebuilt on replay (H100, Warp 1.20.1: every replay
+        searched the first frame's vertices; 409 points kept where direct launches kept 785, and no
+        pipeline frame after the first was measured). The ICP builds its grid the same way."""
+        self.grid.build(vertices, self.config.radius_m)
+
+    def launch(self, points: wp.array, vertices: wp.array, *, build_grid: bool = True) -> None:
+        """The pruning's device work on fixed shapes: grid build (``build_grid``; capture the rest
+        only, after :meth:`build_grid`), normals, prune."""
         n = points.shape[0]
         if n > self.capacity:
             raise ValueError(f"points: {n} exceed the pruner's capacity {self.capacity}")
         if vertices.shape[0] != self.n_vertices:
             raise ValueError(f"vertices: expected {self.n_vertices} template vertices, got {vertices.shape[0]}")
         cfg = self.config
-        self.grid.build(vertices, cfg.radius_m)
+        if build_grid:
+            self.build_grid(vertices)
         self.normals.zero_()
         self.counters.zero_()
         wp.launch(K.template_normals_accumulate, dim=self.faces.shape[0], inputs=[vertices, self.faces, self.normals], device=self.device)

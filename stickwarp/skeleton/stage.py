@@ -100,7 +100,9 @@ class SkeletonStage:
         self.config = cfg = config or SkeletonConfig()
         self.device = device
         self.capacity = int(capacity)
-        self.use_graph = bool(use_graph) and wp.get_device(device).is_cuda and cuda_graphs_allowed()
+        # the registration caps rebuild a hash grid between the kernels, which a graph does not replay
+        self.use_graph = (bool(use_graph) and wp.get_device(device).is_cuda and cuda_graphs_allowed()
+                          and not cfg.prune.register_caps_m)
         self._graph = None
         self.points_buf = wp.zeros(self.capacity, dtype=wp.vec3, device=device)
         self.vertices_buf = wp.zeros(len(template.surface_vertices), dtype=wp.vec3, device=device)
@@ -181,11 +183,14 @@ class SkeletonStage:
         self.pruner.set_count(n)
         if not self.use_graph:
             self._launch()
-        elif self._graph is None:
-            self._launch()  # loads the modules; the capture must not compile
+            torch_waits_for_warp(self.device)
+            return self.skeleton
+        self.pruner.build_grid(self.vertices_buf)  # outside the graph, which would not rebuild it
+        if self._graph is None:
+            self._launch(build_grid=False)  # loads the modules; the capture must not compile
             try:
                 with wp.ScopedCapture(device=self.device) as capture:
-                    self._launch()
+                    self._launch(build_grid=False)
                 self._graph = capture.graph
             except Exception as exc:  # noqa: BLE001 - e.g. a driver without conditional graph nodes
                 import warnings
@@ -213,11 +218,11 @@ class SkeletonStage:
         self._graph = None
         self._make_views()
 
-    def _launch(self) -> None:
+    def _launch(self, *, build_grid: bool = True) -> None:
         cfg, d = self.config, self.device
         vertices = self.vertices_buf
         wp.launch(K.anchor_points, dim=2, inputs=[vertices, self.anchor_index, self.anchor_weight], outputs=[self.anchors, self.axis], device=d)
-        self.pruner.launch(self.points_buf, vertices)
+        self.pruner.launch(self.points_buf, vertices, build_grid=build_grid)
         self.solver(self.pruner.recentred, self.pruner.skeleton_input, self.axis)
         self.bin_sum.zero_()
         self.bin_u.zero_()

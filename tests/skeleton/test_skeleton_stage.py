@@ -153,3 +153,53 @@ def test_graph_replay_matches_direct_launches_frame_after_frame(shot, device):
         assert qa["skeleton_input_points"] > 100, f"frame {t}: {qa}"
         assert np.array_equal(a.bin_count.numpy(), b.bin_count.numpy()), f"frame {t}"
         torch.testing.assert_close(a.samples[a.active], b.samples[b.active], atol=1e-5, rtol=0)
+
+
+def test_graph_path_builds_the_grid_outside_the_capture(shot, monkeypatch):
+    """The graph path's structure, checked on the CPU: the hash grid is rebuilt eagerly each frame
+    and never inside the capture (a ``HashGrid.build`` captured in a CUDA graph was not rebuilt on
+    replay: H100, 2026-12-21, every replay searched the first frame's vertices). The capture and
+    the replay are emulated: the replay re-runs the captured launches, without the build."""
+    import contextlib
+
+    import warp as wp
+
+    from stickwarp.io.ply import read_ply
+    from stickwarp.template import make_stick
+
+    truth = shot.with_name(shot.name + "_truth")
+    V = np.load(truth / "vertices.npy")
+    origin = left_camera_centre(shot)
+    graphed = SkeletonStage(make_stick(), SkeletonConfig(), "cpu", capacity=110_000, view_origin=origin)
+    direct = SkeletonStage(make_stick(), SkeletonConfig(), "cpu", capacity=110_000, view_origin=origin)
+    graphed.use_graph = True  # CPU stages launch directly; here the graph path runs with a fake capture
+    capturing = [False]
+    builds = {"inside": 0, "outside": 0}
+    build = wp.HashGrid.build
+
+    def counted_build(self, *a, **k):
+        builds["inside" if capturing[0] else "outside"] += 1
+        return build(self, *a, **k)
+
+    @contextlib.contextmanager
+    def fake_capture(device=None):
+        capturing[0] = True
+        try:
+            yield types.SimpleNamespace(graph="captured")
+        finally:
+            capturing[0] = False
+
+    monkeypatch.setattr(wp.HashGrid, "build", counted_build)
+    monkeypatch.setattr(wp, "ScopedCapture", fake_capture)
+    monkeypatch.setattr(wp, "capture_launch", lambda graph: graphed._launch(build_grid=False))
+    for t in range(2, 6):  # the first call captures, the others replay
+        pts, _ = read_ply(shot / "clouds" / f"{t:06d}.ply")
+        verts = torch.as_tensor(V[t], dtype=torch.float32)
+        a, b = graphed.run(torch.as_tensor(pts), verts), direct.run(torch.as_tensor(pts), verts)
+        assert graphed._graph == "captured"
+        qa = {k: float(v) for k, v in graphed.quality().items()}
+        qb = {k: float(v) for k, v in direct.quality().items()}
+        assert qa == pytest.approx(qb, rel=1e-6, abs=1e-7), f"frame {t}"
+        assert np.array_equal(a.bin_count.numpy(), b.bin_count.numpy()), f"frame {t}"
+    assert builds["inside"] == 0
+    assert builds["outside"] >= 4 + 4  # one a frame each (graphed and direct)
