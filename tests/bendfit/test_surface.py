@@ -23,7 +23,8 @@ def _state(profile: str, shot: str = "slap", seed: int = 0):
 
 def _angles(fit_R, fit_t, bend, markers: dict, L: float, pairs) -> dict:
     names = list(markers)
-    rest = torch.as_tensor(np.concatenate([np.asarray(markers[n], np.float64).reshape(3, 3) for n in names]))
+    rest = torch.as_tensor(np.concatenate([np.asarray(markers[n], np.float64).reshape(3, 3) for n in names]),
+                           device=bend.device)  # the fit's device (CUDA: the tests failed on mixed devices)
     v, _ = S.deform_template(rest, bend, length_m=L)
     v = v @ fit_R.T + fit_t
     got = bend_angles_deg({n: v[3 * k:3 * k + 3] for k, n in enumerate(names)},
@@ -255,7 +256,7 @@ def _kappa_at(bend: torch.Tensor, s: float, reference_m: float = 0.6) -> torch.T
     """Both curvature components (2,) of bend parameters (8,) at arc length ``s``, 1/m."""
     k = bend[:6].reshape(2, 3)
     if s < float(bend[6]):
-        return torch.zeros(2, dtype=bend.dtype)
+        return torch.zeros(2, dtype=bend.dtype, device=bend.device)
     return k[:, 0] + k[:, 1] * (s - reference_m) + k[:, 2] * max(0.0, s - float(bend[7]))
 
 

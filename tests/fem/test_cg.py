@@ -106,8 +106,10 @@ def test_fused_cg_matches_the_earlier_cg(device, preconditioner):
         x_f = fused.step(targets * f).numpy()
         x_e = earlier.step(targets * f).numpy()
         it_f, it_e = sum(fused.last_cg_iterations()), sum(earlier.last_cg_iterations())
-        # measured on CPU: 56/51 and 56/51 iterations (two-level), 581/512 and 583/513 (Jacobi)
-        assert abs(it_f - it_e) <= max(2, 0.02 * it_e)
+        # measured on CPU: 56/51 and 56/51 iterations (two-level), 581/512 and 583/513 (Jacobi); on
+        # the H100 Jacobi's 500-odd float32 iterations drift with the atomics' order: 512 against
+        # 536 in one run (4.5 %), within 2 % in the next
+        assert abs(it_f - it_e) <= max(2, (0.02 if fused.device.is_cpu else 0.06) * it_e)
         # float32 CG vectors: both stop within the tolerance, at iterates that differ by float32
         # rounding amplified by the beam's conditioning. Measured on CPU, two steps: 1.4e-8 and
         # 3.8e-8 (two-level), 4.9e-8 and 1.9e-8 (Jacobi) of |x|; 0.8-3.3e-7 of the displacement
@@ -128,11 +130,19 @@ def test_iterations_past_convergence_are_noops(device):
         solve._iteration()
     np.testing.assert_array_equal(solver._dx[0].numpy(), dx)
     assert solver.last_cg_iterations() == its
-    # a loop of 4 iterations a trip (CUDA's choice) ends on the same solution and count
+    # a loop of 4 iterations a trip (CUDA's choice) ends on the same solution and count: bit-equal on
+    # the CPU; on CUDA a new solve sums its float64 block reductions by atomics in another order
+    def same_solve():
+        if solver.device.is_cpu:
+            np.testing.assert_array_equal(solver._dx[0].numpy(), dx)
+            assert solver.last_cg_iterations() == its
+        else:
+            np.testing.assert_allclose(solver._dx[0].numpy(), dx, rtol=0, atol=1e-5 * np.abs(dx).max())
+            assert abs(solver.last_cg_iterations()[0] - its[0]) <= 1
+
     solve.unroll = 4
     solve()
-    np.testing.assert_array_equal(solver._dx[0].numpy(), dx)
-    assert solver.last_cg_iterations() == its
+    same_solve()
     # the same solve with the host test every 7 iterations (as on CUDA outside a graph) agrees
     w = solver._cg_work
     w.work.zero_()
@@ -143,8 +153,7 @@ def test_iterations_past_convergence_are_noops(device):
         for _ in range(7):
             solve._iteration()
         done += 7
-    np.testing.assert_array_equal(solver._dx[0].numpy(), dx)
-    assert solver.last_cg_iterations() == its
+    same_solve()
 
 
 def test_launches_per_cg_iteration(device):
