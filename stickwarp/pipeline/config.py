@@ -149,7 +149,9 @@ class RunConfig:
             ``bend_mode_axes``; the best ICP fitness of the tries that pass is kept
             (``track_retry_bend_deg`` in the frame's quality). At a slap shot's bend rise the rigid
             ICP of the last bend slipped (slap seed 7: 26 deg from its prediction, frames 6-11
-            lost). Each costs one tracking ICP, on jumping frames only; empty: off.
+            lost). Only on the frame right after a measured one: in re-acquisitions (gap > 1) the
+            tries passed with wrong bends (slap three-point seed 3 frames 13-14 read +9 and +6 deg).
+            Each costs one tracking ICP, on jumping frames only; empty: off.
         bend_mode_top_m, bend_mode_load_m: the modes' clamp (arc length from the butt, m) and load
             point (past the heel, m): curvature falling linearly from the clamp to the load.
         skeleton_butt_exclude_m: cloud points whose nearest aligned-template vertex has rest z under

@@ -274,8 +274,9 @@ class Pipeline:
         slot = self.align.last_slot
         before = dict(frame.quality)
         self._align_from(frame, predict=predict)
-        if frame.status != "tracking_jump" or not run.track_retry_bend_deg or slot is None:
-            return
+        if (frame.status != "tracking_jump" or not run.track_retry_bend_deg or slot is None
+                or frame.index - self.tracking.index != 1):
+            return  # only right after a measured frame: a re-acquisition's retries took wrong bends
         start = self.align.slot_pose(slot)  # one call since: still in the ring
         first = (frame.status, frame.detail, dict(frame.quality))
         tries = [(axis, math.radians(deg)) for axis in run.bend_mode_axes for deg in run.track_retry_bend_deg]
