@@ -755,7 +755,8 @@ class Pipeline:
         """After two seeds disagree, up to ``run.global_tiebreak_seeds`` more: the first that lands on
         the pose of an earlier seed (one that reached ``run.global_min_fitness``) is accepted, since
         wrong poses scatter from seed to seed and correct ones agree; else the frame is ambiguous.
-        Generated shots failed their first frame this way on 7 of 20 (slap and wrist, 10 seeds)."""
+        Generated shots failed their first frame this way on 5 of 20 (slap and wrist, 10 seeds); 4 of
+        them are settled by a third seed."""
         run = self.config.run
         for k in range(next_seed, next_seed + run.global_tiebreak_seeds):
             other = self._global_seed(frame, k)
