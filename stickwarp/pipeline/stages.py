@@ -254,9 +254,7 @@ class Pipeline:
                 if frame.status not in ("tracking_lost", "tracking_jump", "alignment_failed"):
                     return
                 tries += 1  # what the failed try reported goes with it
-                frame.quality = {**before, "align_reacquire_failed": float(tries)}
-                frame.status, frame.detail = STATUS_OK, ""
-                frame.data.pop("pose", None)
+                _retry(frame, {**before, "align_reacquire_failed": float(tries)})
             self.align.lose()
             self.tracking = _Tracking()
         if self.tracking.pose is not None:
@@ -282,9 +280,7 @@ class Pipeline:
         tries = [(axis, math.radians(deg)) for axis in run.bend_mode_axes for deg in run.track_retry_bend_deg]
 
         def attempt(offset):
-            frame.quality = dict(before)
-            frame.status, frame.detail = STATUS_OK, ""
-            frame.data.pop("pose", None)
+            _retry(frame, dict(before))
             self.align.resume(start)
             self._align_from(frame, predict=predict, bend_offset=offset)
             return frame.quality.get("align_fitness", -1.0) if frame.ok else None
@@ -295,8 +291,7 @@ class Pipeline:
             frame.status, frame.detail, frame.quality = first
             frame.quality["track_retries_failed"] = float(len(tries))
             frame.data.pop("pose", None)
-            self.align.resume(start)  # as after the first try: the frame fails, the next re-acquires
-            return
+            return  # the frame fails: the loop's ``lost`` hook resets the align stage
         best = max(passed, key=lambda k: fits[k])
         if best != len(tries) - 1:
             attempt(tries[best])  # again, so that the align stage goes on from it (deterministic)
@@ -948,6 +943,13 @@ class Pipeline:
                     arrays[f"mask_{side}_packed"] = np.packbits(mask.bool().cpu().numpy(), axis=-1)
                     arrays["mask_shape"] = np.asarray(mask.shape, dtype=np.int32)
         return arrays
+
+
+def _retry(frame: Frame, quality: dict) -> None:
+    """Clears a failed alignment try from ``frame`` (status, pose) before the next, with ``quality``."""
+    frame.quality = quality
+    frame.status, frame.detail = STATUS_OK, ""
+    frame.data.pop("pose", None)
 
 
 def _to_host(*tensors: torch.Tensor) -> list[np.ndarray]:

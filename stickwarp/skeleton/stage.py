@@ -183,22 +183,22 @@ class SkeletonStage:
         self.pruner.set_count(n)
         if not self.use_graph:
             self._launch()
-            torch_waits_for_warp(self.device)
-            return self.skeleton
-        self.pruner.build_grid(self.vertices_buf)  # outside the graph, which would not rebuild it
-        if self._graph is None:
-            self._launch(build_grid=False)  # loads the modules; the capture must not compile
-            try:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self._launch(build_grid=False)
-                self._graph = capture.graph
-            except Exception as exc:  # noqa: BLE001 - e.g. a driver without conditional graph nodes
-                import warnings
-
-                warnings.warn(f"SkeletonStage: CUDA graph capture failed ({exc}); launching kernels directly", stacklevel=2)
-                self.use_graph = False
         else:
-            wp.capture_launch(self._graph)
+            self.pruner.build_grid(self.vertices_buf)  # outside the graph, which would not rebuild it
+            if self._graph is None:
+                self._launch(build_grid=False)  # loads the modules; the capture must not compile
+                try:
+                    with wp.ScopedCapture(device=self.device) as capture:
+                        self._launch(build_grid=False)
+                    self._graph = capture.graph
+                except Exception as exc:  # noqa: BLE001 - e.g. a driver without conditional graph nodes
+                    import warnings
+
+                    warnings.warn(f"SkeletonStage: CUDA graph capture failed ({exc}); launching kernels directly",
+                                  stacklevel=2)
+                    self.use_graph = False
+            else:
+                wp.capture_launch(self._graph)
         torch_waits_for_warp(self.device)  # the views are read by torch next
         return self.skeleton
 
