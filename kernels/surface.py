@@ -33,3 +33,451 @@ def surface_ray_hit_kernel(
         hit_vertices[tid] = wp.vec3i(-1, -1, -1)
         hit_bary[tid] = wp.vec3(0.0, 0.0, 0.0)
         hit_t[tid] = -1.0
+
+
+# --- the bend model of ``stickwarp.bendfit.surface.deform_template``, fused (float64) -------------
+# The torch version is ~90 small ops per call, and the surface fit calls it ~100 times a frame: on
+# a GPU every op is a launch (H200, 2026-12-21: 1.7 ms of host time per call, the curve stage
+# 400-500 ms a frame). Here: one launch for the centreline tables, one for the vertices.
+
+
+@wp.func
+def surface_curvature_integral(s: wp.float64, st: wp.float64, sb: wp.float64, a: wp.float64, b: wp.float64,
+                               c: wp.float64, reference: wp.float64) -> wp.float64:
+    """``w(s)`` of :func:`stickwarp.bendfit.model.curvature_integral` (one component)."""
+    d = wp.max(s, st)
+    hinge = wp.max(s - sb, wp.float64(0.0))
+    half = wp.float64(0.5)
+    return a * (d - st) + half * b * ((d - reference) * (d - reference) - (st - reference) * (st - reference)) \
+        + half * c * hinge * hinge
+
+
+@wp.func
+def surface_rotation(w1: wp.float64, w2: wp.float64) -> wp.mat33d:
+    """``Rot((w1, w2, 0))`` by Rodrigues, written as :func:`stickwarp.bendfit.model.rotation_vector_matrix`
+    (``I + sinc(t) K + 0.5 sinc(t / 2)^2 K^2``, smooth at 0)."""
+    return surface_rotation_vector(wp.vec3d(w1, w2, wp.float64(0.0)))
+
+
+@wp.func
+def surface_sinc(x: wp.float64) -> wp.float64:
+    """``sin(x) / x``, 1 at 0 (two series terms below 1e-4: their error is under 1e-17)."""
+    if wp.abs(x) < wp.float64(1.0e-4):
+        return wp.float64(1.0) - x * x / wp.float64(6.0)
+    return wp.sin(x) / x
+
+
+@wp.func
+def surface_rotation_vector(v: wp.vec3d) -> wp.mat33d:
+    """Rotation matrix of a rotation vector ``v`` (radians), as ``rotation_vector_matrix``."""
+    theta = wp.length(v)
+    z = wp.float64(0.0)
+    K = wp.mat33d(z, -v[2], v[1], v[2], z, -v[0], -v[1], v[0], z)
+    a = surface_sinc(theta)
+    h = surface_sinc(wp.float64(0.5) * theta)
+    b = wp.float64(0.5) * h * h
+    return wp.identity(n=3, dtype=wp.float64) + a * K + b * (K * K)
+
+
+@wp.func
+def surface_section(bends: wp.array2d(dtype=wp.float64), k: int, s: wp.float64, reference: wp.float64) -> wp.mat33d:
+    """The section rotation at arc length ``s`` of bend ``k`` (its 8 parameters: ``a, b, c`` per
+    component, then the knots ``s_t, s_b``)."""
+    st = bends[k, 6]
+    sb = bends[k, 7]
+    w1 = surface_curvature_integral(s, st, sb, bends[k, 0], bends[k, 1], bends[k, 2], reference)
+    w2 = surface_curvature_integral(s, st, sb, bends[k, 3], bends[k, 4], bends[k, 5], reference)
+    return surface_rotation(w1, w2)
+
+
+@wp.kernel
+def surface_centreline_table_kernel(
+    bends: wp.array2d(dtype=wp.float64),
+    length: wp.float64,
+    reference: wp.float64,
+    table: wp.array2d(dtype=wp.vec3d),
+):
+    """Per bend: the centreline ``c(s) = integral_0^s Q(u) e_z du`` on ``T`` uniform samples from 0
+    to ``length`` by the trapezoid rule (the samples as ``torch.linspace`` places them)."""
+    k = wp.tid()
+    n = table.shape[1]
+    step = length / wp.float64(n - 1)
+    halfway = n / 2
+    c = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+    table[k, 0] = c
+    prev = surface_section(bends, k, wp.float64(0.0), reference) * wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+    for j in range(1, n):
+        s = step * wp.float64(j)
+        if j >= halfway:
+            s = length - step * wp.float64(n - 1 - j)
+        tangent = surface_section(bends, k, s, reference) * wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+        c = c + (wp.float64(0.5) * step) * (tangent + prev)
+        table[k, j] = c
+        prev = tangent
+
+
+@wp.kernel
+def surface_deform_kernel(
+    rest: wp.array(dtype=wp.vec3d),
+    arc: wp.array(dtype=wp.float64),
+    bends: wp.array2d(dtype=wp.float64),
+    table: wp.array2d(dtype=wp.vec3d),
+    reference: wp.float64,
+    step: wp.float64,
+    posed: int,
+    rotation: wp.array(dtype=wp.mat33d),
+    translation: wp.array(dtype=wp.vec3d),
+    centre: wp.array(dtype=wp.vec3d),
+    deltas: wp.array2d(dtype=wp.float64),
+    write_sections: int,
+    vertices: wp.array2d(dtype=wp.vec3d),
+    sections: wp.array2d(dtype=wp.mat33d),
+):
+    """Per (bend, vertex): the bent vertex ``c(s) + Q(s) (x, y, z - s)``, template frame; with
+    ``posed``, then ``x -> rotation x + translation`` and the increment of ``deltas[k]`` (a rotation
+    vector about ``centre``, then a translation: ``stickwarp.bendfit.surface._posed_batch``); the
+    pose's values are one-element arrays, read on the device."""
+    k, i = wp.tid()
+    p = rest[i]
+    s = arc[i]
+    n = table.shape[1]
+    f = s / step
+    j = wp.clamp(int(wp.floor(f)), 0, n - 2)
+    f = f - wp.float64(j)
+    c0 = table[k, j]
+    c = c0 + f * (table[k, j + 1] - c0)
+    Q = surface_section(bends, k, s, reference)
+    x = c + Q * wp.vec3d(p[0], p[1], p[2] - s)
+    if posed != 0:
+        x = rotation[0] * x + translation[0] - centre[0]
+        dR = surface_rotation_vector(wp.vec3d(deltas[k, 0], deltas[k, 1], deltas[k, 2]))
+        x = dR * x + centre[0] + wp.vec3d(deltas[k, 3], deltas[k, 4], deltas[k, 5])
+    vertices[k, i] = x
+    if write_sections != 0:
+        sections[k, i] = Q
+
+
+# --- one damped Gauss-Newton step of ``fit_surface_bend`` after its normal equations -------------
+# Priors, damping, the 14 x 14 solve, the pose's fold and the knots' clamp were ~70 small torch ops
+# per iteration; here one single-thread launch that updates the fit's state in place.
+
+
+@wp.func
+def surface_log_rotation(R: wp.mat33d) -> wp.vec3d:
+    """Rotation vector of a rotation matrix (angles below pi), as ``surface._log_so3``."""
+    w = wp.vec3d(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]) * wp.float64(0.5)
+    s = wp.length(w)
+    c = wp.clamp((R[0, 0] + R[1, 1] + R[2, 2] - wp.float64(1.0)) * wp.float64(0.5), wp.float64(-1.0), wp.float64(1.0))
+    angle = wp.atan2(s, c)
+    if s > wp.float64(1.0e-12):
+        return w * (angle / s)
+    return w
+
+
+@wp.kernel
+def surface_gn_step_kernel(
+    normal: wp.array2d(dtype=wp.float64),
+    gradient: wp.array(dtype=wp.float64),
+    weight_sum: wp.array(dtype=wp.float64),
+    inv_var: wp.array(dtype=wp.float64),
+    mean: wp.array(dtype=wp.float64),
+    prior_scale_sq: wp.float64,
+    use_load: int,
+    load_arc: wp.float64,
+    load_inv_var: wp.float64,
+    reference: wp.float64,
+    use_pose: int,
+    pose_inv_var: wp.array(dtype=wp.float64),
+    rotation_start: wp.array(dtype=wp.mat33d),
+    translation_start: wp.array(dtype=wp.vec3d),
+    rest_centroid: wp.array(dtype=wp.vec3d),
+    damping: wp.float64,
+    length: wp.float64,
+    min_gap: wp.float64,
+    centre: wp.array(dtype=wp.vec3d),
+    rotation: wp.array(dtype=wp.mat33d),
+    translation: wp.array(dtype=wp.vec3d),
+    bend: wp.array(dtype=wp.float64),
+    work: wp.array2d(dtype=wp.float64),
+    rhs: wp.array(dtype=wp.float64),
+    solved: wp.array(dtype=int),
+):
+    """The step ``delta = -(A + diag(prior + lm))^-1 g`` of ``stickwarp.bendfit.surface.fit_surface_bend``
+    (unknowns: rotation vector 3, translation 3, bend 8), then ``R, t`` folded and the knots clamped,
+    in place. ``A, g``: the weighted normal equations of the data; the priors (bend toward ``mean``,
+    the blade load point's curvature toward zero, the pose toward its start) scaled by
+    ``k = sum(w) * prior_scale^2``; Levenberg-Marquardt damping relative to ``A``'s diagonal. The
+    matrix is symmetric positive definite (damping > 0): a Cholesky solve; a failed one (NaN input)
+    leaves the state unchanged and ``solved[0] = 0``."""
+    n = 14
+    zero = wp.float64(0.0)
+    k = weight_sum[0] * prior_scale_sq
+    for i in range(n):
+        rhs[i] = gradient[i]
+        for j in range(n):
+            work[i, j] = normal[i, j]
+    for i in range(8):
+        rhs[6 + i] = rhs[6 + i] + k * inv_var[i] * (bend[i] - mean[i])
+    if use_load != 0:
+        hinge = wp.max(load_arc - bend[7], zero)
+        jk1 = load_arc - reference
+        kl = k * load_inv_var
+        for comp in range(2):  # per component, in order (as the torch step)
+            o = 6 + 3 * comp
+            ka = bend[3 * comp + 0]
+            kb = bend[3 * comp + 1]
+            kc = bend[3 * comp + 2]
+            e_l = ka + kb * jk1 + kc * hinge
+            j13 = zero
+            if hinge > zero:
+                j13 = -kc
+            # the row: 1, jk1, hinge at o..o+2 and j13 at 13
+            for a in range(4):
+                ia = o + a
+                va = wp.float64(1.0)
+                if a == 1:
+                    va = jk1
+                if a == 2:
+                    va = hinge
+                if a == 3:
+                    ia = 13
+                    va = j13
+                for b in range(4):
+                    ib = o + b
+                    vb = wp.float64(1.0)
+                    if b == 1:
+                        vb = jk1
+                    if b == 2:
+                        vb = hinge
+                    if b == 3:
+                        ib = 13
+                        vb = j13
+                    work[ia, ib] = work[ia, ib] + kl * va * vb
+                rhs[ia] = rhs[ia] + kl * e_l * va
+    R = rotation[0]
+    t = translation[0]
+    if use_pose != 0:
+        R0 = rotation_start[0]
+        e_r = surface_log_rotation(R * wp.transpose(R0))
+        e_t = (R - R0) * rest_centroid[0] + t - translation_start[0]
+        for i in range(3):
+            rhs[i] = rhs[i] + k * pose_inv_var[i] * e_r[i]
+            rhs[3 + i] = rhs[3 + i] + k * pose_inv_var[3 + i] * e_t[i]
+    # damping from the diagonal after the load prior, as the torch step
+    trace6 = zero
+    for i in range(6):
+        trace6 = trace6 + work[i, i]
+    lam = damping * wp.max(trace6, wp.float64(1.0e-12)) / wp.float64(6.0) + wp.float64(1.0e-12)
+    for i in range(n):
+        d = work[i, i]
+        p = zero
+        if i < 6:
+            p = lam
+            if use_pose != 0:
+                p = p + k * pose_inv_var[i]
+        else:
+            p = k * inv_var[i - 6] + damping * d + wp.float64(1.0e-12)
+        work[i, i] = d + p
+    # Cholesky, lower triangle in place
+    ok = int(1)
+    for j in range(n):
+        s = work[j, j]
+        for m in range(j):
+            s = s - work[j, m] * work[j, m]
+        if not (s > zero):
+            ok = 0
+        else:
+            s = wp.sqrt(s)
+            work[j, j] = s
+            for i in range(j + 1, n):
+                v = work[i, j]
+                for m in range(j):
+                    v = v - work[i, m] * work[j, m]
+                work[i, j] = v / s
+    solved[0] = ok
+    if ok == 0:
+        return
+    for i in range(n):  # L y = g
+        v = rhs[i]
+        for m in range(i):
+            v = v - work[i, m] * rhs[m]
+        rhs[i] = v / work[i, i]
+    for ii in range(n):  # L^T x = y
+        i = n - 1 - ii
+        v = rhs[i]
+        for m in range(i + 1, n):
+            v = v - work[m, i] * rhs[m]
+        rhs[i] = v / work[i, i]
+    # delta = -x: fold the pose, then the bend and its knots
+    dR = surface_rotation_vector(wp.vec3d(-rhs[0], -rhs[1], -rhs[2]))
+    c = centre[0]
+    rotation[0] = dR * R
+    translation[0] = dR * (t - c) + c + wp.vec3d(-rhs[3], -rhs[4], -rhs[5])
+    for i in range(8):
+        bend[i] = bend[i] - rhs[6 + i]
+    st = wp.clamp(bend[6], zero, length - wp.float64(2.0) * min_gap)
+    sb = wp.min(wp.max(bend[7], st + min_gap), length)
+    bend[6] = st
+    bend[7] = sb
+
+
+@wp.kernel
+def surface_ray_pairs_kernel(
+    mesh: wp.uint64,
+    eye: wp.array(dtype=wp.vec3d),
+    points: wp.array(dtype=wp.vec3),
+    points64: wp.array(dtype=wp.vec3d),
+    max_t: float,
+    faces: wp.array(dtype=wp.int32),
+    vertices: wp.array(dtype=wp.vec3d),
+    usable: wp.array(dtype=wp.int32),
+    radius: wp.float64,
+    occluder: wp.float64,
+    hit_vertices: wp.array(dtype=wp.vec3i),
+    hit_bary: wp.array(dtype=wp.vec3d),
+    normals: wp.array(dtype=wp.vec3d),
+    residuals: wp.array(dtype=wp.float64),
+    weights: wp.array(dtype=wp.float64),
+    inside: wp.array(dtype=wp.int32),
+    used: wp.array(dtype=wp.int32),
+):
+    """Per cloud point, the ray pairing of ``fit_surface_bend`` (``raycast``) in one pass: the hit
+    face's vertices (clamped to 0 on a miss) and barycentric weights, its unit normal toward the
+    camera, the point-to-plane residual (metres), whether the pair is within the Tukey cut-off
+    (hit, not in front of the hit by more than ``occluder``, a face with a usable vertex, residual
+    under ``radius``) and its Tukey weight (0 outside); the vertices of a pair inside are marked in
+    ``used`` (zeroed by the caller)."""
+    tid = wp.tid()
+    e = eye[0]
+    ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
+    d = wp.normalize(points[tid] - ef)
+    q = wp.mesh_query_ray(mesh, ef, d, max_t)
+    zero = wp.float64(0.0)
+    hv = wp.vec3i(0, 0, 0)
+    hb = wp.vec3d(zero, zero, zero)
+    ht = wp.float64(-1.0)
+    hit = int(0)
+    if q.result:
+        f = q.face
+        hv = wp.vec3i(faces[3 * f + 0], faces[3 * f + 1], faces[3 * f + 2])
+        hb = wp.vec3d(wp.float64(q.u), wp.float64(q.v), wp.float64(1.0 - q.u - q.v))
+        ht = wp.float64(q.t)
+        hit = 1
+    p = points64[tid]
+    v0 = vertices[hv[0]]
+    v1 = vertices[hv[1]]
+    v2 = vertices[hv[2]]
+    x_hit = hb[0] * v0 + hb[1] * v1 + hb[2] * v2
+    nf = wp.cross(v1 - v0, v2 - v0)
+    nf = nf / wp.max(wp.length(nf), wp.float64(1.0e-18))
+    rp = p - e
+    dist = wp.length(rp)
+    if wp.dot(nf, rp / dist) > zero:  # toward the camera
+        nf = -nf
+    front = dist < ht - occluder
+    r = wp.dot(x_hit - p, nf)
+    u = r / radius
+    use = usable[hv[0]] != 0 or usable[hv[1]] != 0 or usable[hv[2]] != 0
+    ok = hit != 0 and not front and wp.abs(u) < wp.float64(1.0) and use
+    hit_vertices[tid] = hv
+    hit_bary[tid] = hb
+    normals[tid] = nf
+    residuals[tid] = r
+    w = zero
+    inside[tid] = 0
+    if ok:
+        w = (wp.float64(1.0) - u * u) * (wp.float64(1.0) - u * u)
+        inside[tid] = 1
+        if hb[0] != zero:
+            used[hv[0]] = 1
+        if hb[1] != zero:
+            used[hv[1]] = 1
+        if hb[2] != zero:
+            used[hv[2]] = 1
+    weights[tid] = w
+
+
+@wp.func
+def surface_posed_vertex(
+    rest: wp.array(dtype=wp.vec3d),
+    arc: wp.array(dtype=wp.float64),
+    bends: wp.array2d(dtype=wp.float64),
+    table: wp.array2d(dtype=wp.vec3d),
+    reference: wp.float64,
+    step: wp.float64,
+    rotation: wp.mat33d,
+    translation: wp.vec3d,
+    centre: wp.vec3d,
+    deltas: wp.array2d(dtype=wp.float64),
+    k: int,
+    i: int,
+) -> wp.vec3d:
+    """Vertex ``i`` bent by bend ``k``, posed, then moved by increment ``k`` (``surface_deform_kernel``)."""
+    p = rest[i]
+    s = arc[i]
+    n = table.shape[1]
+    f = s / step
+    j = wp.clamp(int(wp.floor(f)), 0, n - 2)
+    f = f - wp.float64(j)
+    c0 = table[k, j]
+    c = c0 + f * (table[k, j + 1] - c0)
+    Q = surface_section(bends, k, s, reference)
+    x = c + Q * wp.vec3d(p[0], p[1], p[2] - s)
+    x = rotation * x + translation - centre
+    dR = surface_rotation_vector(wp.vec3d(deltas[k, 0], deltas[k, 1], deltas[k, 2]))
+    return dR * x + centre + wp.vec3d(deltas[k, 3], deltas[k, 4], deltas[k, 5])
+
+
+@wp.kernel
+def surface_posed_used_kernel(
+    rest: wp.array(dtype=wp.vec3d),
+    arc: wp.array(dtype=wp.float64),
+    bends: wp.array2d(dtype=wp.float64),
+    table: wp.array2d(dtype=wp.vec3d),
+    reference: wp.float64,
+    step: wp.float64,
+    rotation: wp.array(dtype=wp.mat33d),
+    translation: wp.array(dtype=wp.vec3d),
+    centre: wp.array(dtype=wp.vec3d),
+    deltas: wp.array2d(dtype=wp.float64),
+    used: wp.array(dtype=wp.int32),
+    posed: wp.array2d(dtype=wp.vec3d),
+):
+    """Per (increment, vertex) of the vertices a pair uses (``used``): the posed vertex of
+    ``surface_posed_vertex``; the others are left as they are (the pairs do not read them)."""
+    k, i = wp.tid()
+    if used[i] == 0:
+        return
+    posed[k, i] = surface_posed_vertex(rest, arc, bends, table, reference, step, rotation[0], translation[0],
+                                       centre[0], deltas, k, i)
+
+
+@wp.kernel
+def surface_pair_residual_kernel(
+    posed: wp.array2d(dtype=wp.vec3d),
+    pair_vertices: wp.array(dtype=wp.vec3i),
+    pair_bary: wp.array(dtype=wp.vec3d),
+    targets: wp.array(dtype=wp.vec3d),
+    normals: wp.array(dtype=wp.vec3d),
+    weights: wp.array(dtype=wp.float64),
+    residuals: wp.array2d(dtype=wp.float64),
+):
+    """Per (increment, pair): the point-to-plane residual ``(sum_j b_j x_j - q) . n`` of a pair whose
+    surface point is the barycentric blend of three posed vertices (a ray hit; a vertex pair is
+    ``(i, i, i)`` with weights ``(1, 0, 0)``); 0 for a pair of weight 0 (its vertices may not be
+    posed: ``surface_posed_used_kernel``)."""
+    k, m = wp.tid()
+    hv = pair_vertices[m]
+    hb = pair_bary[m]
+    zero = wp.float64(0.0)
+    if weights[m] == zero:
+        residuals[k, m] = zero
+        return
+    x = wp.vec3d(zero, zero, zero)
+    if hb[0] != zero:
+        x = x + hb[0] * posed[k, hv[0]]
+    if hb[1] != zero:
+        x = x + hb[1] * posed[k, hv[1]]
+    if hb[2] != zero:
+        x = x + hb[2] * posed[k, hv[2]]
+    residuals[k, m] = wp.dot(x - targets[m], normals[m])

@@ -223,6 +223,69 @@ def replay(shot: str, seed: int, frames: int, device: str, root: Path, variants:
     return "\n".join(lines)
 
 
+def profile(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None,
+            load_profile: str = "cantilever", *, top: int = 45, from_frame: int = 11, stage: str | None = None) -> str:
+    """cProfile of the frame loop on one generated shot, from frame ``from_frame`` on (the warm-up and
+    the first frame's global alignment left out); with ``stage``, only inside that stage's calls.
+    The functions by own time and by cumulative time; on CUDA a host sync shows as own time in the
+    call that waits (``item``, ``cpu``, ``synchronize``, ...)."""
+    import cProfile
+    import io
+    import pstats
+
+    from stickwarp.pipeline import run_shot
+    from stickwarp.pipeline import stages as stages_mod
+
+    name, shot_dir, _ = _generated(shot, seed, frames, device, root, load_profile)
+    config = _config_file(config_file)
+    prof = cProfile.Profile()
+    state = {"on": False}
+    if stage is not None:  # wrap the stage's method: profile inside it only
+        cls = stages_mod.Pipeline
+        original = getattr(cls, f"_{stage}")
+
+        def wrapped(self, frame, *a, **k):
+            if state["on"]:
+                prof.enable()
+            try:
+                return original(self, frame, *a, **k)
+            finally:
+                if state["on"]:
+                    prof.disable()
+
+        setattr(cls, f"_{stage}", wrapped)
+    counts = {"frames": 0}
+    lines: list[str] = []
+    last = [time.perf_counter()]
+
+    def on_frame(frame) -> None:
+        now = time.perf_counter()
+        lines.append(f"frame {frame.index:3d} {frame.status:22s} {1e3 * (now - last[0]):9.1f} ms  "
+                     + " ".join(f"{k} {v:.1f}" for k, v in frame.stage_ms.items()))
+        last[0] = now
+        if frame.index + 1 >= from_frame and not state["on"]:
+            state["on"] = True
+            if stage is None:
+                prof.enable()
+        if state["on"] and frame.index >= from_frame:
+            counts["frames"] += 1
+
+    try:
+        run_shot(shot_dir, root / f"{name}_profile", device=device, config=config, on_frame=on_frame)
+    finally:
+        prof.disable()
+        if stage is not None:
+            setattr(stages_mod.Pipeline, f"_{stage}", original)
+    n = max(counts["frames"], 1)
+    out = [f"## {name} on {device}: {n} frames profiled{'' if stage is None else f', stage {stage}'}; seconds are totals over them",
+           "frame times (since the last frame) and stage ms:", *lines]
+    for key in ("tottime", "cumulative"):
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats(key).print_stats(top)
+        out += [f"### by {key}", buf.getvalue()]
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -248,6 +311,10 @@ def main(argv: list[str] | None = None) -> int:
     rp = sub.add_parser("replay", parents=[one_shot],
                         help="surface-fit variants on one generated shot's frames, tracking held fixed")
     rp.add_argument("--variants", required=True, help="JSON: name -> fit_surface_bend keyword overrides")
+    pr = sub.add_parser("profile", parents=[one_shot], help="cProfile of the steady frames of one generated shot")
+    pr.add_argument("--stage", default=None, choices=list(STAGES), help="profile inside this stage only")
+    pr.add_argument("--top", type=int, default=45)
+    pr.add_argument("--from-frame", type=int, default=11, help="profile from this frame on")
     args = p.parse_args(argv)
     import warp as wp
 
@@ -261,6 +328,11 @@ def main(argv: list[str] | None = None) -> int:
         args.root.mkdir(parents=True, exist_ok=True)
         print(replay(args.shot, args.seed, args.frames, device, args.root, json.loads(args.variants), args.config,
                      args.load_profile))
+        return 0
+    if args.command == "profile":
+        args.root.mkdir(parents=True, exist_ok=True)
+        print(profile(args.shot, args.seed, args.frames, device, args.root, args.config, args.load_profile,
+                      top=args.top, stage=args.stage, from_frame=args.from_frame))
         return 0
     if args.command == "diagnose":
         args.root.mkdir(parents=True, exist_ok=True)

@@ -123,6 +123,10 @@ def deform_template(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, 
     Returns:
         ``(vertices (..., V, 3), sections (..., V, 3, 3))``: bent vertices and each vertex's section rotation.
 
+    float64 inputs that need no gradient run as two Warp kernels (``kernels/surface.py``: the
+    centreline tables, then the vertices; on the same stream as torch's), others as
+    :func:`deform_template_torch`; the two agree to ~1e-15 m.
+
     Example:
         >>> import torch
         >>> rest = torch.tensor([[0.01, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
@@ -130,6 +134,76 @@ def deform_template(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, 
         >>> bool(torch.allclose(v, rest))
         True
     """
+    if not _use_kernels(rest, bend, arc_m):
+        return deform_template_torch(rest, bend, length_m=length_m, reference_m=reference_m,
+                                     table_samples=table_samples, arc_m=arc_m)
+    v, Q = _deform_kernels(rest, bend.reshape(-1, bend.shape[-1]), length_m=length_m, reference_m=reference_m,
+                           table_samples=table_samples, arc_m=arc_m, sections=True)
+    return v.reshape(*bend.shape[:-1], *v.shape[1:]), Q.reshape(*bend.shape[:-1], *Q.shape[1:])
+
+
+def _use_kernels(rest: torch.Tensor, bend: torch.Tensor, arc_m: torch.Tensor | None) -> bool:
+    """Whether :func:`deform_template` runs as the Warp kernels: float64, and no gradient asked for."""
+    if rest.dtype != torch.float64 or bend.dtype != torch.float64 or bend.shape[-1] != N_BEND or bend.numel() == 0:
+        return False
+    if torch.is_grad_enabled() and (rest.requires_grad or bend.requires_grad
+                                    or (arc_m is not None and arc_m.requires_grad)):
+        return False
+    return rest.device == bend.device
+
+
+def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float, reference_m: float,
+                    table_samples: int, arc_m: torch.Tensor | None, sections: bool,
+                    pose: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+                    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The Warp path of :func:`deform_template` and :func:`_posed_batch`: bends (B, 8) float64 ->
+    vertices (B, V, 3) and, with ``sections``, rotations (B, V, 3, 3). ``pose``: ``(R (3, 3), t (3,),
+    centre (3,), deltas (B, 6))``, the posed increments of :func:`_posed_batch`."""
+    from stickwarp.kernels import surface as KS
+
+    dev = rest.device
+    wp.init()
+    wdev = wp.device_from_torch(dev)
+    stream = None
+    if dev.type == "cuda":  # torch's stream: the kernels read what torch wrote and the reverse
+        from stickwarp.device import warp_stream
+
+        stream = warp_stream(torch.cuda.current_stream(dev))
+    B, V = bends.shape[0], rest.shape[0]
+    f64 = torch.float64
+    rest_c = rest.contiguous()
+    bends_c = bends.contiguous()
+    s = rest_c[:, 2].clamp(0.0, float(length_m)) if arc_m is None else arc_m.to(dev, f64).contiguous()
+    table = torch.empty((B, table_samples, 3), dtype=f64, device=dev)
+    verts = torch.empty((B, V, 3), dtype=f64, device=dev)
+    Q = torch.empty((B, V, 3, 3) if sections else (1, 1, 3, 3), dtype=f64, device=dev)
+    bends_w = wp.from_torch(bends_c, dtype=wp.float64)
+    table_w = wp.from_torch(table, dtype=wp.vec3d)
+    wp.launch(KS.surface_centreline_table_kernel, dim=B, device=wdev, stream=stream,
+              inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[table_w])
+    if pose is None:
+        R, t, c = torch.eye(3, dtype=f64, device=dev), torch.zeros(3, dtype=f64, device=dev), torch.zeros(3, dtype=f64, device=dev)
+        deltas = torch.zeros((1, 6), dtype=f64, device=dev)
+        posed = 0
+    else:  # read on the device: no host sync per call
+        R, t, c, deltas = (x.to(f64).contiguous() for x in pose)
+        posed = 1
+    rot = wp.from_torch(R.reshape(1, 3, 3), dtype=wp.mat33d)
+    trans, centre = wp.from_torch(t.reshape(1, 3), dtype=wp.vec3d), wp.from_torch(c.reshape(1, 3), dtype=wp.vec3d)
+    step = float(length_m) / (table_samples - 1)
+    wp.launch(KS.surface_deform_kernel, dim=(B, V), device=wdev, stream=stream,
+              inputs=[wp.from_torch(rest_c, dtype=wp.vec3d), wp.from_torch(s, dtype=wp.float64), bends_w, table_w,
+                      wp.float64(reference_m), wp.float64(step), posed, rot, trans, centre,
+                      wp.from_torch(deltas, dtype=wp.float64), int(sections)],
+              outputs=[wp.from_torch(verts, dtype=wp.vec3d), wp.from_torch(Q, dtype=wp.mat33d)])
+    return verts, (Q if sections else None)
+
+
+def deform_template_torch(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, reference_m: float = 0.6,
+                          table_samples: int = 129, arc_m: torch.Tensor | None = None
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`deform_template` as torch ops: the reference of the Warp kernels (tests), and the path
+    that autograd records (any input requiring a gradient) or that other dtypes than float64 take."""
     s_tab = _table(length_m, table_samples, rest.dtype, rest.device)
     Q_tab = _sections(bend, s_tab, reference_m)
     tangents = Q_tab[..., :, 2]
@@ -347,8 +421,13 @@ def _posed_batch(rest: torch.Tensor, R: torch.Tensor, t: torch.Tensor, centre: t
                  arc_m: torch.Tensor | None = None) -> torch.Tensor:
     """World vertices (B, V, 3) for increments ``deltas`` (B, 14): the bend's change, then a rotation
     about ``centre`` (rotation vector) and a translation of the posed vertices."""
-    v, _ = deform_template(rest, bend + deltas[:, 6:], length_m=length_m, reference_m=reference_m,
-                           table_samples=table_samples, arc_m=arc_m)
+    bends = bend + deltas[:, 6:]
+    if _use_kernels(rest, bends, arc_m) and not (torch.is_grad_enabled() and any(
+            x.requires_grad for x in (R, t, centre, deltas))):
+        return _deform_kernels(rest, bends, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
+                               arc_m=arc_m, sections=False, pose=(R, t, centre, deltas))[0]
+    v, _ = deform_template_torch(rest, bends, length_m=length_m, reference_m=reference_m,
+                                 table_samples=table_samples, arc_m=arc_m)
     x = v @ R.T + t - centre
     return x @ M.rotation_vector_matrix(deltas[:, :3]).transpose(-1, -2) + centre + deltas[:, None, 3:6]
 
@@ -450,6 +529,160 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
     return R, t, b
 
 
+
+def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor,
+                          t: torch.Tensor, b: torch.Tensor, eye: torch.Tensor, p: torch.Tensor, usable: torch.Tensor,
+                          mean: torch.Tensor, inv_var: torch.Tensor, *, radii_m: tuple[float, ...],
+                          passes: tuple[str, ...], iterations_per_radius: int, occluder_m: float, damping: float,
+                          prior_scale_m: float, load_arc_m: float | None, load_curvature_sd_per_m: float,
+                          pose_inv_var: torch.Tensor | None, R_start: torch.Tensor, t_start: torch.Tensor,
+                          c_rest: torch.Tensor, length_m: float, reference_m: float, table_samples: int,
+                          min_gap_m: float, mesh: tuple | None
+                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The iterations of :func:`fit_surface_bend` with the pairing (``raycast``), the residuals of the
+    Jacobian's 15 evaluations and the damped step as Warp kernels (``kernels/surface.py``), the
+    state updated in place on the device: no host sync in a ``raycast`` iteration (a ``nearest``
+    one keeps its camera-facing vertices' selection). An iteration without a pair leaves the state
+    as it is (the torch loop ends the pass there; the same result). Returns ``(R, t, bend, inliers, rms)``."""
+    from stickwarp.kernels import surface as KS
+
+    dt, dev = torch.float64, rest.device
+    wdev = wp.device_from_torch(dev)
+    stream = None
+    if dev.type == "cuda":
+        from stickwarp.device import warp_stream
+
+        stream = warp_stream(torch.cuda.current_stream(dev))
+    V = rest.shape[0]
+    state_R = R.to(dt).reshape(1, 3, 3).clone()
+    state_t = t.to(dt).reshape(1, 3).clone()
+    state_b = b.to(dt).clone()
+    R, t, b = state_R[0], state_t[0], state_b  # views: the step kernel writes the state in place
+    s_arc = rest[:, 2].clamp(0.0, float(length_m)) if arc is None else arc.to(dt)
+    s_arc = s_arc.contiguous()
+    rest_c = rest.contiguous()
+    h = torch.tensor(_FD_STEPS, dtype=dt, device=dev)
+    deltas = torch.cat([torch.zeros(1, 14, dtype=dt, device=dev), torch.diag(h)])
+    pose_deltas = deltas[:, :6].contiguous()
+    table = torch.empty((15, table_samples, 3), dtype=dt, device=dev)
+    posed = torch.zeros((15, V, 3), dtype=dt, device=dev)
+    used_ray = torch.empty(V, dtype=torch.int32, device=dev)
+    centre = torch.empty((1, 3), dtype=dt, device=dev)
+    A = torch.empty((14, 14), dtype=dt, device=dev)
+    g = torch.empty(14, dtype=dt, device=dev)
+    wsum = torch.empty(1, dtype=dt, device=dev)
+    work = torch.empty((14, 14), dtype=dt, device=dev)
+    rhs = torch.empty(14, dtype=dt, device=dev)
+    solved = torch.empty(1, dtype=torch.int32, device=dev)
+    usable_i = usable.to(torch.int32).contiguous()
+    eye_w = wp.from_torch(eye.reshape(1, 3).contiguous(), dtype=wp.vec3d)
+    p64 = p.contiguous()
+    use_pose = pose_inv_var is not None
+    pose_var = pose_inv_var if use_pose else torch.zeros(6, dtype=dt, device=dev)
+    W = {name: wp.from_torch(x, dtype=dtype) for name, x, dtype in (
+        ("rest", rest_c, wp.vec3d), ("arc", s_arc, wp.float64), ("table", table, wp.vec3d), ("posed", posed, wp.vec3d),
+        ("R", state_R, wp.mat33d), ("t", state_t, wp.vec3d), ("centre", centre, wp.vec3d),
+        ("pose_deltas", pose_deltas, wp.float64), ("A", A, wp.float64), ("g", g, wp.float64),
+        ("wsum", wsum, wp.float64), ("inv_var", inv_var.contiguous(), wp.float64), ("mean", mean.contiguous(), wp.float64),
+        ("pose_var", pose_var.contiguous(), wp.float64), ("R0", R_start.to(dt).reshape(1, 3, 3).contiguous(), wp.mat33d),
+        ("t0", t_start.to(dt).reshape(1, 3).contiguous(), wp.vec3d), ("c_rest", c_rest.reshape(1, 3).contiguous(), wp.vec3d),
+        ("b", state_b, wp.float64), ("work", work, wp.float64), ("rhs", rhs, wp.float64), ("solved", solved, wp.int32))}
+    step = float(length_m) / (table_samples - 1)
+    n_p = p.shape[0]
+    if mesh is not None:
+        mesh_obj, mesh_buf, p_wp, faces_wp = mesh
+        hv = torch.empty((n_p, 3), dtype=torch.int32, device=dev)
+        hb = torch.empty((n_p, 3), dtype=dt, device=dev)
+        nf_ray = torch.empty((n_p, 3), dtype=dt, device=dev)
+        r_ray = torch.empty(n_p, dtype=dt, device=dev)
+        w_ray = torch.empty(n_p, dtype=dt, device=dev)
+        in_ray = torch.empty(n_p, dtype=torch.int32, device=dev)
+        r_jac_ray = torch.empty((15, n_p), dtype=dt, device=dev)
+        ray_out = [wp.from_torch(hv, dtype=wp.vec3i), wp.from_torch(hb, dtype=wp.vec3d),
+                   wp.from_torch(nf_ray, dtype=wp.vec3d), wp.from_torch(r_ray, dtype=wp.float64),
+                   wp.from_torch(w_ray, dtype=wp.float64), wp.from_torch(in_ray, dtype=wp.int32)]
+        p64_w = wp.from_torch(p64, dtype=wp.vec3d)
+    inliers = torch.zeros((), dtype=dt, device=dev)
+    rms = torch.full((), float("nan"), dtype=dt, device=dev)
+    k_prior = prior_scale_m ** 2
+    load_inv_var = 1.0 / load_curvature_sd_per_m ** 2
+    with wp.ScopedStream(stream, sync_enter=False, sync_exit=False) if stream is not None else _nullcontext():
+        for radius, pairing in zip(radii_m, passes):
+            for _ in range(iterations_per_radius):
+                vb, Q = deform_template(rest, b, length_m=length_m, reference_m=reference_m,
+                                        table_samples=table_samples, arc_m=arc)
+                v = vb @ R.T + t
+                if pairing == "raycast":
+                    mesh_buf.copy_(v)
+                    mesh_obj.refit()
+                    used = used_ray
+                    used.zero_()
+                    wp.launch(KS.surface_ray_pairs_kernel, dim=n_p, device=wdev,
+                              inputs=[mesh_obj.id, eye_w, p_wp, p64_w, 100.0, faces_wp, wp.from_torch(v, dtype=wp.vec3d),
+                                      wp.from_torch(usable_i, dtype=wp.int32), wp.float64(radius), wp.float64(occluder_m)],
+                              outputs=[*ray_out, wp.from_torch(used, dtype=wp.int32)])
+                    pv, pb, q, nf, r, w, r_jac = hv, hb, p64, nf_ray, r_ray, w_ray, r_jac_ray
+                else:
+                    n = ((R @ Q) @ n_rest[..., None])[..., 0]
+                    ray = v - eye
+                    ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+                    facing = usable & ((n * ray).sum(-1) < 0.0)
+                    fi = facing.nonzero()[:, 0]
+                    if fi.numel() == 0:
+                        break
+                    dist, j = torch.cdist(v[fi], p).min(dim=1)
+                    q = p[j]
+                    vf, nf, rf = v[fi], n[fi], ray[fi]
+                    front = ((q - vf) * rf).sum(-1) < -occluder_m
+                    r = ((vf - q) * nf).sum(-1)
+                    u = r / radius
+                    w = torch.where(~front & (dist < radius) & (u.abs() < 1.0), (1.0 - u * u) ** 2, torch.zeros_like(u))
+                    used = facing.to(torch.int32)
+                    pv = fi.to(torch.int32)[:, None].expand(-1, 3).contiguous()
+                    pb = torch.zeros((fi.numel(), 3), dtype=dt, device=dev)
+                    pb[:, 0] = 1.0
+                    q, nf = q.contiguous(), nf.contiguous()
+                    r_jac = torch.empty((15, fi.numel()), dtype=dt, device=dev)
+                torch.mean(v, 0, keepdim=True, out=centre)
+                bends = (b + deltas[:, 6:]).contiguous()
+                bends_w = wp.from_torch(bends, dtype=wp.float64)
+                wp.launch(KS.surface_centreline_table_kernel, dim=15, device=wdev,
+                          inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[W["table"]])
+                wp.launch(KS.surface_posed_used_kernel, dim=(15, V), device=wdev,
+                          inputs=[W["rest"], W["arc"], bends_w, W["table"], wp.float64(reference_m), wp.float64(step),
+                                  W["R"], W["t"], W["centre"], W["pose_deltas"], wp.from_torch(used, dtype=wp.int32)],
+                          outputs=[W["posed"]])
+                wp.launch(KS.surface_pair_residual_kernel, dim=(15, pv.shape[0]), device=wdev,
+                          inputs=[W["posed"], wp.from_torch(pv, dtype=wp.vec3i), wp.from_torch(pb, dtype=wp.vec3d),
+                                  wp.from_torch(q, dtype=wp.vec3d), wp.from_torch(nf, dtype=wp.vec3d),
+                                  wp.from_torch(w.contiguous(), dtype=wp.float64)],
+                          outputs=[wp.from_torch(r_jac, dtype=wp.float64)])
+                J = ((r_jac[1:] - r_jac[0]) / h[:, None]).T
+                Jw = J * w[:, None]
+                torch.matmul(Jw.T, J, out=A)
+                torch.matmul(Jw.T, r, out=g)
+                torch.sum(w, 0, keepdim=True, out=wsum)
+                wp.launch(KS.surface_gn_step_kernel, dim=1, device=wdev,
+                          inputs=[W["A"], W["g"], W["wsum"], W["inv_var"], W["mean"], wp.float64(k_prior),
+                                  int(load_arc_m is not None), wp.float64(0.0 if load_arc_m is None else load_arc_m),
+                                  wp.float64(load_inv_var), wp.float64(reference_m), int(use_pose), W["pose_var"],
+                                  W["R0"], W["t0"], W["c_rest"], wp.float64(damping), wp.float64(length_m),
+                                  wp.float64(min_gap_m), W["centre"]],
+                          outputs=[W["R"], W["t"], W["b"], W["work"], W["rhs"], W["solved"]])
+                paired = wsum[0] > 0
+                inliers = torch.where(paired, (w > 0).sum().to(dt), inliers)
+                rms = torch.where(paired, torch.sqrt((w * r * r).sum() / wsum[0].clamp_min(1e-12)), rms)
+    return R, t, b, inliers, rms
+
+
+class _nullcontext:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+
+
 def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, rotation: torch.Tensor,
                      translation: torch.Tensor, bend: torch.Tensor, viewpoint: torch.Tensor, *, length_m: float,
                      radii_m: tuple[float, ...] = (0.02, 0.015, 0.012, 0.01), iterations_per_radius: int = 3,
@@ -460,7 +693,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                      arc_m: torch.Tensor | None = None,
                      faces: torch.Tensor | None = None, pose_rotation_sd_rad: float | None = None,
                      pose_translation_sd_m: float | None = None, load_arc_m: float | None = None,
-                     load_curvature_sd_per_m: float = 0.05) -> SurfaceFit:
+                     load_curvature_sd_per_m: float = 0.05, use_kernels: bool = True) -> SurfaceFit:
     """Pose and bend of the template fitted to a one-sided, cluttered cloud (see the module doc).
 
     Args:
@@ -507,6 +740,9 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             blur), and without it the curvature's slope there trades against where the bend is:
             loaded generated wrist frames read 4-6 deg low from a start with a hump at the bottom
             knot whose robust cost was barely higher than the truth's.
+        use_kernels: each Gauss-Newton iteration's pairing (``raycast``), Jacobian and step as Warp
+            kernels (:func:`_gauss_newton_kernels`, ~25 torch ops an iteration instead of ~100);
+            ``False``: all torch ops, the reference (tests: the two agree to float rounding).
 
     Returns:
         :class:`SurfaceFit`.
@@ -597,7 +833,15 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             # glove explain them (generated wrist shots: a 13 deg bend read 5-6 deg low)
             ok = hit & ~front & ((r / radius).abs() < 1.0) & usable[hvc].any(dim=-1)
             return hvc, hb, nf, r, ok
-    if p.shape[0] >= 10:
+    if p.shape[0] >= 10 and use_kernels:
+        R, t, b, inliers, rms = _gauss_newton_kernels(
+            rest, n_rest, arc, R, t, b, eye, p, usable, mean, inv_var, radii_m=radii_m, passes=passes,
+            iterations_per_radius=iterations_per_radius, occluder_m=occluder_m, damping=damping,
+            prior_scale_m=prior_scale_m, load_arc_m=load_arc_m, load_curvature_sd_per_m=load_curvature_sd_per_m,
+            pose_inv_var=pose_inv_var, R_start=R_start, t_start=t_start, c_rest=c_rest, length_m=length_m,
+            reference_m=reference_m, table_samples=table_samples, min_gap_m=min_gap_m,
+            mesh=(mesh, mesh_buf, p_wp, faces_wp) if "raycast" in passes else None)
+    elif p.shape[0] >= 10:
         for radius, pairing in zip(radii_m, passes):
             for _ in range(iterations_per_radius):
                 vb, Q = deform_template(rest, b, length_m=length_m, reference_m=reference_m,

@@ -326,3 +326,62 @@ def test_a_start_that_no_ray_meets_returns_the_start(device):
                              length_m=c.L, crop_m=None, association="raycast", faces=c.faces, exclude_below_m=None)
     assert torch.allclose(fit.bend, c.b_true) and torch.allclose(fit.rotation, c.R0)
     assert float(fit.cost) == far.shape[0]  # every point off the surface costs 1
+
+
+def test_deform_kernels_match_the_torch_ops(device):
+    """The Warp path of ``deform_template`` (float64, no gradient) and of the Jacobian's posed batch
+    against the torch ops they replace, batched bends and the generator's arc lengths included."""
+    g = torch.Generator().manual_seed(4)
+    rest = (torch.rand(700, 3, generator=g, dtype=torch.float64) * torch.tensor([0.03, 0.02, 1.6], dtype=torch.float64)
+            - torch.tensor([0.015, 0.01, 0.05], dtype=torch.float64)).to(device)
+    bend = torch.tensor([0.2, -0.1, 0.3, 0.01, 0.02, -0.01, 0.3, 0.6], dtype=torch.float64, device=device)
+    bends = bend + 0.05 * torch.randn(3, 5, 8, generator=g, dtype=torch.float64).to(device)
+    arc = rest[:, 2].clamp(0.0, 1.40)
+    for b, a in ((bend, None), (bends, None), (bend, arc)):
+        v, Q = S.deform_template(rest, b, length_m=1.45, arc_m=a)
+        v_ref, Q_ref = S.deform_template_torch(rest, b, length_m=1.45, arc_m=a)
+        assert v.shape == v_ref.shape and Q.shape == Q_ref.shape
+        assert float((v - v_ref).abs().max()) < 1e-13 and float((Q - Q_ref).abs().max()) < 1e-13
+    R = M.rotation_vector_matrix(torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64, device=device))
+    t = torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64, device=device)
+    c = torch.tensor([0.0, 0.1, 0.5], dtype=torch.float64, device=device)
+    d = 1e-3 * torch.randn(15, 14, generator=g, dtype=torch.float64).to(device)
+    x = S._posed_batch(rest, R, t, c, bend, d, 1.45, 0.6, 129)
+    v_ref, _ = S.deform_template_torch(rest, bend + d[:, 6:], length_m=1.45)
+    x_ref = (v_ref @ R.T + t - c) @ M.rotation_vector_matrix(d[:, :3]).transpose(-1, -2) + c + d[:, None, 3:6]
+    assert float((x - x_ref).abs().max()) < 1e-13
+    # a gradient asked for: the torch ops, recorded by autograd
+    b = bend.clone().requires_grad_(True)
+    S.deform_template(rest, b, length_m=1.45)[0].sum().backward()
+    assert b.grad is not None and bool(torch.isfinite(b.grad).all())
+
+
+@pytest.mark.parametrize("association", ["nearest", "raycast", ("nearest", "nearest", "raycast", "raycast")])
+def test_kernel_iterations_match_the_torch_reference(association, device):
+    """``fit_surface_bend``'s Gauss-Newton iterations as Warp kernels (pairing, Jacobian residuals,
+    the damped step with every prior) against the all-torch reference, on a cloud with a glove slab
+    and clutter: the same pose, bend, inliers, RMS and robust cost to float rounding."""
+    rng = np.random.default_rng(5)
+    c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
+    g = c.g
+    mid = c.seen[(np.asarray(g.arc_s)[c.seen] > 0.5) & (np.asarray(g.arc_s)[c.seen] < 0.7)]
+    glove = c.eye + (c.dist[mid] - 0.03)[:, None] * c.ray[mid]
+    clutter = c.verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
+    cloud = torch.as_tensor(np.concatenate([c.points, glove, clutter]), device=device)
+    b0 = c.b_true.clone()
+    b0[:6] *= 0.8
+    R1, t1 = _offset_pose(c.R0, c.t0)
+    kw = dict(length_m=c.L, exclude_below_m=0.2, arc_m=c.arc, association=association, faces=c.faces,
+              load_arc_m=c.L + 0.14, pose_rotation_sd_rad=0.05, pose_translation_sd_m=0.02, second_component_scale=0.1)
+    view = torch.as_tensor(c.eye, device=device)
+    fused = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
+    ref = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, use_kernels=False, **kw)
+    assert float((fused.bend - ref.bend).abs().max()) < 1e-7, (fused.bend, ref.bend)
+    assert float((fused.rotation - ref.rotation).abs().max()) < 1e-8
+    assert float((fused.translation - ref.translation).abs().max()) < 1e-9
+    assert float(fused.inliers) == float(ref.inliers)
+    assert abs(float(fused.residual_rms_m) - float(ref.residual_rms_m)) < 1e-9
+    if association != "nearest":
+        assert abs(float(fused.cost) - float(ref.cost)) < 1e-3
+    # and it moved: the start is 20 % short of the bend
+    assert float((fused.bend - b0).abs().max()) > 1e-3

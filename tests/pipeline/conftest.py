@@ -46,3 +46,37 @@ def pipeline_run(generated_shot: tuple[Path, Path], tmp_path_factory: pytest.Tem
 
     result = run_shot(shot_dir, out, device=device, on_frame=on_frame)
     return PipelineRun(shot_dir, truth_dir, out, result, seen)
+
+
+def same_results(a: list, b: list, device: str) -> bool:
+    """Two runs' ``bend.csv`` rows (text lines, or dicts of strings) are the same: equal on the CPU,
+    where runs are bit-identical; on CUDA the same statuses and angles within 1e-4 deg (atomics
+    order float sums differently between runs: 4e-6 deg on the H200, 2026-12-21)."""
+    if not str(device).startswith("cuda"):
+        return a == b
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        xs = list(x.values()) if isinstance(x, dict) else x.split(",")
+        ys = list(y.values()) if isinstance(y, dict) else y.split(",")
+        if len(xs) != len(ys):
+            return False
+        for u, v in zip(xs, ys):
+            try:
+                fu, fv = float(u), float(v)
+            except ValueError:
+                if u != v:
+                    return False
+                continue
+            if not (fu == fv or abs(fu - fv) <= 1e-4):
+                return False
+    return True
+
+
+@pytest.fixture
+def assert_same_rows(device):
+    """``assert_same_rows(a, b)``: :func:`same_results` on this run's device."""
+    def check(a: list, b: list) -> None:
+        assert same_results(a, b, device), (a, b)
+
+    return check

@@ -17,7 +17,8 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_batch_runs_each_shot_records_the_broken_one_and_matches_run(generated_shot, pipeline_run, tmp_path, device):
+def test_batch_runs_each_shot_records_the_broken_one_and_matches_run(generated_shot, pipeline_run, tmp_path, device,
+                                                                     assert_same_rows):
     shot_dir, _ = generated_shot
     shots = tmp_path / "shots"
     shutil.copytree(shot_dir, shots / "a-good")
@@ -39,7 +40,7 @@ def test_batch_runs_each_shot_records_the_broken_one_and_matches_run(generated_s
     # the batch's result for a shot is the single run's: same inputs, same device, same numbers
     mine = _rows(out / "a-good" / "bend.csv")
     single = _rows(pipeline_run.out_dir / "bend.csv")[:2]
-    assert mine == single
+    assert_same_rows(mine, single)
 
     # resume: the finished shot is kept as it is
     before = (out / "a-good" / "bend.csv").read_bytes()

@@ -149,6 +149,10 @@ def test_graph_replay_matches_direct_launches_frame_after_frame(shot, device):
         a, b = graphed.run(cloud, verts), direct.run(cloud, verts)
         qa = {k: float(v) for k, v in graphed.quality().items()}
         qb = {k: float(v) for k, v in direct.quality().items()}
+        # the mean move is a sum of atomics on CUDA (its order differs between the two paths: 0.2 %
+        # on the H200, 2026-12-21); the counts and the samples are exact
+        move = "skeleton_mean_move_m"
+        assert qa.pop(move) == pytest.approx(qb.pop(move), rel=1e-2 if device.startswith("cuda") else 1e-5)
         assert qa == pytest.approx(qb, rel=1e-5, abs=1e-7), f"frame {t}"
         assert qa["skeleton_input_points"] > 100, f"frame {t}: {qa}"
         assert np.array_equal(a.bin_count.numpy(), b.bin_count.numpy()), f"frame {t}"
