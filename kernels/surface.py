@@ -6,6 +6,11 @@ from __future__ import annotations
 
 import warp as wp
 
+# no adjoints (nothing here is differentiated: the fit's Jacobian is by forward differences) and no
+# unrolled loops: the Gauss-Newton step's nested 14-loops unrolled made the CUDA build take ~3 min
+# (H200, 2026-12-21)
+wp.set_module_options({"enable_backward": False, "max_unroll": 1})
+
 
 @wp.kernel
 def surface_ray_hit_kernel(
