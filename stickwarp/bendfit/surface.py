@@ -606,24 +606,71 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
     rms = torch.full((), float("nan"), dtype=dt, device=dev)
     k_prior = prior_scale_m ** 2
     load_inv_var = 1.0 / load_curvature_sd_per_m ** 2
+    # the launches of every iteration, recorded once on buffers allocated here (a Warp launch packs
+    # its arguments each call: ~0.2 ms of host time each on the H200 with 20 arguments); an
+    # iteration replays them, changing a scalar at most
+    v_buf = torch.empty((1, V, 3), dtype=dt, device=dev)
+    Q_buf = torch.empty((1, V, 3, 3), dtype=dt, device=dev)
+    table1 = torch.empty((1, table_samples, 3), dtype=dt, device=dev)
+    bends15 = torch.empty((15, N_BEND), dtype=dt, device=dev)
+    zero_c = torch.zeros((1, 3), dtype=dt, device=dev)
+    zero_d = torch.zeros((1, 6), dtype=dt, device=dev)
+    v = v_buf[0]
+    b_w = wp.from_torch(state_b.view(1, N_BEND), dtype=wp.float64)
+    bends15_w = wp.from_torch(bends15, dtype=wp.float64)
+    f64 = wp.float64
+
+    def record(kernel, dim, inputs, outputs):
+        return wp.launch(kernel, dim=dim, device=wdev, inputs=inputs, outputs=outputs, record_cmd=True)
+
+    table1_w = wp.from_torch(table1, dtype=wp.vec3d)
+    run_table1 = record(KS.surface_centreline_table_kernel, 1, [b_w, f64(length_m), f64(reference_m)], [table1_w])
+    # the bent template posed in the world (zero increment about a zero centre)
+    run_deform = record(KS.surface_deform_kernel, (1, V),
+                        [W["rest"], W["arc"], b_w, table1_w, f64(reference_m), f64(step), 1, W["R"], W["t"],
+                         wp.from_torch(zero_c, dtype=wp.vec3d), wp.from_torch(zero_d, dtype=wp.float64), 1],
+                        [wp.from_torch(v_buf, dtype=wp.vec3d), wp.from_torch(Q_buf, dtype=wp.mat33d)])
+    run_table15 = record(KS.surface_centreline_table_kernel, 15, [bends15_w, f64(length_m), f64(reference_m)],
+                         [W["table"]])
+    run_step = record(KS.surface_gn_step_kernel, 1,
+                      [W["A"], W["g"], W["wsum"], W["inv_var"], W["mean"], f64(k_prior), int(load_arc_m is not None),
+                       f64(0.0 if load_arc_m is None else load_arc_m), f64(load_inv_var), f64(reference_m),
+                       int(use_pose), W["pose_var"], W["R0"], W["t0"], W["c_rest"], f64(damping), f64(length_m),
+                       f64(min_gap_m), W["centre"]],
+                      [W["R"], W["t"], W["b"], W["work"], W["rhs"], W["solved"]])
+    if mesh is not None:
+        used_w = wp.from_torch(used_ray, dtype=wp.int32)
+        run_ray = record(KS.surface_ray_pairs_kernel, n_p,
+                         [mesh_obj.id, eye_w, p_wp, p64_w, 100.0, faces_wp, wp.from_torch(v, dtype=wp.vec3d),
+                          wp.from_torch(usable_i, dtype=wp.int32), f64(radii_m[0]), f64(occluder_m)],
+                         [*ray_out, used_w])
+        run_posed_ray = record(KS.surface_posed_used_kernel, (15, V),
+                               [W["rest"], W["arc"], bends15_w, W["table"], f64(reference_m), f64(step), W["R"], W["t"],
+                                W["centre"], W["pose_deltas"], used_w], [W["posed"]])
+        run_residual_ray = record(KS.surface_pair_residual_kernel, (15, n_p),
+                                  [W["posed"], ray_out[0], ray_out[1], p64_w, ray_out[2], ray_out[4]],
+                                  [wp.from_torch(r_jac_ray, dtype=wp.float64)])
     with wp.ScopedStream(stream, sync_enter=False, sync_exit=False) if stream is not None else _nullcontext():
         for radius, pairing in zip(radii_m, passes):
+            run_deform.set_param_by_name("write_sections", int(pairing != "raycast"))
+            if pairing == "raycast":
+                run_ray.set_param_by_name("radius", f64(radius))
             for _ in range(iterations_per_radius):
-                vb, Q = deform_template(rest, b, length_m=length_m, reference_m=reference_m,
-                                        table_samples=table_samples, arc_m=arc)
-                v = vb @ R.T + t
+                run_table1.launch()
+                run_deform.launch()
+                torch.mean(v, 0, keepdim=True, out=centre)
+                torch.add(b, deltas[:, 6:], out=bends15)
+                run_table15.launch()
                 if pairing == "raycast":
                     mesh_buf.copy_(v)
                     mesh_obj.refit()
-                    used = used_ray
-                    used.zero_()
-                    wp.launch(KS.surface_ray_pairs_kernel, dim=n_p, device=wdev,
-                              inputs=[mesh_obj.id, eye_w, p_wp, p64_w, 100.0, faces_wp, wp.from_torch(v, dtype=wp.vec3d),
-                                      wp.from_torch(usable_i, dtype=wp.int32), wp.float64(radius), wp.float64(occluder_m)],
-                              outputs=[*ray_out, wp.from_torch(used, dtype=wp.int32)])
-                    pv, pb, q, nf, r, w, r_jac = hv, hb, p64, nf_ray, r_ray, w_ray, r_jac_ray
+                    used_ray.zero_()
+                    run_ray.launch()
+                    run_posed_ray.launch()
+                    run_residual_ray.launch()
+                    r, w, r_jac = r_ray, w_ray, r_jac_ray
                 else:
-                    n = ((R @ Q) @ n_rest[..., None])[..., 0]
+                    n = ((R @ Q_buf[0]) @ n_rest[..., None])[..., 0]
                     ray = v - eye
                     ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
                     facing = usable & ((n * ray).sum(-1) < 0.0)
@@ -636,39 +683,28 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                     front = ((q - vf) * rf).sum(-1) < -occluder_m
                     r = ((vf - q) * nf).sum(-1)
                     u = r / radius
-                    w = torch.where(~front & (dist < radius) & (u.abs() < 1.0), (1.0 - u * u) ** 2, torch.zeros_like(u))
-                    used = facing.to(torch.int32)
+                    w = torch.where(~front & (dist < radius) & (u.abs() < 1.0), (1.0 - u * u) ** 2,
+                                    torch.zeros_like(u)).contiguous()
                     pv = fi.to(torch.int32)[:, None].expand(-1, 3).contiguous()
                     pb = torch.zeros((fi.numel(), 3), dtype=dt, device=dev)
                     pb[:, 0] = 1.0
-                    q, nf = q.contiguous(), nf.contiguous()
                     r_jac = torch.empty((15, fi.numel()), dtype=dt, device=dev)
-                torch.mean(v, 0, keepdim=True, out=centre)
-                bends = (b + deltas[:, 6:]).contiguous()
-                bends_w = wp.from_torch(bends, dtype=wp.float64)
-                wp.launch(KS.surface_centreline_table_kernel, dim=15, device=wdev,
-                          inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[W["table"]])
-                wp.launch(KS.surface_posed_used_kernel, dim=(15, V), device=wdev,
-                          inputs=[W["rest"], W["arc"], bends_w, W["table"], wp.float64(reference_m), wp.float64(step),
-                                  W["R"], W["t"], W["centre"], W["pose_deltas"], wp.from_torch(used, dtype=wp.int32)],
-                          outputs=[W["posed"]])
-                wp.launch(KS.surface_pair_residual_kernel, dim=(15, pv.shape[0]), device=wdev,
-                          inputs=[W["posed"], wp.from_torch(pv, dtype=wp.vec3i), wp.from_torch(pb, dtype=wp.vec3d),
-                                  wp.from_torch(q, dtype=wp.vec3d), wp.from_torch(nf, dtype=wp.vec3d),
-                                  wp.from_torch(w.contiguous(), dtype=wp.float64)],
-                          outputs=[wp.from_torch(r_jac, dtype=wp.float64)])
+                    wp.launch(KS.surface_posed_used_kernel, dim=(15, V), device=wdev,
+                              inputs=[W["rest"], W["arc"], bends15_w, W["table"], f64(reference_m), f64(step),
+                                      W["R"], W["t"], W["centre"], W["pose_deltas"],
+                                      wp.from_torch(facing.to(torch.int32), dtype=wp.int32)],
+                              outputs=[W["posed"]])
+                    wp.launch(KS.surface_pair_residual_kernel, dim=(15, fi.numel()), device=wdev,
+                              inputs=[W["posed"], wp.from_torch(pv, dtype=wp.vec3i), wp.from_torch(pb, dtype=wp.vec3d),
+                                      wp.from_torch(q.contiguous(), dtype=wp.vec3d),
+                                      wp.from_torch(nf.contiguous(), dtype=wp.vec3d), wp.from_torch(w, dtype=wp.float64)],
+                              outputs=[wp.from_torch(r_jac, dtype=wp.float64)])
                 J = ((r_jac[1:] - r_jac[0]) / h[:, None]).T
                 Jw = J * w[:, None]
                 torch.matmul(Jw.T, J, out=A)
                 torch.matmul(Jw.T, r, out=g)
                 torch.sum(w, 0, keepdim=True, out=wsum)
-                wp.launch(KS.surface_gn_step_kernel, dim=1, device=wdev,
-                          inputs=[W["A"], W["g"], W["wsum"], W["inv_var"], W["mean"], wp.float64(k_prior),
-                                  int(load_arc_m is not None), wp.float64(0.0 if load_arc_m is None else load_arc_m),
-                                  wp.float64(load_inv_var), wp.float64(reference_m), int(use_pose), W["pose_var"],
-                                  W["R0"], W["t0"], W["c_rest"], wp.float64(damping), wp.float64(length_m),
-                                  wp.float64(min_gap_m), W["centre"]],
-                          outputs=[W["R"], W["t"], W["b"], W["work"], W["rhs"], W["solved"]])
+                run_step.launch()
                 paired = wsum[0] > 0
                 inliers = torch.where(paired, (w > 0).sum().to(dt), inliers)
                 rms = torch.where(paired, torch.sqrt((w * r * r).sum() / wsum[0].clamp_min(1e-12)), rms)
