@@ -197,6 +197,7 @@ def surface_gn_step_kernel(
     translation_start: wp.array(dtype=wp.vec3d),
     rest_centroid: wp.array(dtype=wp.vec3d),
     damping: wp.float64,
+    relative_damping: int,
     length: wp.float64,
     min_gap: wp.float64,
     centre: wp.array(dtype=wp.vec3d),
@@ -211,7 +212,8 @@ def surface_gn_step_kernel(
     (unknowns: rotation vector 3, translation 3, bend 8), then ``R, t`` folded and the knots clamped,
     in place. ``A, g``: the weighted normal equations of the data; the priors (bend toward ``mean``,
     the blade load point's curvature toward zero, the pose toward its start) scaled by
-    ``k = sum(w) * prior_scale^2``; Levenberg-Marquardt damping relative to ``A``'s diagonal. The
+    ``k = sum(w) * prior_scale^2``; Levenberg-Marquardt damping relative to ``A``'s diagonal
+    (``relative_damping``: ``damping`` times each diagonal entry, as ``fit_to_vertices``). The
     matrix is symmetric positive definite (damping > 0): a Cholesky solve; a failed one (NaN input)
     leaves the state unchanged and ``solved[0] = 0``."""
     n = 14
@@ -276,7 +278,11 @@ def surface_gn_step_kernel(
     for i in range(n):
         d = work[i, i]
         p = zero
-        if i < 6:
+        if relative_damping != 0:  # fit_to_vertices: damping times each diagonal entry
+            if i >= 6:
+                p = k * inv_var[i - 6]
+            p = p + damping * wp.max(d, wp.float64(1.0e-12))
+        elif i < 6:
             p = lam
             if use_pose != 0:
                 p = p + k * pose_inv_var[i]

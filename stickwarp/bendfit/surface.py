@@ -466,7 +466,7 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
                     iterations: int = 6, reference_m: float = 0.6, table_samples: int = 129,
                     knot_sd_m: float = 0.3, min_gap_m: float = 0.05, arc_m: torch.Tensor | None = None,
                     bottom_knot_candidates_m: tuple[float, ...] = (0.40, 0.45, 0.50, 0.55, 0.60, 0.65, 0.70, 0.75, 0.80),
-                    candidate_iterations: int = 4) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                    candidate_iterations: int = 4, use_kernels: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The pose and bend whose bent template best matches ``target`` vertex by vertex (least squares).
 
     Turns a bent surface of another model (the curve route's plane-section skin, the FEM's) into
@@ -492,7 +492,8 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
             start = torch.tensor([0.0] * 6 + [0.05, float(sb)], dtype=torch.float64, device=rest.device)
             R, t, b = fit_to_vertices(rest, target, rotation, translation, start, length_m=length_m, weights=weights,
                                       iterations=candidate_iterations, reference_m=reference_m,
-                                      table_samples=table_samples, knot_sd_m=knot_sd_m, min_gap_m=min_gap_m, arc_m=arc_m)
+                                      table_samples=table_samples, knot_sd_m=knot_sd_m, min_gap_m=min_gap_m, arc_m=arc_m,
+                                      use_kernels=use_kernels)
             v, _ = deform_template(rest.to(torch.float64), b, length_m=length_m, reference_m=reference_m,
                                    table_samples=table_samples, arc_m=arc_m)
             e = (v @ R.T + t - target.to(rest.device, torch.float64)).square().sum(-1)
@@ -508,6 +509,10 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
     w = torch.ones(rest.shape[0], dtype=dt, device=dev) if weights is None else weights.to(dev, dt)
     mean, inv_var = _bend_prior(b, knot_sd_m=knot_sd_m, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
     prior_w = 1e-6 * w.sum()  # a whisper: keeps unidentified knots (a straight stick) where they are
+    if use_kernels and _use_kernels(rest, b, arc_m) and iterations > 0:
+        return _vertex_fit_kernels(rest, target, R, t, b, w, mean, inv_var, iterations=iterations,
+                                   length_m=length_m, reference_m=reference_m, table_samples=table_samples,
+                                   min_gap_m=min_gap_m, arc_m=arc_m)
     zero = torch.zeros(14, dtype=dt, device=dev)
     for _ in range(iterations):
         centre = (rest @ R.T + t).mean(0)
@@ -528,6 +533,89 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
         b = _clamp_knots(b + delta[6:], length_m, min_gap_m)
     return R, t, b
 
+
+
+def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor,
+                        w: torch.Tensor, mean: torch.Tensor, inv_var: torch.Tensor, *, iterations: int,
+                        length_m: float, reference_m: float, table_samples: int, min_gap_m: float,
+                        arc_m: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The iterations of :func:`fit_to_vertices` with the Jacobian's posed vertices and the damped
+    step as Warp kernels (launches recorded once, the state updated in place on the device)."""
+    from stickwarp.kernels import surface as KS
+
+    wp.init()
+    dt, dev = torch.float64, rest.device
+    wdev = wp.device_from_torch(dev)
+    stream = None
+    if dev.type == "cuda":
+        from stickwarp.device import warp_stream
+
+        stream = warp_stream(torch.cuda.current_stream(dev))
+    V = rest.shape[0]
+    f64 = wp.float64
+    state_R = R.to(dt).reshape(1, 3, 3).clone()
+    state_t = t.to(dt).reshape(1, 3).clone()
+    state_b = b.to(dt).clone()
+    rest_c = rest.contiguous()
+    s_arc = (rest_c[:, 2].clamp(0.0, float(length_m)) if arc_m is None else arc_m.to(dev, dt)).contiguous()
+    h = torch.tensor(_FD_STEPS, dtype=dt, device=dev)
+    deltas = torch.cat([torch.zeros(1, 14, dtype=dt, device=dev), torch.diag(h)])
+    pose_deltas = deltas[:, :6].contiguous()
+    bends15 = torch.empty((15, N_BEND), dtype=dt, device=dev)
+    table = torch.empty((15, table_samples, 3), dtype=dt, device=dev)
+    posed = torch.empty((15, V, 3), dtype=dt, device=dev)
+    centre = torch.empty((1, 3), dtype=dt, device=dev)
+    A = torch.empty((14, 14), dtype=dt, device=dev)
+    g = torch.empty(14, dtype=dt, device=dev)
+    wsum = w.sum().reshape(1).contiguous()
+    ww = w.repeat_interleave(3)
+    work = torch.empty((14, 14), dtype=dt, device=dev)
+    rhs = torch.empty(14, dtype=dt, device=dev)
+    solved = torch.empty(1, dtype=torch.int32, device=dev)
+    unused6 = torch.zeros(6, dtype=dt, device=dev)
+    one_R, one_t = torch.eye(3, dtype=dt, device=dev).reshape(1, 3, 3), torch.zeros((1, 3), dtype=dt, device=dev)
+    everything = torch.ones(V, dtype=torch.int32, device=dev)
+    R_w = wp.from_torch(state_R, dtype=wp.mat33d)
+    t_w = wp.from_torch(state_t, dtype=wp.vec3d)
+    c_w = wp.from_torch(centre, dtype=wp.vec3d)
+    bends15_w = wp.from_torch(bends15, dtype=wp.float64)
+    table_w = wp.from_torch(table, dtype=wp.vec3d)
+    step = float(length_m) / (table_samples - 1)
+
+    def record(kernel, dim, inputs, outputs):
+        return wp.launch(kernel, dim=dim, device=wdev, inputs=inputs, outputs=outputs, record_cmd=True)
+
+    run_table = record(KS.surface_centreline_table_kernel, 15, [bends15_w, f64(length_m), f64(reference_m)], [table_w])
+    run_posed = record(KS.surface_posed_used_kernel, (15, V),
+                       [wp.from_torch(rest_c, dtype=wp.vec3d), wp.from_torch(s_arc, dtype=wp.float64), bends15_w, table_w,
+                        f64(reference_m), f64(step), R_w, t_w, c_w, wp.from_torch(pose_deltas, dtype=wp.float64),
+                        wp.from_torch(everything, dtype=wp.int32)],
+                       [wp.from_torch(posed, dtype=wp.vec3d)])
+    # the step of fit_surface_bend's kernel with fit_to_vertices' prior (k = 1e-6 sum(w)) and damping
+    run_step = record(KS.surface_gn_step_kernel, 1,
+                      [wp.from_torch(A, dtype=wp.float64), wp.from_torch(g, dtype=wp.float64),
+                       wp.from_torch(wsum, dtype=wp.float64), wp.from_torch(inv_var.contiguous(), dtype=wp.float64),
+                       wp.from_torch(mean.contiguous(), dtype=wp.float64), f64(1e-6), 0, f64(0.0), f64(0.0),
+                       f64(reference_m), 0, wp.from_torch(unused6, dtype=wp.float64),
+                       wp.from_torch(one_R, dtype=wp.mat33d), wp.from_torch(one_t, dtype=wp.vec3d),
+                       wp.from_torch(one_t, dtype=wp.vec3d), f64(1e-9), 1, f64(length_m), f64(min_gap_m), c_w],
+                      [R_w, t_w, wp.from_torch(state_b, dtype=wp.float64), wp.from_torch(work, dtype=wp.float64),
+                       wp.from_torch(rhs, dtype=wp.float64), wp.from_torch(solved, dtype=wp.int32)])
+    Rv, tv = state_R[0], state_t[0]
+    target = target.reshape(1, V, 3)
+    with wp.ScopedStream(stream, sync_enter=False, sync_exit=False) if stream is not None else _nullcontext():
+        for _ in range(iterations):
+            torch.mean(rest_c @ Rv.T + tv, 0, keepdim=True, out=centre)
+            torch.add(state_b, deltas[:, 6:], out=bends15)
+            run_table.launch()
+            run_posed.launch()
+            r = (posed - target).reshape(15, -1)
+            J = ((r[1:] - r[0]) / h[:, None]).T
+            Jw = J * ww[:, None]
+            torch.matmul(Jw.T, J, out=A)
+            torch.matmul(Jw.T, r[0], out=g)
+            run_step.launch()
+    return Rv, tv, state_b
 
 
 def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor,
@@ -635,7 +723,7 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
     run_step = record(KS.surface_gn_step_kernel, 1,
                       [W["A"], W["g"], W["wsum"], W["inv_var"], W["mean"], f64(k_prior), int(load_arc_m is not None),
                        f64(0.0 if load_arc_m is None else load_arc_m), f64(load_inv_var), f64(reference_m),
-                       int(use_pose), W["pose_var"], W["R0"], W["t0"], W["c_rest"], f64(damping), f64(length_m),
+                       int(use_pose), W["pose_var"], W["R0"], W["t0"], W["c_rest"], f64(damping), 0, f64(length_m),
                        f64(min_gap_m), W["centre"]],
                       [W["R"], W["t"], W["b"], W["work"], W["rhs"], W["solved"]])
     if mesh is not None:

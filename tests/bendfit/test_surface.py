@@ -385,3 +385,26 @@ def test_kernel_iterations_match_the_torch_reference(association, device):
         assert abs(float(fused.cost) - float(ref.cost)) < 1e-3
     # and it moved: the start is 20 % short of the bend
     assert float((fused.bend - b0).abs().max()) > 1e-3
+
+
+@pytest.mark.parametrize("candidates", [True, False])
+def test_vertex_fit_kernels_match_the_torch_reference(candidates, device):
+    """``fit_to_vertices``' iterations as Warp kernels (posed Jacobian, the damped step) against the
+    all-torch reference: the generator's bent stick from a start 1 deg / 5 mm off, with and without
+    the bottom-knot candidates."""
+    m, st = _state("three_point")
+    g = m.stick
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    target = torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device)
+    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R1, t1 = _offset_pose(pose[:3, :3], pose[:3, 3])
+    kw = dict(length_m=g.heel_s_m, arc_m=arc, iterations=6)
+    if not candidates:
+        kw["bend"] = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=torch.float64, device=device)
+    fused = S.fit_to_vertices(rest, target, R1, t1, **kw)
+    ref = S.fit_to_vertices(rest, target, R1, t1, use_kernels=False, **kw)
+    for a, b in zip(fused, ref):  # forward differences carry rounding at 1e-9 relative into each step
+        assert float((a - b).abs().max()) < 1e-7 * max(1.0, float(b.abs().max())), (a, b)
+    v, _ = S.deform_template(rest, fused[2], length_m=g.heel_s_m, arc_m=arc)
+    assert float((v @ fused[0].T + fused[1] - target).norm(dim=-1).max()) < 0.01  # and it fits
