@@ -27,7 +27,10 @@ first hit of its camera ray on the bent surface (``raycast``, a ``wp.Mesh`` quer
 ``kernels/surface.py``: the depth noise lies along the ray, and a ray that misses the template or a
 point in front of its hit - a glove, an arm - takes no part). Damped Gauss-Newton with Jacobians by
 forward differences (the 15 evaluations in one batch), a fixed iteration count, weak priors on the
-knots and the curvature (the bend out of the load's plane held tighter).
+knots and the curvature (the bend out of the load's plane held tighter). The model, the ray pairing,
+the Jacobian's posed vertices and the damped step run as Warp kernels (``kernels/surface.py``),
+launched from buffers allocated once per fit; the same iterations as torch ops are the reference
+(``use_kernels=False``; the tests compare the two) and what autograd records.
 
 What limits it (generated slap seed 0, replayed on the pipeline's frames): from the true pose and
 bend, angle RMS 0.45 / 0.50 deg with ray pairing on the motion-pruned cloud; from the curve route's
