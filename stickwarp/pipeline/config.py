@@ -247,6 +247,9 @@ class RunConfig:
             with every glove and arm point removed by label it would be 1.77/1.59. Off: on the 20 shots it
             held arms as hands too, dropped the stick's points with them, and slap read worse (peak error
             2.17/2.96 -> 2.55/3.55 deg before the butt's ray exclusion).
+        surface_fit_kernels: the surface fit's iterations as Warp kernels (the default); off: the same
+            iterations as torch ops, the reference (tests compare the two to float rounding; a second
+            rounding of the same estimator shows how far a run's figures move under it).
         plot: write ``angles.png`` (the bend angles over time) after the run.
         overlay_video: write ``overlay.mp4`` (the bent template projected onto the left images).
         recording: write ``recording.rrd`` for the Rerun viewer when ``rerun-sdk`` is installed.
@@ -315,6 +318,7 @@ class RunConfig:
     surface_fit_hand_zones: bool = False
     surface_fit_hand_band_m: tuple[float, float] = (0.03, 0.065)
     surface_fit_hand_min_points: int = 30
+    surface_fit_kernels: bool = True
     plot: bool = True
     overlay_video: bool = True
     recording: bool = True

@@ -585,7 +585,8 @@ class Pipeline:
         rest = self._rest_surface64
         rest_sub = self._rest_sub64  # the skin is smooth: a few hundred vertices fix its parameters
         R, t, b = S.fit_to_vertices(rest_sub, skin[self._surface_subsample], R0, t0, length_m=self.shaft_length,
-                                    bottom_knot_candidates_m=(0.40, 0.50, 0.60, 0.70, 0.80))
+                                    bottom_knot_candidates_m=(0.40, 0.50, 0.60, 0.70, 0.80),
+                                    use_kernels=run.surface_fit_kernels)
         passes = len(run.surface_fit_radii_m)
         k = min(max(run.surface_fit_raycast_passes, 0), passes)
         points = frame.data["motion_points"]
@@ -629,7 +630,8 @@ class Pipeline:
                       pose_rotation_sd_rad=None if run.surface_fit_pose_prior_deg is None
                       else math.radians(run.surface_fit_pose_prior_deg),
                       pose_translation_sd_m=run.surface_fit_pose_prior_m, load_arc_m=load_arc,
-                      load_curvature_sd_per_m=run.surface_fit_load_curvature_sd_per_m)
+                      load_curvature_sd_per_m=run.surface_fit_load_curvature_sd_per_m,
+                      use_kernels=run.surface_fit_kernels)
         # the fit's inputs, by reference (no copies), for replays of other fit settings on the
         # same frames (perf/benchmarks/pipeline.py replay)
         frame.data["surface_fit_inputs"] = {"points": points, "rest": rest, "rest_normals": self._rest_normals,
