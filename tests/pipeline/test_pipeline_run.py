@@ -487,3 +487,31 @@ def test_a_surface_fit_off_the_curve_is_not_used(generated_shot, tmp_path: Path,
     for status, q in runs[0.10]:
         assert status == "ok" and q["surface_shift_m"] > 0.25 and q["surface_fit_used"] == 0.0, q
     assert all(q["surface_fit_used"] == 1.0 for _, q in runs[None][:1]), runs[None]
+
+
+def test_surface_fit_kernels_off_runs_the_torch_reference(pipeline_run, generated_shot, tmp_path: Path, device: str,
+                                                           monkeypatch) -> None:
+    """``run.surface_fit_kernels = False``: both of the surface fit's solvers get ``use_kernels=False``
+    (the torch ops), and the frame reads what the kernels read to float rounding carried through one
+    frame (within 0.05 deg; runs then drift apart frame by frame, see the accuracy notes)."""
+    from stickwarp.bendfit import surface as S
+    from stickwarp.io import read_bend_csv
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    seen = []
+    for name in ("fit_surface_bend", "fit_to_vertices"):
+        original = getattr(S, name)
+
+        def spy(*args, _original=original, _name=name, **kwargs):
+            seen.append((_name, kwargs.get("use_kernels", True)))
+            return _original(*args, **kwargs)
+
+        monkeypatch.setattr(S, name, spy)
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_kernels=False))
+    run_shot(generated_shot[0], tmp_path / "torch", device=device, frames=(0, 1), config=config)
+    assert {n for n, _ in seen} == {"fit_surface_bend", "fit_to_vertices"} and not any(k for _, k in seen), seen
+    mine = read_bend_csv(tmp_path / "torch" / "bend.csv")[0]
+    ref = read_bend_csv(pipeline_run.out_dir / "bend.csv")[0]
+    assert mine["status"] == ref["status"] == "ok"
+    for key in ("angle_A_B_deg", "angle_A_C_deg"):
+        assert abs(mine[key] - ref[key]) < 0.05, (key, mine[key], ref[key])
