@@ -121,6 +121,31 @@ def surface_centreline_table_kernel(
         prev = tangent
 
 
+@wp.func
+def surface_bent_vertex(
+    rest: wp.array(dtype=wp.vec3d),
+    arc: wp.array(dtype=wp.float64),
+    bends: wp.array2d(dtype=wp.float64),
+    table: wp.array2d(dtype=wp.vec3d),
+    reference: wp.float64,
+    step: wp.float64,
+    k: int,
+    i: int,
+) -> wp.vec3d:
+    """Vertex ``i`` bent by bend ``k``, template frame: ``c(s) + Q(s) (x, y, z - s)`` with ``c`` from
+    the bend's centreline table (linear between samples ``step`` apart)."""
+    p = rest[i]
+    s = arc[i]
+    n = table.shape[1]
+    f = s / step
+    j = wp.clamp(int(wp.floor(f)), 0, n - 2)
+    f = f - wp.float64(j)
+    c0 = table[k, j]
+    c = c0 + f * (table[k, j + 1] - c0)
+    Q = surface_section(bends, k, s, reference)
+    return c + Q * wp.vec3d(p[0], p[1], p[2] - s)
+
+
 @wp.kernel
 def surface_deform_kernel(
     rest: wp.array(dtype=wp.vec3d),
@@ -143,23 +168,14 @@ def surface_deform_kernel(
     vector about ``centre``, then a translation: ``stickwarp.bendfit.surface._posed_batch``); the
     pose's values are one-element arrays, read on the device."""
     k, i = wp.tid()
-    p = rest[i]
-    s = arc[i]
-    n = table.shape[1]
-    f = s / step
-    j = wp.clamp(int(wp.floor(f)), 0, n - 2)
-    f = f - wp.float64(j)
-    c0 = table[k, j]
-    c = c0 + f * (table[k, j + 1] - c0)
-    Q = surface_section(bends, k, s, reference)
-    x = c + Q * wp.vec3d(p[0], p[1], p[2] - s)
+    x = surface_bent_vertex(rest, arc, bends, table, reference, step, k, i)
     if posed != 0:
         x = rotation[0] * x + translation[0] - centre[0]
         dR = surface_rotation_vector(wp.vec3d(deltas[k, 0], deltas[k, 1], deltas[k, 2]))
         x = dR * x + centre[0] + wp.vec3d(deltas[k, 3], deltas[k, 4], deltas[k, 5])
     vertices[k, i] = x
     if write_sections != 0:
-        sections[k, i] = Q
+        sections[k, i] = surface_section(bends, k, arc[i], reference)
 
 
 # --- one damped Gauss-Newton step of ``fit_surface_bend`` after its normal equations -------------
@@ -238,29 +254,13 @@ def surface_gn_step_kernel(
             j13 = zero
             if hinge > zero:
                 j13 = -kc
-            # the row: 1, jk1, hinge at o..o+2 and j13 at 13
+            # the prior's Jacobian row: 1, jk1, hinge at o..o+2 (a, b, c) and j13 at 13 (the knot s_b)
+            cols = wp.vec4i(o, o + 1, o + 2, 13)
+            vals = wp.vec4d(wp.float64(1.0), jk1, hinge, j13)
             for a in range(4):
-                ia = o + a
-                va = wp.float64(1.0)
-                if a == 1:
-                    va = jk1
-                if a == 2:
-                    va = hinge
-                if a == 3:
-                    ia = 13
-                    va = j13
                 for b in range(4):
-                    ib = o + b
-                    vb = wp.float64(1.0)
-                    if b == 1:
-                        vb = jk1
-                    if b == 2:
-                        vb = hinge
-                    if b == 3:
-                        ib = 13
-                        vb = j13
-                    work[ia, ib] = work[ia, ib] + kl * va * vb
-                rhs[ia] = rhs[ia] + kl * e_l * va
+                    work[cols[a], cols[b]] = work[cols[a], cols[b]] + kl * vals[a] * vals[b]
+                rhs[cols[a]] = rhs[cols[a]] + kl * e_l * vals[a]
     R = rotation[0]
     t = translation[0]
     if use_pose != 0:
@@ -424,16 +424,7 @@ def surface_posed_vertex(
     i: int,
 ) -> wp.vec3d:
     """Vertex ``i`` bent by bend ``k``, posed, then moved by increment ``k`` (``surface_deform_kernel``)."""
-    p = rest[i]
-    s = arc[i]
-    n = table.shape[1]
-    f = s / step
-    j = wp.clamp(int(wp.floor(f)), 0, n - 2)
-    f = f - wp.float64(j)
-    c0 = table[k, j]
-    c = c0 + f * (table[k, j + 1] - c0)
-    Q = surface_section(bends, k, s, reference)
-    x = c + Q * wp.vec3d(p[0], p[1], p[2] - s)
+    x = surface_bent_vertex(rest, arc, bends, table, reference, step, k, i)
     x = rotation * x + translation - centre
     dR = surface_rotation_vector(wp.vec3d(deltas[k, 0], deltas[k, 1], deltas[k, 2]))
     return dR * x + centre + wp.vec3d(deltas[k, 3], deltas[k, 4], deltas[k, 5])

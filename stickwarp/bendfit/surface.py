@@ -155,6 +155,18 @@ def _use_kernels(rest: torch.Tensor, bend: torch.Tensor, arc_m: torch.Tensor | N
     return rest.device == bend.device
 
 
+def _warp_target(dev: torch.device) -> tuple:
+    """``(Warp device, stream)`` for the kernels of a torch device: on CUDA torch's current stream,
+    so the kernels read what torch wrote and the reverse (``None`` on the CPU)."""
+    wp.init()
+    stream = None
+    if dev.type == "cuda":
+        from stickwarp.device import warp_stream
+
+        stream = warp_stream(torch.cuda.current_stream(dev))
+    return wp.device_from_torch(dev), stream
+
+
 def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float, reference_m: float,
                     table_samples: int, arc_m: torch.Tensor | None, sections: bool,
                     pose: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
@@ -165,13 +177,7 @@ def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float,
     from stickwarp.kernels import surface as KS
 
     dev = rest.device
-    wp.init()
-    wdev = wp.device_from_torch(dev)
-    stream = None
-    if dev.type == "cuda":  # torch's stream: the kernels read what torch wrote and the reverse
-        from stickwarp.device import warp_stream
-
-        stream = warp_stream(torch.cuda.current_stream(dev))
+    wdev, stream = _warp_target(dev)
     B, V = bends.shape[0], rest.shape[0]
     f64 = torch.float64
     rest_c = rest.contiguous()
@@ -538,6 +544,27 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
 
 
 
+def _nearest_pairs(v: torch.Tensor, n: torch.Tensor, usable: torch.Tensor, p: torch.Tensor, eye: torch.Tensor,
+                   radius: float, occluder_m: float) -> tuple:
+    """The ``nearest`` pairing of :func:`fit_surface_bend`: each usable camera-facing vertex of ``v``
+    (normals ``n``) with its nearest cloud point. Returns ``(facing (V,), fi (F,), q (F, 3), normals
+    (F, 3), residuals (F,), residuals / radius (F,), within the cut-off and not an occluder (F,))``,
+    ``fi`` None (and the rest None) when no vertex faces the camera."""
+    ray = v - eye
+    ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    facing = usable & ((n * ray).sum(-1) < 0.0)
+    fi = facing.nonzero()[:, 0]
+    if fi.numel() == 0:
+        return facing, None, None, None, None, None, None
+    dist, j = torch.cdist(v[fi], p).min(dim=1)
+    q = p[j]
+    vf, nf, rf = v[fi], n[fi], ray[fi]
+    front = ((q - vf) * rf).sum(-1) < -occluder_m
+    r = ((vf - q) * nf).sum(-1)
+    u = r / radius
+    return facing, fi, q, nf, r, u, ~front & (dist < radius) & (u.abs() < 1.0)
+
+
 def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor,
                         w: torch.Tensor, mean: torch.Tensor, inv_var: torch.Tensor, *, iterations: int,
                         length_m: float, reference_m: float, table_samples: int, min_gap_m: float,
@@ -546,14 +573,8 @@ def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tenso
     step as Warp kernels (launches recorded once, the state updated in place on the device)."""
     from stickwarp.kernels import surface as KS
 
-    wp.init()
     dt, dev = torch.float64, rest.device
-    wdev = wp.device_from_torch(dev)
-    stream = None
-    if dev.type == "cuda":
-        from stickwarp.device import warp_stream
-
-        stream = warp_stream(torch.cuda.current_stream(dev))
+    wdev, stream = _warp_target(dev)
     V = rest.shape[0]
     f64 = wp.float64
     state_R = R.to(dt).reshape(1, 3, 3).clone()
@@ -638,12 +659,7 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
     from stickwarp.kernels import surface as KS
 
     dt, dev = torch.float64, rest.device
-    wdev = wp.device_from_torch(dev)
-    stream = None
-    if dev.type == "cuda":
-        from stickwarp.device import warp_stream
-
-        stream = warp_stream(torch.cuda.current_stream(dev))
+    wdev, stream = _warp_target(dev)
     V = rest.shape[0]
     state_R = R.to(dt).reshape(1, 3, 3).clone()
     state_t = t.to(dt).reshape(1, 3).clone()
@@ -762,20 +778,10 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                     r, w, r_jac = r_ray, w_ray, r_jac_ray
                 else:
                     n = ((R @ Q_buf[0]) @ n_rest[..., None])[..., 0]
-                    ray = v - eye
-                    ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-                    facing = usable & ((n * ray).sum(-1) < 0.0)
-                    fi = facing.nonzero()[:, 0]
-                    if fi.numel() == 0:
+                    facing, fi, q, nf, r, u, ok = _nearest_pairs(v, n, usable, p, eye, radius, occluder_m)
+                    if fi is None:
                         break
-                    dist, j = torch.cdist(v[fi], p).min(dim=1)
-                    q = p[j]
-                    vf, nf, rf = v[fi], n[fi], ray[fi]
-                    front = ((q - vf) * rf).sum(-1) < -occluder_m
-                    r = ((vf - q) * nf).sum(-1)
-                    u = r / radius
-                    w = torch.where(~front & (dist < radius) & (u.abs() < 1.0), (1.0 - u * u) ** 2,
-                                    torch.zeros_like(u)).contiguous()
+                    w = torch.where(ok, (1.0 - u * u) ** 2, torch.zeros_like(u)).contiguous()
                     pv = fi.to(torch.int32)[:, None].expand(-1, 3).contiguous()
                     pb = torch.zeros((fi.numel(), 3), dtype=dt, device=dev)
                     pb[:, 0] = 1.0
@@ -975,9 +981,6 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                                         table_samples=table_samples, arc_m=arc)
                 v = vb @ R.T + t
                 n = ((R @ Q) @ n_rest[..., None])[..., 0]
-                ray = v - eye
-                ray = ray / ray.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-                facing = usable & ((n * ray).sum(-1) < 0.0)
                 if pairing == "raycast":
                     # each cloud point's camera ray against the bent surface: the first hit is the
                     # camera-facing surface (self-occlusion included); its residual is along the hit's
@@ -990,16 +993,9 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                     u = r / radius
                     fi = None
                 else:
-                    fi = facing.nonzero()[:, 0]
-                    if fi.numel() == 0:
+                    _, fi, q, nf, r, u, ok = _nearest_pairs(v, n, usable, p, eye, radius, occluder_m)
+                    if fi is None:
                         break
-                    dist, j = torch.cdist(v[fi], p).min(dim=1)
-                    q = p[j]
-                    vf, nf, rf = v[fi], n[fi], ray[fi]
-                    front = ((q - vf) * rf).sum(-1) < -occluder_m
-                    r = ((vf - q) * nf).sum(-1)
-                    u = r / radius
-                    ok = ~front & (dist < radius) & (u.abs() < 1.0)
                 w = torch.where(ok, (1.0 - u * u) ** 2, torch.zeros_like(u))
                 centre = v.mean(0)
 
