@@ -222,7 +222,6 @@ def surface_gn_step_kernel(
     bend: wp.array(dtype=wp.float64),
     work: wp.array2d(dtype=wp.float64),
     rhs: wp.array(dtype=wp.float64),
-    solved: wp.array(dtype=int),
 ):
     """The step ``delta = -(A + diag(prior + lm))^-1 g`` of ``stickwarp.bendfit.surface.fit_surface_bend``
     (unknowns: rotation vector 3, translation 3, bend 8), then ``R, t`` folded and the knots clamped,
@@ -231,7 +230,7 @@ def surface_gn_step_kernel(
     ``k = sum(w) * prior_scale^2``; Levenberg-Marquardt damping relative to ``A``'s diagonal
     (``relative_damping``: ``damping`` times each diagonal entry, as ``fit_to_vertices``). The
     matrix is symmetric positive definite (damping > 0): a Cholesky solve; a failed one (NaN input)
-    leaves the state unchanged and ``solved[0] = 0``."""
+    leaves the state unchanged."""
     n = 14
     zero = wp.float64(0.0)
     k = weight_sum[0] * prior_scale_sq
@@ -305,7 +304,6 @@ def surface_gn_step_kernel(
                 for m in range(j):
                     v = v - work[i, m] * work[j, m]
                 work[i, j] = v / s
-    solved[0] = ok
     if ok == 0:
         return
     for i in range(n):  # L y = g
@@ -349,15 +347,14 @@ def surface_ray_pairs_kernel(
     normals: wp.array(dtype=wp.vec3d),
     residuals: wp.array(dtype=wp.float64),
     weights: wp.array(dtype=wp.float64),
-    inside: wp.array(dtype=wp.int32),
     used: wp.array(dtype=wp.int32),
 ):
     """Per cloud point, the ray pairing of ``fit_surface_bend`` (``raycast``) in one pass: the hit
     face's vertices (clamped to 0 on a miss) and barycentric weights, its unit normal toward the
-    camera, the point-to-plane residual (metres), whether the pair is within the Tukey cut-off
-    (hit, not in front of the hit by more than ``occluder``, a face with a usable vertex, residual
-    under ``radius``) and its Tukey weight (0 outside); the vertices of a pair inside are marked in
-    ``used`` (zeroed by the caller)."""
+    camera, the point-to-plane residual (metres) and its Tukey weight: positive for a pair within
+    the cut-off (hit, not in front of the hit by more than ``occluder``, a face with a usable vertex,
+    residual under ``radius``), 0 outside; the vertices of a pair inside are marked in ``used``
+    (zeroed by the caller)."""
     tid = wp.tid()
     e = eye[0]
     ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
@@ -395,10 +392,8 @@ def surface_ray_pairs_kernel(
     normals[tid] = nf
     residuals[tid] = r
     w = zero
-    inside[tid] = 0
     if ok:
         w = (wp.float64(1.0) - u * u) * (wp.float64(1.0) - u * u)
-        inside[tid] = 1
         if hb[0] != zero:
             used[hv[0]] = 1
         if hb[1] != zero:

@@ -565,81 +565,125 @@ def _nearest_pairs(v: torch.Tensor, n: torch.Tensor, usable: torch.Tensor, p: to
     return facing, fi, q, nf, r, u, ~front & (dist < radius) & (u.abs() < 1.0)
 
 
+class _KernelFit:
+    """The state and buffers of a fit's Gauss-Newton iterations as Warp kernels, allocated once per
+    fit: the pose and bend (the step kernel updates them in place), the 15 forward-difference
+    evaluations' bends, centreline tables and posed vertices, and the normal equations. Launches are
+    recorded once (:meth:`record`: a Warp launch packs its arguments on each call, ~0.2 ms of host
+    time with 20 of them on the H200) and replayed each iteration."""
+
+    def __init__(self, rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor, t: torch.Tensor,
+                 b: torch.Tensor, *, length_m: float, reference_m: float, table_samples: int) -> None:
+        from stickwarp.kernels import surface as KS
+
+        self.KS = KS
+        dt, dev = torch.float64, rest.device
+        self.device, (self.wdev, self.stream) = dev, _warp_target(dev)
+        self.length_m, self.reference_m = float(length_m), float(reference_m)
+        self.step_m = self.length_m / (table_samples - 1)
+        V = rest.shape[0]
+        self.R3 = R.to(dt).reshape(1, 3, 3).clone()
+        self.t3 = t.to(dt).reshape(1, 3).clone()
+        self.b = b.to(dt).clone()
+        self.R, self.t = self.R3[0], self.t3[0]  # views of the state the step kernel writes
+        self.rest = rest.contiguous()
+        self.arc = (self.rest[:, 2].clamp(0.0, self.length_m) if arc is None else arc.to(dev, dt)).contiguous()
+        self.h = torch.tensor(_FD_STEPS, dtype=dt, device=dev)
+        self.deltas = torch.cat([torch.zeros(1, 14, dtype=dt, device=dev), torch.diag(self.h)])
+        self.bends15 = torch.empty((15, N_BEND), dtype=dt, device=dev)
+        self.posed = torch.zeros((15, V, 3), dtype=dt, device=dev)
+        self.centre = torch.empty((1, 3), dtype=dt, device=dev)
+        self.A = torch.empty((14, 14), dtype=dt, device=dev)
+        self.g = torch.empty(14, dtype=dt, device=dev)
+        self.wsum = torch.empty(1, dtype=dt, device=dev)
+        table = torch.empty((15, table_samples, 3), dtype=dt, device=dev)
+        self._keep = [table, self.deltas[:, :6].contiguous(), torch.empty((14, 14), dtype=dt, device=dev),
+                      torch.empty(14, dtype=dt, device=dev)]  # the Warp views below share their memory
+        self.W = {name: wp.from_torch(x, dtype=dtype) for name, x, dtype in (
+            ("rest", self.rest, wp.vec3d), ("arc", self.arc, wp.float64), ("table", table, wp.vec3d),
+            ("posed", self.posed, wp.vec3d), ("R", self.R3, wp.mat33d), ("t", self.t3, wp.vec3d),
+            ("centre", self.centre, wp.vec3d), ("pose_deltas", self._keep[1], wp.float64),
+            ("A", self.A, wp.float64), ("g", self.g, wp.float64), ("wsum", self.wsum, wp.float64),
+            ("b", self.b, wp.float64), ("bends15", self.bends15, wp.float64), ("work", self._keep[2], wp.float64),
+            ("rhs", self._keep[3], wp.float64))}
+        self._table15 = self.record(KS.surface_centreline_table_kernel, 15,
+                                    [self.W["bends15"], wp.float64(self.length_m), wp.float64(self.reference_m)],
+                                    [self.W["table"]])
+
+    def record(self, kernel, dim, inputs: list, outputs: list):
+        return wp.launch(kernel, dim=dim, device=self.wdev, inputs=inputs, outputs=outputs, record_cmd=True)
+
+    def posed_inputs(self, used) -> list:
+        """The inputs of ``surface_posed_used_kernel`` for the vertices flagged in ``used`` (Warp int32)."""
+        f64 = wp.float64
+        W = self.W
+        return [W["rest"], W["arc"], W["bends15"], W["table"], f64(self.reference_m), f64(self.step_m), W["R"], W["t"],
+                W["centre"], W["pose_deltas"], used]
+
+    def record_step(self, inv_var: torch.Tensor, mean: torch.Tensor, *, prior_scale_sq: float, damping: float,
+                    relative_damping: bool, min_gap_m: float, load_arc_m: float | None = None,
+                    load_curvature_sd_per_m: float = 1.0, pose_inv_var: torch.Tensor | None = None,
+                    R_start: torch.Tensor | None = None, t_start: torch.Tensor | None = None,
+                    c_rest: torch.Tensor | None = None):
+        """The recorded ``surface_gn_step_kernel`` with a fit's priors and damping."""
+        dt, dev, f64 = torch.float64, self.device, wp.float64
+        use_pose = pose_inv_var is not None
+        pose = [pose_inv_var if use_pose else torch.zeros(6, dtype=dt, device=dev),
+                (R_start if use_pose else torch.eye(3, dtype=dt, device=dev)).to(dt).reshape(1, 3, 3).contiguous(),
+                (t_start if use_pose else torch.zeros(3, dtype=dt, device=dev)).to(dt).reshape(1, 3).contiguous(),
+                (c_rest if use_pose else torch.zeros(3, dtype=dt, device=dev)).to(dt).reshape(1, 3).contiguous(),
+                inv_var.contiguous(), mean.contiguous()]
+        self._keep += pose
+        W = self.W
+        return self.record(
+            self.KS.surface_gn_step_kernel, 1,
+            [W["A"], W["g"], W["wsum"], wp.from_torch(pose[4], dtype=wp.float64), wp.from_torch(pose[5], dtype=wp.float64),
+             f64(prior_scale_sq), int(load_arc_m is not None), f64(0.0 if load_arc_m is None else load_arc_m),
+             f64(1.0 / load_curvature_sd_per_m ** 2), f64(self.reference_m), int(use_pose),
+             wp.from_torch(pose[0], dtype=wp.float64), wp.from_torch(pose[1], dtype=wp.mat33d),
+             wp.from_torch(pose[2], dtype=wp.vec3d), wp.from_torch(pose[3], dtype=wp.vec3d), f64(damping),
+             int(relative_damping), f64(self.length_m), f64(min_gap_m), W["centre"]],
+            [W["R"], W["t"], W["b"], W["work"], W["rhs"]])
+
+    def tables(self) -> None:
+        """The 15 evaluations' bends (the state's plus each forward-difference step) and their tables."""
+        torch.add(self.b, self.deltas[:, 6:], out=self.bends15)
+        self._table15.launch()
+
+    def normal_equations(self, r_jac: torch.Tensor, w: torch.Tensor, r: torch.Tensor) -> None:
+        """``A = J^T W J`` and ``g = J^T W r`` from the 15 evaluations' residuals ``r_jac`` (15, M)."""
+        J = ((r_jac[1:] - r_jac[0]) / self.h[:, None]).T
+        Jw = J * w[:, None]
+        torch.matmul(Jw.T, J, out=self.A)
+        torch.matmul(Jw.T, r, out=self.g)
+
+
 def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor,
                         w: torch.Tensor, mean: torch.Tensor, inv_var: torch.Tensor, *, iterations: int,
                         length_m: float, reference_m: float, table_samples: int, min_gap_m: float,
                         arc_m: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The iterations of :func:`fit_to_vertices` with the Jacobian's posed vertices and the damped
-    step as Warp kernels (launches recorded once, the state updated in place on the device)."""
-    from stickwarp.kernels import surface as KS
-
-    dt, dev = torch.float64, rest.device
-    wdev, stream = _warp_target(dev)
+    step as Warp kernels (:class:`_KernelFit`)."""
+    fit = _KernelFit(rest, arc_m, R, t, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
     V = rest.shape[0]
-    f64 = wp.float64
-    state_R = R.to(dt).reshape(1, 3, 3).clone()
-    state_t = t.to(dt).reshape(1, 3).clone()
-    state_b = b.to(dt).clone()
-    rest_c = rest.contiguous()
-    s_arc = (rest_c[:, 2].clamp(0.0, float(length_m)) if arc_m is None else arc_m.to(dev, dt)).contiguous()
-    h = torch.tensor(_FD_STEPS, dtype=dt, device=dev)
-    deltas = torch.cat([torch.zeros(1, 14, dtype=dt, device=dev), torch.diag(h)])
-    pose_deltas = deltas[:, :6].contiguous()
-    bends15 = torch.empty((15, N_BEND), dtype=dt, device=dev)
-    table = torch.empty((15, table_samples, 3), dtype=dt, device=dev)
-    posed = torch.empty((15, V, 3), dtype=dt, device=dev)
-    centre = torch.empty((1, 3), dtype=dt, device=dev)
-    A = torch.empty((14, 14), dtype=dt, device=dev)
-    g = torch.empty(14, dtype=dt, device=dev)
-    wsum = w.sum().reshape(1).contiguous()
+    everything = torch.ones(V, dtype=torch.int32, device=rest.device)
+    run_posed = fit.record(fit.KS.surface_posed_used_kernel, (15, V),
+                           fit.posed_inputs(wp.from_torch(everything, dtype=wp.int32)), [fit.W["posed"]])
+    # fit_to_vertices' prior (k = 1e-6 sum(w)) and damping (1e-9 of each diagonal entry)
+    run_step = fit.record_step(inv_var, mean, prior_scale_sq=1e-6, damping=1e-9, relative_damping=True,
+                               min_gap_m=min_gap_m)
+    fit.wsum.copy_(w.sum().reshape(1))
     ww = w.repeat_interleave(3)
-    work = torch.empty((14, 14), dtype=dt, device=dev)
-    rhs = torch.empty(14, dtype=dt, device=dev)
-    solved = torch.empty(1, dtype=torch.int32, device=dev)
-    unused6 = torch.zeros(6, dtype=dt, device=dev)
-    one_R, one_t = torch.eye(3, dtype=dt, device=dev).reshape(1, 3, 3), torch.zeros((1, 3), dtype=dt, device=dev)
-    everything = torch.ones(V, dtype=torch.int32, device=dev)
-    R_w = wp.from_torch(state_R, dtype=wp.mat33d)
-    t_w = wp.from_torch(state_t, dtype=wp.vec3d)
-    c_w = wp.from_torch(centre, dtype=wp.vec3d)
-    bends15_w = wp.from_torch(bends15, dtype=wp.float64)
-    table_w = wp.from_torch(table, dtype=wp.vec3d)
-    step = float(length_m) / (table_samples - 1)
-
-    def record(kernel, dim, inputs, outputs):
-        return wp.launch(kernel, dim=dim, device=wdev, inputs=inputs, outputs=outputs, record_cmd=True)
-
-    run_table = record(KS.surface_centreline_table_kernel, 15, [bends15_w, f64(length_m), f64(reference_m)], [table_w])
-    run_posed = record(KS.surface_posed_used_kernel, (15, V),
-                       [wp.from_torch(rest_c, dtype=wp.vec3d), wp.from_torch(s_arc, dtype=wp.float64), bends15_w, table_w,
-                        f64(reference_m), f64(step), R_w, t_w, c_w, wp.from_torch(pose_deltas, dtype=wp.float64),
-                        wp.from_torch(everything, dtype=wp.int32)],
-                       [wp.from_torch(posed, dtype=wp.vec3d)])
-    # the step of fit_surface_bend's kernel with fit_to_vertices' prior (k = 1e-6 sum(w)) and damping
-    run_step = record(KS.surface_gn_step_kernel, 1,
-                      [wp.from_torch(A, dtype=wp.float64), wp.from_torch(g, dtype=wp.float64),
-                       wp.from_torch(wsum, dtype=wp.float64), wp.from_torch(inv_var.contiguous(), dtype=wp.float64),
-                       wp.from_torch(mean.contiguous(), dtype=wp.float64), f64(1e-6), 0, f64(0.0), f64(0.0),
-                       f64(reference_m), 0, wp.from_torch(unused6, dtype=wp.float64),
-                       wp.from_torch(one_R, dtype=wp.mat33d), wp.from_torch(one_t, dtype=wp.vec3d),
-                       wp.from_torch(one_t, dtype=wp.vec3d), f64(1e-9), 1, f64(length_m), f64(min_gap_m), c_w],
-                      [R_w, t_w, wp.from_torch(state_b, dtype=wp.float64), wp.from_torch(work, dtype=wp.float64),
-                       wp.from_torch(rhs, dtype=wp.float64), wp.from_torch(solved, dtype=wp.int32)])
-    Rv, tv = state_R[0], state_t[0]
     target = target.reshape(1, V, 3)
-    with wp.ScopedStream(stream, sync_enter=False, sync_exit=False) if stream is not None else _nullcontext():
+    with wp.ScopedStream(fit.stream, sync_enter=False):
         for _ in range(iterations):
-            torch.mean(rest_c @ Rv.T + tv, 0, keepdim=True, out=centre)
-            torch.add(state_b, deltas[:, 6:], out=bends15)
-            run_table.launch()
+            torch.mean(fit.rest @ fit.R.T + fit.t, 0, keepdim=True, out=fit.centre)
+            fit.tables()
             run_posed.launch()
-            r = (posed - target).reshape(15, -1)
-            J = ((r[1:] - r[0]) / h[:, None]).T
-            Jw = J * ww[:, None]
-            torch.matmul(Jw.T, J, out=A)
-            torch.matmul(Jw.T, r[0], out=g)
+            r = (fit.posed - target).reshape(15, -1)
+            fit.normal_equations(r, ww, r[0])
             run_step.launch()
-    return Rv, tv, state_b
+    return fit.R, fit.t, fit.b
 
 
 def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor,
@@ -652,49 +696,34 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                           min_gap_m: float, mesh: tuple | None
                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The iterations of :func:`fit_surface_bend` with the pairing (``raycast``), the residuals of the
-    Jacobian's 15 evaluations and the damped step as Warp kernels (``kernels/surface.py``), the
-    state updated in place on the device: no host sync in a ``raycast`` iteration (a ``nearest``
-    one keeps its camera-facing vertices' selection). An iteration without a pair leaves the state
-    as it is (the torch loop ends the pass there; the same result). Returns ``(R, t, bend, inliers, rms)``."""
-    from stickwarp.kernels import surface as KS
-
-    dt, dev = torch.float64, rest.device
-    wdev, stream = _warp_target(dev)
-    V = rest.shape[0]
-    state_R = R.to(dt).reshape(1, 3, 3).clone()
-    state_t = t.to(dt).reshape(1, 3).clone()
-    state_b = b.to(dt).clone()
-    R, t, b = state_R[0], state_t[0], state_b  # views: the step kernel writes the state in place
-    s_arc = rest[:, 2].clamp(0.0, float(length_m)) if arc is None else arc.to(dt)
-    s_arc = s_arc.contiguous()
-    rest_c = rest.contiguous()
-    h = torch.tensor(_FD_STEPS, dtype=dt, device=dev)
-    deltas = torch.cat([torch.zeros(1, 14, dtype=dt, device=dev), torch.diag(h)])
-    pose_deltas = deltas[:, :6].contiguous()
-    table = torch.empty((15, table_samples, 3), dtype=dt, device=dev)
-    posed = torch.zeros((15, V, 3), dtype=dt, device=dev)
-    used_ray = torch.empty(V, dtype=torch.int32, device=dev)
-    centre = torch.empty((1, 3), dtype=dt, device=dev)
-    A = torch.empty((14, 14), dtype=dt, device=dev)
-    g = torch.empty(14, dtype=dt, device=dev)
-    wsum = torch.empty(1, dtype=dt, device=dev)
-    work = torch.empty((14, 14), dtype=dt, device=dev)
-    rhs = torch.empty(14, dtype=dt, device=dev)
-    solved = torch.empty(1, dtype=torch.int32, device=dev)
+    Jacobian's 15 evaluations and the damped step as Warp kernels (:class:`_KernelFit`), the state
+    updated in place on the device: no host sync in a ``raycast`` iteration (a ``nearest`` one keeps
+    its camera-facing vertices' selection). An iteration without a pair leaves the state as it is
+    (the torch loop ends the pass there; the same result). Returns ``(R, t, bend, inliers, rms)``."""
+    dt, dev, f64 = torch.float64, rest.device, wp.float64
+    fit = _KernelFit(rest, arc, R, t, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
+    KS, W, V = fit.KS, fit.W, rest.shape[0]
+    R, b = fit.R, fit.b
+    run_step = fit.record_step(inv_var, mean, prior_scale_sq=prior_scale_m ** 2, damping=damping,
+                               relative_damping=False, min_gap_m=min_gap_m, load_arc_m=load_arc_m,
+                               load_curvature_sd_per_m=load_curvature_sd_per_m, pose_inv_var=pose_inv_var,
+                               R_start=R_start, t_start=t_start, c_rest=c_rest)
+    # the bent template posed in the world (zero increment about a zero centre); its sections for
+    # the nearest passes' normals
+    v_buf = torch.empty((1, V, 3), dtype=dt, device=dev)
+    Q_buf = torch.empty((1, V, 3, 3), dtype=dt, device=dev)
+    table1 = torch.empty((1, table_samples, 3), dtype=dt, device=dev)
+    zero_c = torch.zeros((1, 3), dtype=dt, device=dev)
+    zero_d = torch.zeros((1, 6), dtype=dt, device=dev)
+    v = v_buf[0]
+    b_w, table1_w = wp.from_torch(b.view(1, N_BEND), dtype=wp.float64), wp.from_torch(table1, dtype=wp.vec3d)
+    run_table1 = fit.record(KS.surface_centreline_table_kernel, 1, [b_w, f64(length_m), f64(reference_m)], [table1_w])
+    run_deform = fit.record(KS.surface_deform_kernel, (1, V),
+                            [W["rest"], W["arc"], b_w, table1_w, f64(reference_m), f64(fit.step_m), 1, W["R"], W["t"],
+                             wp.from_torch(zero_c, dtype=wp.vec3d), wp.from_torch(zero_d, dtype=wp.float64), 1],
+                            [wp.from_torch(v_buf, dtype=wp.vec3d), wp.from_torch(Q_buf, dtype=wp.mat33d)])
     usable_i = usable.to(torch.int32).contiguous()
-    eye_w = wp.from_torch(eye.reshape(1, 3).contiguous(), dtype=wp.vec3d)
     p64 = p.contiguous()
-    use_pose = pose_inv_var is not None
-    pose_var = pose_inv_var if use_pose else torch.zeros(6, dtype=dt, device=dev)
-    W = {name: wp.from_torch(x, dtype=dtype) for name, x, dtype in (
-        ("rest", rest_c, wp.vec3d), ("arc", s_arc, wp.float64), ("table", table, wp.vec3d), ("posed", posed, wp.vec3d),
-        ("R", state_R, wp.mat33d), ("t", state_t, wp.vec3d), ("centre", centre, wp.vec3d),
-        ("pose_deltas", pose_deltas, wp.float64), ("A", A, wp.float64), ("g", g, wp.float64),
-        ("wsum", wsum, wp.float64), ("inv_var", inv_var.contiguous(), wp.float64), ("mean", mean.contiguous(), wp.float64),
-        ("pose_var", pose_var.contiguous(), wp.float64), ("R0", R_start.to(dt).reshape(1, 3, 3).contiguous(), wp.mat33d),
-        ("t0", t_start.to(dt).reshape(1, 3).contiguous(), wp.vec3d), ("c_rest", c_rest.reshape(1, 3).contiguous(), wp.vec3d),
-        ("b", state_b, wp.float64), ("work", work, wp.float64), ("rhs", rhs, wp.float64), ("solved", solved, wp.int32))}
-    step = float(length_m) / (table_samples - 1)
     n_p = p.shape[0]
     if mesh is not None:
         mesh_obj, mesh_buf, p_wp, faces_wp = mesh
@@ -703,61 +732,24 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
         nf_ray = torch.empty((n_p, 3), dtype=dt, device=dev)
         r_ray = torch.empty(n_p, dtype=dt, device=dev)
         w_ray = torch.empty(n_p, dtype=dt, device=dev)
-        in_ray = torch.empty(n_p, dtype=torch.int32, device=dev)
         r_jac_ray = torch.empty((15, n_p), dtype=dt, device=dev)
+        used_ray = torch.empty(V, dtype=torch.int32, device=dev)
+        eye64 = eye.reshape(1, 3).contiguous()
         ray_out = [wp.from_torch(hv, dtype=wp.vec3i), wp.from_torch(hb, dtype=wp.vec3d),
                    wp.from_torch(nf_ray, dtype=wp.vec3d), wp.from_torch(r_ray, dtype=wp.float64),
-                   wp.from_torch(w_ray, dtype=wp.float64), wp.from_torch(in_ray, dtype=wp.int32)]
+                   wp.from_torch(w_ray, dtype=wp.float64), wp.from_torch(used_ray, dtype=wp.int32)]
         p64_w = wp.from_torch(p64, dtype=wp.vec3d)
+        run_ray = fit.record(KS.surface_ray_pairs_kernel, n_p,
+                             [mesh_obj.id, wp.from_torch(eye64, dtype=wp.vec3d), p_wp, p64_w, 100.0, faces_wp,
+                              wp.from_torch(v, dtype=wp.vec3d), wp.from_torch(usable_i, dtype=wp.int32),
+                              f64(radii_m[0]), f64(occluder_m)], ray_out)
+        run_posed_ray = fit.record(KS.surface_posed_used_kernel, (15, V), fit.posed_inputs(ray_out[5]), [W["posed"]])
+        run_residual_ray = fit.record(KS.surface_pair_residual_kernel, (15, n_p),
+                                      [W["posed"], ray_out[0], ray_out[1], p64_w, ray_out[2], ray_out[4]],
+                                      [wp.from_torch(r_jac_ray, dtype=wp.float64)])
     inliers = torch.zeros((), dtype=dt, device=dev)
     rms = torch.full((), float("nan"), dtype=dt, device=dev)
-    k_prior = prior_scale_m ** 2
-    load_inv_var = 1.0 / load_curvature_sd_per_m ** 2
-    # the launches of every iteration, recorded once on buffers allocated here (a Warp launch packs
-    # its arguments each call: ~0.2 ms of host time each on the H200 with 20 arguments); an
-    # iteration replays them, changing a scalar at most
-    v_buf = torch.empty((1, V, 3), dtype=dt, device=dev)
-    Q_buf = torch.empty((1, V, 3, 3), dtype=dt, device=dev)
-    table1 = torch.empty((1, table_samples, 3), dtype=dt, device=dev)
-    bends15 = torch.empty((15, N_BEND), dtype=dt, device=dev)
-    zero_c = torch.zeros((1, 3), dtype=dt, device=dev)
-    zero_d = torch.zeros((1, 6), dtype=dt, device=dev)
-    v = v_buf[0]
-    b_w = wp.from_torch(state_b.view(1, N_BEND), dtype=wp.float64)
-    bends15_w = wp.from_torch(bends15, dtype=wp.float64)
-    f64 = wp.float64
-
-    def record(kernel, dim, inputs, outputs):
-        return wp.launch(kernel, dim=dim, device=wdev, inputs=inputs, outputs=outputs, record_cmd=True)
-
-    table1_w = wp.from_torch(table1, dtype=wp.vec3d)
-    run_table1 = record(KS.surface_centreline_table_kernel, 1, [b_w, f64(length_m), f64(reference_m)], [table1_w])
-    # the bent template posed in the world (zero increment about a zero centre)
-    run_deform = record(KS.surface_deform_kernel, (1, V),
-                        [W["rest"], W["arc"], b_w, table1_w, f64(reference_m), f64(step), 1, W["R"], W["t"],
-                         wp.from_torch(zero_c, dtype=wp.vec3d), wp.from_torch(zero_d, dtype=wp.float64), 1],
-                        [wp.from_torch(v_buf, dtype=wp.vec3d), wp.from_torch(Q_buf, dtype=wp.mat33d)])
-    run_table15 = record(KS.surface_centreline_table_kernel, 15, [bends15_w, f64(length_m), f64(reference_m)],
-                         [W["table"]])
-    run_step = record(KS.surface_gn_step_kernel, 1,
-                      [W["A"], W["g"], W["wsum"], W["inv_var"], W["mean"], f64(k_prior), int(load_arc_m is not None),
-                       f64(0.0 if load_arc_m is None else load_arc_m), f64(load_inv_var), f64(reference_m),
-                       int(use_pose), W["pose_var"], W["R0"], W["t0"], W["c_rest"], f64(damping), 0, f64(length_m),
-                       f64(min_gap_m), W["centre"]],
-                      [W["R"], W["t"], W["b"], W["work"], W["rhs"], W["solved"]])
-    if mesh is not None:
-        used_w = wp.from_torch(used_ray, dtype=wp.int32)
-        run_ray = record(KS.surface_ray_pairs_kernel, n_p,
-                         [mesh_obj.id, eye_w, p_wp, p64_w, 100.0, faces_wp, wp.from_torch(v, dtype=wp.vec3d),
-                          wp.from_torch(usable_i, dtype=wp.int32), f64(radii_m[0]), f64(occluder_m)],
-                         [*ray_out, used_w])
-        run_posed_ray = record(KS.surface_posed_used_kernel, (15, V),
-                               [W["rest"], W["arc"], bends15_w, W["table"], f64(reference_m), f64(step), W["R"], W["t"],
-                                W["centre"], W["pose_deltas"], used_w], [W["posed"]])
-        run_residual_ray = record(KS.surface_pair_residual_kernel, (15, n_p),
-                                  [W["posed"], ray_out[0], ray_out[1], p64_w, ray_out[2], ray_out[4]],
-                                  [wp.from_torch(r_jac_ray, dtype=wp.float64)])
-    with wp.ScopedStream(stream, sync_enter=False, sync_exit=False) if stream is not None else _nullcontext():
+    with wp.ScopedStream(fit.stream, sync_enter=False):
         for radius, pairing in zip(radii_m, passes):
             run_deform.set_param_by_name("write_sections", int(pairing != "raycast"))
             if pairing == "raycast":
@@ -765,9 +757,8 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
             for _ in range(iterations_per_radius):
                 run_table1.launch()
                 run_deform.launch()
-                torch.mean(v, 0, keepdim=True, out=centre)
-                torch.add(b, deltas[:, 6:], out=bends15)
-                run_table15.launch()
+                torch.mean(v, 0, keepdim=True, out=fit.centre)
+                fit.tables()
                 if pairing == "raycast":
                     mesh_buf.copy_(v)
                     mesh_obj.refit()
@@ -786,34 +777,21 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                     pb = torch.zeros((fi.numel(), 3), dtype=dt, device=dev)
                     pb[:, 0] = 1.0
                     r_jac = torch.empty((15, fi.numel()), dtype=dt, device=dev)
-                    wp.launch(KS.surface_posed_used_kernel, dim=(15, V), device=wdev,
-                              inputs=[W["rest"], W["arc"], bends15_w, W["table"], f64(reference_m), f64(step),
-                                      W["R"], W["t"], W["centre"], W["pose_deltas"],
-                                      wp.from_torch(facing.to(torch.int32), dtype=wp.int32)],
+                    wp.launch(KS.surface_posed_used_kernel, dim=(15, V), device=fit.wdev,
+                              inputs=fit.posed_inputs(wp.from_torch(facing.to(torch.int32), dtype=wp.int32)),
                               outputs=[W["posed"]])
-                    wp.launch(KS.surface_pair_residual_kernel, dim=(15, fi.numel()), device=wdev,
+                    wp.launch(KS.surface_pair_residual_kernel, dim=(15, fi.numel()), device=fit.wdev,
                               inputs=[W["posed"], wp.from_torch(pv, dtype=wp.vec3i), wp.from_torch(pb, dtype=wp.vec3d),
                                       wp.from_torch(q.contiguous(), dtype=wp.vec3d),
                                       wp.from_torch(nf.contiguous(), dtype=wp.vec3d), wp.from_torch(w, dtype=wp.float64)],
                               outputs=[wp.from_torch(r_jac, dtype=wp.float64)])
-                J = ((r_jac[1:] - r_jac[0]) / h[:, None]).T
-                Jw = J * w[:, None]
-                torch.matmul(Jw.T, J, out=A)
-                torch.matmul(Jw.T, r, out=g)
-                torch.sum(w, 0, keepdim=True, out=wsum)
+                fit.normal_equations(r_jac, w, r)
+                torch.sum(w, 0, keepdim=True, out=fit.wsum)
                 run_step.launch()
-                paired = wsum[0] > 0
+                paired = fit.wsum[0] > 0
                 inliers = torch.where(paired, (w > 0).sum().to(dt), inliers)
-                rms = torch.where(paired, torch.sqrt((w * r * r).sum() / wsum[0].clamp_min(1e-12)), rms)
-    return R, t, b, inliers, rms
-
-
-class _nullcontext:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False
+                rms = torch.where(paired, torch.sqrt((w * r * r).sum() / fit.wsum[0].clamp_min(1e-12)), rms)
+    return fit.R, fit.t, fit.b, inliers, rms
 
 
 def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, rotation: torch.Tensor,
