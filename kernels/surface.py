@@ -40,6 +40,28 @@ def surface_ray_hit_kernel(
         hit_t[tid] = -1.0
 
 
+@wp.kernel
+def surface_closest_point_kernel(
+    mesh: wp.uint64,
+    points: wp.array(dtype=wp.vec3),
+    max_dist: float,
+    faces: wp.array(dtype=wp.int32),
+    hit_vertices: wp.array(dtype=wp.vec3i),
+    hit_bary: wp.array(dtype=wp.vec3),
+):
+    """Per point: the face's vertex ids and barycentric weights of the closest surface point within
+    ``max_dist`` (metres; ``-1`` ids: none)."""
+    tid = wp.tid()
+    c = wp.mesh_query_point_no_sign(mesh, points[tid], max_dist)
+    if c.result:
+        f = c.face
+        hit_vertices[tid] = wp.vec3i(faces[3 * f + 0], faces[3 * f + 1], faces[3 * f + 2])
+        hit_bary[tid] = wp.vec3(c.u, c.v, 1.0 - c.u - c.v)
+    else:
+        hit_vertices[tid] = wp.vec3i(-1, -1, -1)
+        hit_bary[tid] = wp.vec3(0.0, 0.0, 0.0)
+
+
 # --- the bend model of ``stickwarp.bendfit.surface.deform_template``, fused (float64) -------------
 # The torch version is ~90 small ops per call, and the surface fit calls it ~100 times a frame: on
 # a GPU every op is a launch (H200, 2026-12-21: 1.7 ms of host time per call, the curve stage
@@ -342,6 +364,7 @@ def surface_ray_pairs_kernel(
     usable: wp.array(dtype=wp.int32),
     radius: wp.float64,
     occluder: wp.float64,
+    misses: int,
     hit_vertices: wp.array(dtype=wp.vec3i),
     hit_bary: wp.array(dtype=wp.vec3d),
     normals: wp.array(dtype=wp.vec3d),
@@ -352,9 +375,13 @@ def surface_ray_pairs_kernel(
     """Per cloud point, the ray pairing of ``fit_surface_bend`` (``raycast``) in one pass: the hit
     face's vertices (clamped to 0 on a miss) and barycentric weights, its unit normal toward the
     camera, the point-to-plane residual (metres) and its Tukey weight: positive for a pair within
-    the cut-off (hit, not in front of the hit by more than ``occluder``, a face with a usable vertex,
-    residual under ``radius``), 0 outside; the vertices of a pair inside are marked in ``used``
-    (zeroed by the caller)."""
+    the cut-off (hit, not in front of the hit by more than ``occluder``, a face with a usable vertex
+    (``usable`` bit 1), residual under ``radius``), 0 outside; the vertices of a pair inside are
+    marked in ``used`` (zeroed by the caller).
+
+    ``misses`` non-zero: a point whose ray misses pairs with the closest surface point within
+    ``radius`` when that face has a vertex with ``usable`` bit 2 (the blade), along the unit
+    direction from the point to it (its residual the distance, metres)."""
     tid = wp.tid()
     e = eye[0]
     ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
@@ -385,8 +412,22 @@ def surface_ray_pairs_kernel(
     front = dist < ht - occluder
     r = wp.dot(x_hit - p, nf)
     u = r / radius
-    use = usable[hv[0]] != 0 or usable[hv[1]] != 0 or usable[hv[2]] != 0
+    use = (usable[hv[0]] & 1) != 0 or (usable[hv[1]] & 1) != 0 or (usable[hv[2]] & 1) != 0
     ok = hit != 0 and not front and wp.abs(u) < wp.float64(1.0) and use
+    if hit == 0 and misses != 0:
+        # a point beyond the template's outline: the edge it lies past is the only axial hold on
+        # the blade (a plate parallel to the shaft, whose faces' residuals do not see a slide)
+        c = wp.mesh_query_point_no_sign(mesh, points[tid], float(radius))
+        if c.result:
+            f = c.face
+            hv = wp.vec3i(faces[3 * f + 0], faces[3 * f + 1], faces[3 * f + 2])
+            hb = wp.vec3d(wp.float64(c.u), wp.float64(c.v), wp.float64(1.0 - c.u - c.v))
+            x_c = hb[0] * vertices[hv[0]] + hb[1] * vertices[hv[1]] + hb[2] * vertices[hv[2]]
+            r = wp.length(x_c - p)
+            nf = (x_c - p) / wp.max(r, wp.float64(1.0e-18))
+            u = r / radius
+            use = (usable[hv[0]] & 2) != 0 or (usable[hv[1]] & 2) != 0 or (usable[hv[2]] & 2) != 0
+            ok = use and u < wp.float64(1.0) and r > wp.float64(1.0e-12)
     hit_vertices[tid] = hv
     hit_bary[tid] = hb
     normals[tid] = nf

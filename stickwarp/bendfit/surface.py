@@ -693,7 +693,7 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                           prior_scale_m: float, load_arc_m: float | None, load_curvature_sd_per_m: float,
                           pose_inv_var: torch.Tensor | None, R_start: torch.Tensor, t_start: torch.Tensor,
                           c_rest: torch.Tensor, length_m: float, reference_m: float, table_samples: int,
-                          min_gap_m: float, mesh: tuple | None
+                          min_gap_m: float, mesh: tuple | None, misses: torch.Tensor | None = None
                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The iterations of :func:`fit_surface_bend` with the pairing (``raycast``), the residuals of the
     Jacobian's 15 evaluations and the damped step as Warp kernels (:class:`_KernelFit`), the state
@@ -722,7 +722,10 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                             [W["rest"], W["arc"], b_w, table1_w, f64(reference_m), f64(fit.step_m), 1, W["R"], W["t"],
                              wp.from_torch(zero_c, dtype=wp.vec3d), wp.from_torch(zero_d, dtype=wp.float64), 1],
                             [wp.from_torch(v_buf, dtype=wp.vec3d), wp.from_torch(Q_buf, dtype=wp.mat33d)])
-    usable_i = usable.to(torch.int32).contiguous()
+    usable_i = usable.to(torch.int32)  # bit 1: pairs a ray's hit; bit 2: a miss (``misses``)
+    if misses is not None:
+        usable_i = usable_i + 2 * misses.to(torch.int32)
+    usable_i = usable_i.contiguous()
     p64 = p.contiguous()
     n_p = p.shape[0]
     if mesh is not None:
@@ -742,7 +745,7 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
         run_ray = fit.record(KS.surface_ray_pairs_kernel, n_p,
                              [mesh_obj.id, wp.from_torch(eye64, dtype=wp.vec3d), p_wp, p64_w, 100.0, faces_wp,
                               wp.from_torch(v, dtype=wp.vec3d), wp.from_torch(usable_i, dtype=wp.int32),
-                              f64(radii_m[0]), f64(occluder_m)], ray_out)
+                              f64(radii_m[0]), f64(occluder_m), int(misses is not None)], ray_out)
         run_posed_ray = fit.record(KS.surface_posed_used_kernel, (15, V), fit.posed_inputs(ray_out[5]), [W["posed"]])
         run_residual_ray = fit.record(KS.surface_pair_residual_kernel, (15, n_p),
                                       [W["posed"], ray_out[0], ray_out[1], p64_w, ray_out[2], ray_out[4]],
@@ -804,7 +807,8 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                      arc_m: torch.Tensor | None = None,
                      faces: torch.Tensor | None = None, pose_rotation_sd_rad: float | None = None,
                      pose_translation_sd_m: float | None = None, load_arc_m: float | None = None,
-                     load_curvature_sd_per_m: float = 0.05, use_kernels: bool = True) -> SurfaceFit:
+                     load_curvature_sd_per_m: float = 0.05, miss_from_m: float | None = None,
+                     use_kernels: bool = True) -> SurfaceFit:
     """Pose and bend of the template fitted to a one-sided, cluttered cloud (see the module doc).
 
     Args:
@@ -851,6 +855,13 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             blur), and without it the curvature's slope there trades against where the bend is:
             loaded generated wrist frames read 4-6 deg low from a start with a hump at the bottom
             knot whose robust cost was barely higher than the truth's.
+        miss_from_m: in the ``raycast`` passes, a cloud point whose ray misses the template pairs
+            with the closest surface point within the cut-off on a face with a vertex at rest z at
+            least this (metres: the blade), its residual the distance along the direction to it;
+            ``None``: a ray that misses takes no part. The blade is a plate whose faces contain the
+            shaft's direction, and the shaft a cylinder: their point-to-plane residuals do not see
+            the template slide along the shaft (on generated shots, +10 to +70 mm toward the blade
+            over the swing: most of the vertex error), the points past the blade's outline do.
         use_kernels: each Gauss-Newton iteration's pairing (``raycast``), Jacobian and step as Warp
             kernels (:func:`_gauss_newton_kernels`, ~25 torch ops an iteration instead of ~100);
             ``False``: all torch ops, the reference (tests: the two agree to float rounding).
@@ -881,6 +892,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     usable = torch.ones(rest.shape[0], dtype=torch.bool, device=dev)
     if exclude_below_m is not None:
         usable = rest[:, 2] >= exclude_below_m
+    misses = None if miss_from_m is None else rest[:, 2] >= miss_from_m
     zero = torch.zeros(14, dtype=dt, device=dev)
     arc = None if arc_m is None else arc_m.to(dev, dt)
     v_start, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
@@ -917,6 +929,8 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         hv_wp = wp.empty(n_p, dtype=wp.vec3i, device=wdev)
         hb_wp = wp.empty(n_p, dtype=wp.vec3, device=wdev)
         ht_wp = wp.empty(n_p, dtype=float, device=wdev)
+        cv_wp = wp.empty(n_p, dtype=wp.vec3i, device=wdev)
+        cb_wp = wp.empty(n_p, dtype=wp.vec3, device=wdev)
 
         def ray_pairs(v: torch.Tensor, radius: float) -> tuple[torch.Tensor, ...]:
             """(hit face vertex ids (N, 3), barycentric weights (N, 3), unit normals toward the
@@ -943,6 +957,22 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             # butt there, and its points 2-5 cm off the axis let a fit that turns the butt into the
             # glove explain them (generated wrist shots: a 13 deg bend read 5-6 deg low)
             ok = hit & ~front & ((r / radius).abs() < 1.0) & usable[hvc].any(dim=-1)
+            if misses is not None:  # beyond the outline: the closest surface point (see miss_from_m)
+                wp.launch(KS.surface_closest_point_kernel, dim=n_p, device=wdev,
+                          inputs=[mesh.id, p_wp, float(radius), faces_wp], outputs=[cv_wp, cb_wp])
+                cv = wp.to_torch(cv_wp).long()
+                found = ~hit & (cv[:, 0] >= 0)
+                cvc = cv.clamp_min(0)
+                cb = wp.to_torch(cb_wp).to(dt)
+                x_c = (cb[..., None] * v[cvc]).sum(1)
+                dc = (x_c - p).norm(dim=-1)
+                nc = (x_c - p) / dc[:, None].clamp_min(1e-18)
+                take = found & misses[cvc].any(dim=-1) & (dc / radius < 1.0) & (dc > 1e-12)
+                hvc = torch.where(found[:, None], cvc, hvc)
+                hb = torch.where(found[:, None], cb, hb)
+                nf = torch.where(found[:, None], nc, nf)
+                r = torch.where(found, dc, r)
+                ok = ok | take
             return hvc, hb, nf, r, ok
     if p.shape[0] >= 10 and use_kernels:
         R, t, b, inliers, rms = _gauss_newton_kernels(
@@ -951,7 +981,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             prior_scale_m=prior_scale_m, load_arc_m=load_arc_m, load_curvature_sd_per_m=load_curvature_sd_per_m,
             pose_inv_var=pose_inv_var, R_start=R_start, t_start=t_start, c_rest=c_rest, length_m=length_m,
             reference_m=reference_m, table_samples=table_samples, min_gap_m=min_gap_m,
-            mesh=(mesh, mesh_buf, p_wp, faces_wp) if "raycast" in passes else None)
+            mesh=(mesh, mesh_buf, p_wp, faces_wp) if "raycast" in passes else None, misses=misses)
     elif p.shape[0] >= 10:
         for radius, pairing in zip(radii_m, passes):
             for _ in range(iterations_per_radius):

@@ -247,6 +247,10 @@ class RunConfig:
             with every glove and arm point removed by label it would be 1.77/1.59. Off: on the 20 shots it
             held arms as hands too, dropped the stick's points with them, and slap read worse (peak error
             2.17/2.96 -> 2.55/3.55 deg before the butt's ray exclusion).
+        surface_fit_miss_from_heel_m: in the surface fit's ray passes, cloud points past the blade's
+            outline pair with its closest surface point (``miss_from_m`` of
+            :func:`stickwarp.bendfit.surface.fit_surface_bend`, from this far along the shaft from the
+            heel, metres; negative: before it); ``None``: a ray that misses the template takes no part.
         surface_fit_kernels: the surface fit's iterations as Warp kernels (the default); off: the same
             iterations as torch ops, the reference (tests compare the two to float rounding; a second
             rounding of the same estimator shows how far a run's figures move under it).
@@ -318,6 +322,7 @@ class RunConfig:
     surface_fit_hand_zones: bool = False
     surface_fit_hand_band_m: tuple[float, float] = (0.03, 0.065)
     surface_fit_hand_min_points: int = 30
+    surface_fit_miss_from_heel_m: float | None = None
     surface_fit_kernels: bool = True
     plot: bool = True
     overlay_video: bool = True

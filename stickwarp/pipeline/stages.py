@@ -631,6 +631,8 @@ class Pipeline:
                       else math.radians(run.surface_fit_pose_prior_deg),
                       pose_translation_sd_m=run.surface_fit_pose_prior_m, load_arc_m=load_arc,
                       load_curvature_sd_per_m=run.surface_fit_load_curvature_sd_per_m,
+                      miss_from_m=None if run.surface_fit_miss_from_heel_m is None
+                      else self.shaft_length + float(run.surface_fit_miss_from_heel_m),
                       use_kernels=run.surface_fit_kernels)
         # the fit's inputs, by reference (no copies), for replays of other fit settings on the
         # same frames (perf/benchmarks/pipeline.py replay)

@@ -356,8 +356,10 @@ def test_deform_kernels_match_the_torch_ops(device):
     assert b.grad is not None and bool(torch.isfinite(b.grad).all())
 
 
-@pytest.mark.parametrize("association", ["nearest", "raycast", ("nearest", "nearest", "raycast", "raycast")])
-def test_kernel_iterations_match_the_torch_reference(association, device):
+@pytest.mark.parametrize("association, misses", [("nearest", False), ("raycast", False), ("raycast", True),
+                                                  (("nearest", "nearest", "raycast", "raycast"), False),
+                                                  (("nearest", "nearest", "raycast", "raycast"), True)])
+def test_kernel_iterations_match_the_torch_reference(association, misses, device):
     """``fit_surface_bend``'s Gauss-Newton iterations as Warp kernels (pairing, Jacobian residuals,
     the damped step with every prior) against the all-torch reference, on a cloud with a glove slab
     and clutter: the same pose, bend, inliers, RMS and robust cost to float rounding."""
@@ -372,7 +374,10 @@ def test_kernel_iterations_match_the_torch_reference(association, device):
     b0[:6] *= 0.8
     R1, t1 = _offset_pose(c.R0, c.t0)
     kw = dict(length_m=c.L, exclude_below_m=0.2, arc_m=c.arc, association=association, faces=c.faces,
-              load_arc_m=c.L + 0.14, pose_rotation_sd_rad=0.05, pose_translation_sd_m=0.02, second_component_scale=0.1)
+              load_arc_m=c.L + 0.14, pose_rotation_sd_rad=0.05, pose_translation_sd_m=0.02, second_component_scale=0.1,
+              miss_from_m=c.L - 0.05 if misses else None)
+    if misses:  # slid along the shaft: points past the blade's outline
+        t1 = t1 - 0.03 * c.R0[:, 2]
     view = torch.as_tensor(c.eye, device=device)
     fused = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
     ref = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, use_kernels=False, **kw)
@@ -385,6 +390,29 @@ def test_kernel_iterations_match_the_torch_reference(association, device):
         assert abs(float(fused.cost) - float(ref.cost)) < 1e-3
     # and it moved: the start is 20 % short of the bend
     assert float((fused.bend - b0).abs().max()) > 1e-3
+    if misses:  # points past the outline were paired: more inliers than without
+        kw["miss_from_m"] = None
+        assert float(fused.inliers) > float(S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw).inliers)
+
+
+def test_points_past_the_blade_outline_hold_the_slide_along_the_shaft(device):
+    """A start slid 3 cm along the shaft, raycast passes only: the rays' hits (point-to-plane on a
+    cylinder and a plate that contains the shaft's direction) leave most of the slide; the points
+    past the blade's outline paired with its closest surface point (``miss_from_m``) take it back."""
+    rng = np.random.default_rng(7)
+    c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
+    axis = c.R0[:, 2]  # the rest frame's z: along the shaft
+    t1 = c.t0 - 0.03 * axis
+    view = torch.as_tensor(c.eye, device=device)
+    truth = torch.as_tensor(c.verts, device=device)
+    kw = dict(length_m=c.L, exclude_below_m=0.2, arc_m=c.arc, association="raycast", faces=c.faces)
+    slide = {}
+    for miss in (None, c.L):
+        fit = S.fit_surface_bend(torch.as_tensor(c.points, device=device), c.rest, c.normals, c.R0, t1, c.b_true,
+                                 view, miss_from_m=miss, **kw)
+        slide[miss] = float(((fit.vertices - truth) @ axis).mean())
+    assert slide[None] < -0.02, slide
+    assert abs(slide[c.L]) < 0.003, slide
 
 
 @pytest.mark.parametrize("candidates", [True, False])
