@@ -548,13 +548,20 @@ def ransac_refine(
     radius: wp.float32,
     n_iter: wp.int32,
     n_sub: wp.int32,
+    lanes: wp.int32,
     transforms: wp.array[wp.mat44],
 ):
-    """Local optimisation of hypothesis h (one thread): a few point-to-point ICP steps that pair
-    every ``m / n_sub``-th target point with its nearest source point within ``radius`` (sums in
+    """Local optimisation of hypothesis h: a few point-to-point ICP steps that pair every
+    ``m / n_sub``-th target point with its nearest source point within ``radius`` (sums in
     float64, Kabsch). A sample that is right but coarse then scores as it deserves, rather than
-    below a wrong hypothesis that happens to fit the long featureless shaft."""
-    h = wp.tid()
+    below a wrong hypothesis that happens to fit the long featureless shaft.
+
+    A block of ``lanes`` threads per hypothesis (CUDA: 32; CPU: 1, the points in order): lane
+    ``l`` takes the ``l``-th, ``l + lanes``-th ... of those points, and tile sums join the sums.
+    One thread a hypothesis took 15.8 ms of the global step's 23 on the H200 (2026-12-21)."""
+    tid = wp.tid()
+    h = tid / lanes
+    lane = tid - h * lanes
     if valid[h] == 0:
         return
     T = wp.mat44d(transforms[h])
@@ -567,7 +574,7 @@ def ransac_refine(
         ss = wp.vec3d()
         st = wp.vec3d()
         sst = wp.mat33d()
-        j = int(0)
+        j = lane * stride
         while j < m:
             t = wp.vec3d(tgt_points[j])
             q = wp.vec3(wp.transform_point(Ti, t))
@@ -587,7 +594,12 @@ def ransac_refine(
                 ss += sp
                 st += t
                 sst += wp.outer(t, sp)
-            j += stride
+            j += stride * lanes
+        if lanes > 1:
+            n = wp.tile_sum(wp.tile(n))[0]
+            ss = wp.tile_sum(wp.tile(ss, preserve_type=True))[0]
+            st = wp.tile_sum(wp.tile(st, preserve_type=True))[0]
+            sst = wp.tile_sum(wp.tile(sst, preserve_type=True))[0]
         if n < wp.float64(3.0):
             break
         ms = ss / n
@@ -608,7 +620,8 @@ def ransac_refine(
             R[2, 0], R[2, 1], R[2, 2], tt[2],
             zero, zero, zero, one,
         )  # fmt: skip
-    transforms[h] = wp.mat44(T)
+    if lane == 0:
+        transforms[h] = wp.mat44(T)
 
 
 @wp.kernel
@@ -698,6 +711,7 @@ def ransac_best(
 
 ICP_POINT_TO_POINT = wp.constant(0)
 ICP_POINT_TO_PLANE = wp.constant(1)
+ICP_NO_INDEX = wp.constant(2147483647)
 
 
 @wp.kernel
@@ -713,14 +727,22 @@ def icp_correspond(
     cull: wp.int32,
     src_normals: wp.array[wp.vec3],
     viewpoint: wp.vec3d,
+    lanes: wp.int32,
     sums: wp.array2d[wp.float64],
 ):
     """Row i: nearest target within max_distance of T s_i and its contribution to the sums:
     [1, d^2, then point-to-point: q(3), t(3), t q^T(9) | point-to-plane: J r(6), J J^T upper(21)].
     With ``cull``, a source point whose transformed normal faces away from ``viewpoint`` takes no
     part (a one-sided cloud sees only the template's front: its back would pull it half a
-    thickness towards the camera)."""
-    i = wp.tid()
+    thickness towards the camera).
+
+    Launched over ``n_source * lanes`` threads in blocks of ``lanes`` (CUDA: 32; CPU: 1): the lanes
+    of a source point walk the same grid query and each tests every ``lanes``-th candidate, then
+    the block's minimum (ties: the lower index, as one lane alone) is taken by tile reductions.
+    One thread a point left the H200 nearly idle: 2.7k threads, 130 us a launch (2026-12-21)."""
+    tid = wp.tid()
+    i = tid / lanes
+    lane = tid - i * lanes
     if done[0] != 0:
         return
     T = transform[0]
@@ -728,29 +750,44 @@ def icp_correspond(
     if cull != 0:
         nq = wp.transform_vector(T, wp.vec3d(src_normals[i]))
         if wp.dot(nq, viewpoint - qd) <= wp.float64(0.0):
-            for c in range(29):
-                sums[i, c] = wp.float64(0.0)
+            if lane == 0:
+                for c in range(29):
+                    sums[i, c] = wp.float64(0.0)
             return
     q = wp.vec3(qd)
-    # two rings: the grid's cells are max_distance / 2 wide; a neighbour found within half the
-    # distance is the nearest (every closer point was visited), else search the whole distance
+    # two rings: a neighbour found within half the distance is the nearest (every closer point
+    # was visited), else search the whole distance
     best_j = int(-1)
     best = float(0.0)
     half = max_distance * 0.5
     for ring in range(2):
-        if best_j < 0:
+        if best_j < 0:  # the same on every lane (after the reduction below)
             radius = half
             if ring == 1:
                 radius = max_distance
             best = radius * radius
             query = wp.hash_grid_query(grid, q, radius)
             j = int(0)
+            n = int(0)
             while wp.hash_grid_query_next(query, j):
-                d = tgt_points[j] - q
-                d2 = wp.dot(d, d)
-                if d2 < best or (d2 == best and best_j >= 0 and j < best_j):
-                    best = d2
-                    best_j = j
+                if n % lanes == lane:
+                    d = tgt_points[j] - q
+                    d2 = wp.dot(d, d)
+                    if d2 < best or (d2 == best and best_j >= 0 and j < best_j):
+                        best = d2
+                        best_j = j
+                n += 1
+            if lanes > 1:
+                low = wp.tile_min(wp.tile(best))[0]
+                mine = ICP_NO_INDEX
+                if best_j >= 0 and best == low:
+                    mine = best_j
+                best_j = wp.tile_min(wp.tile(mine))[0]
+                best = low
+                if best_j == ICP_NO_INDEX:
+                    best_j = -1
+    if lane != 0:
+        return
     for c in range(29):
         sums[i, c] = wp.float64(0.0)
     if best_j < 0:
@@ -858,20 +895,28 @@ def icp_solve(
     relative_fitness: wp.float64,
     relative_rmse: wp.float64,
     method: wp.int32,
+    lanes: wp.int32,
     transform: wp.array[wp.mat44d],
     history: wp.array2d[wp.float64],
     result: wp.array[wp.float64],
 ):
-    """One thread: totals, fitness / rmse at the current transform, convergence test (Open3D's),
-    then the update (Umeyama or the linearised point-to-plane system) composed onto the transform.
-    result = (fitness, inlier_rmse, updates applied, converged)."""
+    """One block of ``lanes`` threads (CUDA: 256; CPU: 1, the partials in order): totals (lane
+    ``l`` sums partials ``l, l + lanes, ...``, then a tile sum; one thread for all took 62 us a
+    launch on the H200), then on lane 0 fitness / rmse at the current transform, convergence test
+    (Open3D's), and the update (Umeyama or the linearised point-to-plane system) composed onto the
+    transform. result = (fitness, inlier_rmse, updates applied, converged)."""
+    lane = wp.tid()
     if done[0] != 0:
         return
     s = vec29d()
     n_parts = partial.shape[0]
-    for p in range(n_parts):
+    for p in range(lane, n_parts, lanes):
         for c in range(29):
             s[c] = s[c] + partial[p, c]
+    if lanes > 1:
+        s = wp.tile_sum(wp.tile(s, preserve_type=True))[0]
+    if lane != 0:
+        return
     count = s[0]
     fitness = count / wp.float64(n_src)
     rmse = wp.float64(0.0)

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Case", "Value", "Context", "benchmark", "REGISTRY", "time_callable"]
+__all__ = ["Case", "Value", "Context", "benchmark", "REGISTRY", "time_callable", "warp_kernel_profile"]
 
 
 @dataclasses.dataclass
@@ -100,6 +100,32 @@ def time_callable(fn: Callable[[], Any], *, device: str, runs: int, warmup: int)
         synchronize(device)
         times.append((time.perf_counter() - start) * 1e3)
     return times
+
+
+def warp_kernel_profile(fn: Callable[[], Any], *, device: str, top: int = 12) -> dict[str, Any]:
+    """CUDA: one call of ``fn`` (warmed up by the caller) under Warp's activity timing: the GPU time
+    of its Warp kernels, memsets and copies (torch's ops are not seen), by kernel, beside the call's
+    wall clock under the timing; a GPU time far under the wall clock is a host-bound call (launches,
+    syncs). Run launches directly, not as a CUDA graph: a graph's nodes are timed as one."""
+    import warp as wp
+
+    synchronize(device)
+    start = time.perf_counter()
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMSET | wp.TIMING_MEMCPY)
+    fn()
+    results = wp.timing_end(synchronize=True)
+    synchronize(device)
+    wall = (time.perf_counter() - start) * 1e3
+    per: dict[str, float] = {}
+    count: dict[str, int] = {}
+    for r in results:
+        key = r.name.replace("forward kernel ", "").rsplit("_", 1)[0]
+        per[key] = per.get(key, 0.0) + r.elapsed
+        count[key] = count.get(key, 0) + 1
+    order = sorted(per, key=lambda k: -per[k])[:top]
+    return {"gpu_ms": round(sum(per.values()), 4), "wall_ms_under_timing": round(wall, 4),
+            "launches": sum(count.values()), "ms_by_kernel": {k: round(per[k], 4) for k in order},
+            "launches_by_kernel": {k: count[k] for k in order}}
 
 
 def run_case(name: str, case: Case | Value, ctx: Context) -> dict[str, Any]:

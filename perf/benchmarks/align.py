@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness import Case, Context, benchmark
+from harness import Case, Context, Value, benchmark, warp_kernel_profile
 
 
 def _o3d_cloud(points, normals=None):
@@ -133,7 +133,13 @@ def bench_global(ctx: Context) -> Case:
             spcd, tpcd, fs, ft, False, tau, reg.TransformationEstimationPointToPoint(False), cfg.ransac_n, checkers,
             reg.RANSACConvergenceCriteria(hypotheses, 1.0))
 
-    return Case(fn=ours, size=f"template {len(sp)} + cloud {len(tp)} points, {hypotheses // 1000}k hypotheses",
+    def profile() -> dict:
+        if not ctx.device.startswith("cuda"):
+            return {}
+        prof = warp_kernel_profile(ours, device=ctx.device)
+        return {f"profile_{k}": v for k, v in prof.items()}
+
+    return Case(fn=ours, extra_fn=profile, size=f"template {len(sp)} + cloud {len(tp)} points, {hypotheses // 1000}k hypotheses",
                 peer_fn=peer, peer="open3d fpfh x2 + registration_ransac_based_on_feature_matching (cpu)",
                 peer_runs=3, extra={"ransac_n": cfg.ransac_n, "max_sample_tries": cfg.max_sample_tries,
                                     "match_direction": cfg.match_direction})
@@ -206,3 +212,38 @@ def bench_success(ctx: Context):
                         "no_flip_check_rate": float(np.mean([r["no_flip_ok"] for _, r in rows])),
                         "failures": [r["case"] for _, r in rows if not r["ok"]],
                         "pruning": "truth labels (shaft, blade): stand-in for the motion stage"})
+
+
+@benchmark("align.icp.kernels")
+def bench_icp_kernels(ctx: Context) -> list[tuple[str, Value]]:
+    """CUDA only: where ``align.icp``'s time goes (:func:`harness.warp_kernel_profile`, the launches
+    run directly), with the target grid's cell at the max distance (the default) and at a half and a
+    quarter of it: the same correspondences (the search visits every point within its radius), a
+    different number of candidates per query."""
+    if not ctx.device.startswith("cuda"):
+        return []
+    import warp as wp
+
+    from stickwarp.align.icp import ICP
+
+    V, _, cloud, _ = _stick_view(5_000, seed=1)
+    init = np.eye(4)
+    init[:3, 3] = [0.51, 1.01, 0.29]
+    wv = wp.array(V, dtype=wp.vec3, device=ctx.device)
+    wc = wp.array(cloud, dtype=wp.vec3, device=ctx.device)
+    rows = []
+    for cell in (1.0, 0.5, 0.25):
+        solver = ICP(len(V), max_distance_m=0.05, max_iteration=30, relative_fitness=0.0, relative_rmse=0.0,
+                     target_capacity=len(cloud), device=ctx.device, use_graph=False, cell_fraction=cell)
+
+        def call(solver=solver) -> None:
+            solver.run(wv, wc, init=init)
+
+        for _ in range(3):
+            call()
+        prof = warp_kernel_profile(call, device=ctx.device)
+        rows.append(("align.icp.kernels", Value(
+            value=prof.pop("gpu_ms"), unit="ms of GPU time, one 30-iteration run's Warp kernels",
+            size=f"{len(V)} template vertices onto {len(cloud)} points, grid cell {cell:g} x max distance",
+            extra={"cell_fraction": cell, **prof})))
+    return rows

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness import Case, Context, benchmark
+from harness import Case, Context, Value, benchmark, warp_kernel_profile
 
 
 def _stick_cloud(n_stick: int, n_clutter: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, object]:
@@ -96,3 +96,31 @@ def bench_stage(ctx: Context) -> Case:
                 "curve_ok": bool(q["curve_ok"]), "cuda_graph": sk._graph is not None}
 
     return Case(fn=run, size=f"{len(cloud)} points ({n_stick} on the stick), {len(verts)} template vertices", extra_fn=extra)
+
+
+@benchmark("skeleton.stage.kernels")
+def bench_stage_kernels(ctx: Context) -> list[tuple[str, Value]]:
+    """CUDA only: where ``skeleton.stage``'s time goes (:func:`harness.warp_kernel_profile`, the
+    stage's launches run directly, no graph; the curve's torch ops are not seen)."""
+    if not ctx.device.startswith("cuda"):
+        return []
+    import torch
+
+    from stickwarp.curve import CurveStage
+    from stickwarp.skeleton import SkeletonConfig, SkeletonStage
+
+    cloud, verts, tpl = _stick_cloud(20_000, 80_000)
+    sk = SkeletonStage(tpl, SkeletonConfig(), ctx.device, capacity=len(cloud), view_origin=np.array([1.0, -3.0, 0.7]),
+                       use_graph=False)
+    cs = CurveStage(sk.config.polyline.n_bins, device=ctx.device)
+    c = torch.as_tensor(cloud, device=ctx.device)
+    v = torch.as_tensor(verts, device=ctx.device)
+
+    def run() -> None:
+        cs.run(sk.run(c, v))
+
+    for _ in range(3):
+        run()
+    prof = warp_kernel_profile(run, device=ctx.device)
+    return [("skeleton.stage.kernels", Value(value=prof.pop("gpu_ms"), unit="ms of GPU time, one frame's Warp kernels",
+                                             size=f"{len(cloud)} points (20000 on the stick), no graph", extra=prof))]

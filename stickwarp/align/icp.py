@@ -20,6 +20,10 @@ from stickwarp.kernels import align as K
 
 __all__ = ["ICP", "ICPResult", "icp"]
 
+# CUDA block sizes of the correspondence search (threads per source point) and of the solve
+ICP_SEARCH_LANES = 32
+ICP_SOLVE_LANES = 256
+
 _METHODS = {"point_to_point": K.ICP_POINT_TO_POINT, "point_to_plane": K.ICP_POINT_TO_PLANE}
 
 
@@ -51,11 +55,14 @@ class ICP:
         relative_fitness, relative_rmse: Open3D's convergence thresholds (rmse in metres).
         target_capacity: initial size of the target buffer (grows if needed).
         device: Warp device.
+        cell_fraction: the target grid's cell size as a fraction of ``max_distance_m``: the same
+            correspondences whatever it is (see :meth:`run`), only the cost of a query changes.
     """
 
     def __init__(self, n_source: int, *, max_distance_m: float, method: str = "point_to_point",
                  max_iteration: int = 30, relative_fitness: float = 1e-6, relative_rmse: float = 1e-6,
-                 target_capacity: int = 1 << 14, device: str = "cpu", use_graph: bool = True) -> None:
+                 target_capacity: int = 1 << 14, device: str = "cpu", use_graph: bool = True,
+                 cell_fraction: float = 1.0) -> None:
         if method not in _METHODS:
             raise ValueError(f"method: expected one of {sorted(_METHODS)}, got {method!r}")
         if n_source < 1:
@@ -66,6 +73,9 @@ class ICP:
         self.max_iteration = int(max_iteration)
         self.relative_fitness = float(relative_fitness)
         self.relative_rmse = float(relative_rmse)
+        if not 0.0 < cell_fraction <= 1.0:
+            raise ValueError(f"cell_fraction: expected a fraction in (0, 1], got {cell_fraction!r}")
+        self.cell_fraction = float(cell_fraction)
         self.device = str(wp.get_device(device))
         d = self.device
         self.n_parts = max(1, min(256, self.n_source // 16))
@@ -81,6 +91,11 @@ class ICP:
         self.history = wp.zeros((self.max_iteration + 1, 2), dtype=wp.float64, device=d)
         self.result = wp.zeros(4, dtype=wp.float64, device=d)
         self._use_graph = use_graph and wp.get_device(d).is_cuda and cuda_graphs_allowed()
+        # threads per source point's search and per solve (see the kernels); 1 on CPU, where a
+        # block's tile reductions do not span its threads
+        cuda = wp.get_device(d).is_cuda
+        self.search_lanes = ICP_SEARCH_LANES if cuda else 1
+        self.solve_lanes = ICP_SOLVE_LANES if cuda else 1
         self._graph = None
         self._alloc_target(int(target_capacity))
 
@@ -100,15 +115,16 @@ class ICP:
         self.done.zero_()
         self.result.zero_()
         method = int(_METHODS[self.method])
+        sl, vl = self.search_lanes, self.solve_lanes
         for k in range(self.max_iteration + 1):
-            wp.launch(K.icp_correspond, dim=self.n_source,
+            wp.launch(K.icp_correspond, dim=self.n_source * sl, block_dim=sl if sl > 1 else None,
                       inputs=[self.done, self.transform, self.source, self.grid.id, self.target,
                               self.target_normals, self.max_distance_m, method, int(self._cull),
-                              self.source_normals, self.viewpoint], outputs=[self.sums], device=d)
+                              self.source_normals, self.viewpoint, sl], outputs=[self.sums], device=d)
             wp.launch(K.icp_partial, dim=(self.n_parts, 29), inputs=[self.done, self.sums], outputs=[self.partial], device=d)
-            wp.launch(K.icp_solve, dim=1,
+            wp.launch(K.icp_solve, dim=vl, block_dim=vl if vl > 1 else None,
                       inputs=[self.done, self.partial, self.n_source, k, self.max_iteration,
-                              self.relative_fitness, self.relative_rmse, method],
+                              self.relative_fitness, self.relative_rmse, method, vl],
                       outputs=[self.transform, self.history, self.result], device=d)
 
     def set_viewpoint(self, viewpoint, source_normals) -> None:
@@ -165,7 +181,7 @@ class ICP:
         # Cells of max_distance: the search visits every point within its radius whatever the cell
         # (ties go to the lower index), so the cell only sets the cost; on CPU, on captured pipeline
         # runs, a whole max_distance took 2/3 of the time of half of it (1/4: 5x, more cells to walk)
-        self.grid.build(self.target[:m], self.max_distance_m)
+        self.grid.build(self.target[:m], self.max_distance_m * self.cell_fraction)
         if self._use_graph:
             if self._graph is None:
                 with wp.ScopedCapture(device=d) as capture:

@@ -24,6 +24,9 @@ from stickwarp.kernels import align as K
 
 __all__ = ["Correspondences", "RansacResult", "match_features", "ransac"]
 
+# threads per hypothesis in the refinement on CUDA
+RANSAC_REFINE_LANES = 32
+
 
 @dataclasses.dataclass
 class Correspondences:
@@ -181,9 +184,11 @@ def ransac(source_points, target_points, correspondences: Correspondences, *, ma
     sgrid = source_grid if source_grid is not None else make_grid(src, max_distance_m, scratch="ransac_source")
     if refine_iterations > 0:
         rgrid = sgrid if refine_radius_m == max_distance_m else make_grid(src, refine_radius_m, scratch="ransac_refine")
-        wp.launch(K.ransac_refine, dim=H, inputs=[rgrid.id, src, tgt, valid, float(refine_radius_m),
-                                                  int(refine_iterations), int(refine_points)],
-                  outputs=[transforms], device=device)
+        # CUDA: a block of lanes per hypothesis (see the kernel); CPU: one thread, the points in order
+        lanes = RANSAC_REFINE_LANES if wp.get_device(device).is_cuda else 1
+        wp.launch(K.ransac_refine, dim=H * lanes, block_dim=lanes if lanes > 1 else None,
+                  inputs=[rgrid.id, src, tgt, valid, float(refine_radius_m), int(refine_iterations),
+                          int(refine_points), lanes], outputs=[transforms], device=device)
     scored = 0
     if score in ("source", "both"):
         chunks = max(1, (n + 31) // 32)

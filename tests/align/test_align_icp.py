@@ -52,3 +52,25 @@ def test_icp_matches_open3d(method, device):
     assert abs(ours.fitness - ref.fitness) < 1e-3
     assert abs(ours.inlier_rmse - ref.inlier_rmse) < 1e-5
     assert rotation_error_deg(ours.transformation, T) < 5.0  # a round blob: point-to-point creeps
+
+
+@pytest.mark.parametrize("cell_fraction", [0.5, 0.25])
+def test_grid_cell_changes_no_correspondence(cell_fraction, device):
+    """The target grid's cell only sets a query's cost: every point within the radius is visited
+    whatever the cell, so the run is bit-identical to the default cell's."""
+    from stickwarp.align.icp import ICP
+
+    rng = np.random.default_rng(4)
+    target = blob_cloud(3000, seed=2)
+    source = (blob_cloud(1500, seed=7) + rng.normal(0, 0.002, (1500, 3))).astype(np.float32)
+    init = np.eye(4)
+    init[:3, 3] = [0.02, -0.01, 0.015]
+    out = []
+    for cell in (1.0, cell_fraction):
+        solver = ICP(len(source), max_distance_m=0.1, device=device, cell_fraction=cell)
+        solver.run(source, target, init=init)
+        out.append(solver.fetch())
+    assert np.array_equal(out[0].transformation, out[1].transformation)
+    assert out[0].fitness == out[1].fitness and out[0].iterations == out[1].iterations
+    with pytest.raises(ValueError, match="cell_fraction"):
+        ICP(10, max_distance_m=0.1, cell_fraction=0.0)
