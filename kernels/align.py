@@ -711,7 +711,6 @@ def ransac_best(
 
 ICP_POINT_TO_POINT = wp.constant(0)
 ICP_POINT_TO_PLANE = wp.constant(1)
-ICP_NO_INDEX = wp.constant(2147483647)
 
 
 @wp.kernel
@@ -720,6 +719,7 @@ def icp_correspond(
     transform: wp.array[wp.mat44d],
     src_points: wp.array[wp.vec3],
     grid: wp.uint64,
+    fine_grid: wp.uint64,
     tgt_points: wp.array[wp.vec3],
     tgt_normals: wp.array[wp.vec3],
     max_distance: wp.float32,
@@ -727,7 +727,8 @@ def icp_correspond(
     cull: wp.int32,
     src_normals: wp.array[wp.vec3],
     viewpoint: wp.vec3d,
-    lanes: wp.int32,
+    warm: wp.int32,
+    match: wp.array[wp.int32],
     sums: wp.array2d[wp.float64],
 ):
     """Row i: nearest target within max_distance of T s_i and its contribution to the sums:
@@ -736,13 +737,15 @@ def icp_correspond(
     part (a one-sided cloud sees only the template's front: its back would pull it half a
     thickness towards the camera).
 
-    Launched over ``n_source * lanes`` threads in blocks of ``lanes`` (CUDA: 32; CPU: 1): the lanes
-    of a source point walk the same grid query and each tests every ``lanes``-th candidate, then
-    the block's minimum (ties: the lower index, as one lane alone) is taken by tile reductions.
-    One thread a point left the H200 nearly idle: 2.7k threads, 130 us a launch (2026-12-21)."""
-    tid = wp.tid()
-    i = tid / lanes
-    lane = tid - i * lanes
+    The nearest target (ties: the lower index) is found exactly, at the cost of what each search
+    visits: from the second iteration on, the last iteration's match ``match[i]`` bounds it (no
+    point nearer than the match lies outside the ball through it), so a query of that radius on
+    ``fine_grid`` (small cells) finds it; without a match within ``max_distance``, two rings on
+    ``grid`` (cells of ``max_distance``): half the distance, then all of it. Every correspondence
+    is the same as the rings alone (the run is bit-identical); a search walks ~10x fewer
+    candidates once the iterations settle. ``warm`` 0: the rings alone (the reference of the
+    benchmarks)."""
+    i = wp.tid()
     if done[0] != 0:
         return
     T = transform[0]
@@ -750,44 +753,48 @@ def icp_correspond(
     if cull != 0:
         nq = wp.transform_vector(T, wp.vec3d(src_normals[i]))
         if wp.dot(nq, viewpoint - qd) <= wp.float64(0.0):
-            if lane == 0:
-                for c in range(29):
-                    sums[i, c] = wp.float64(0.0)
+            for c in range(29):
+                sums[i, c] = wp.float64(0.0)
+            match[i] = -1
             return
     q = wp.vec3(qd)
-    # two rings: a neighbour found within half the distance is the nearest (every closer point
-    # was visited), else search the whole distance
     best_j = int(-1)
     best = float(0.0)
+    prev = match[i]
+    if prev >= 0 and warm != 0:
+        d = tgt_points[prev] - q
+        d2 = wp.dot(d, d)
+        if d2 < max_distance * max_distance:
+            best = d2
+            best_j = prev
+            # padded: a point as near as the match is visited despite the root's rounding
+            radius = wp.sqrt(d2) * 1.0001 + 1.0e-7
+            query = wp.hash_grid_query(fine_grid, q, radius)
+            j = int(0)
+            while wp.hash_grid_query_next(query, j):
+                d = tgt_points[j] - q
+                d2 = wp.dot(d, d)
+                if d2 < best or (d2 == best and j < best_j):
+                    best = d2
+                    best_j = j
+    # two rings: a neighbour found within half the distance is the nearest (every closer point
+    # was visited), else search the whole distance
     half = max_distance * 0.5
     for ring in range(2):
-        if best_j < 0:  # the same on every lane (after the reduction below)
+        if best_j < 0:
             radius = half
             if ring == 1:
                 radius = max_distance
             best = radius * radius
             query = wp.hash_grid_query(grid, q, radius)
             j = int(0)
-            n = int(0)
             while wp.hash_grid_query_next(query, j):
-                if n % lanes == lane:
-                    d = tgt_points[j] - q
-                    d2 = wp.dot(d, d)
-                    if d2 < best or (d2 == best and best_j >= 0 and j < best_j):
-                        best = d2
-                        best_j = j
-                n += 1
-            if lanes > 1:
-                low = wp.tile_min(wp.tile(best))[0]
-                mine = ICP_NO_INDEX
-                if best_j >= 0 and best == low:
-                    mine = best_j
-                best_j = wp.tile_min(wp.tile(mine))[0]
-                best = low
-                if best_j == ICP_NO_INDEX:
-                    best_j = -1
-    if lane != 0:
-        return
+                d = tgt_points[j] - q
+                d2 = wp.dot(d, d)
+                if d2 < best or (d2 == best and best_j >= 0 and j < best_j):
+                    best = d2
+                    best_j = j
+    match[i] = best_j
     for c in range(29):
         sums[i, c] = wp.float64(0.0)
     if best_j < 0:

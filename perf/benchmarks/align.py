@@ -21,9 +21,11 @@ Open3D ``registration_icp`` with the same inputs and criteria.
 
 from __future__ import annotations
 
+import statistics
+
 import numpy as np
 
-from harness import Case, Context, Value, benchmark, warp_kernel_profile
+from harness import Case, Context, Value, benchmark, time_callable, warp_kernel_profile
 
 
 def _o3d_cloud(points, normals=None):
@@ -217,8 +219,9 @@ def bench_success(ctx: Context):
 @benchmark("align.icp.kernels")
 def bench_icp_kernels(ctx: Context) -> list[tuple[str, Value]]:
     """CUDA only: where ``align.icp``'s time goes (:func:`harness.warp_kernel_profile`, the launches
-    run directly), with the target grid's cell at the max distance (the default) and at a half and a
-    quarter of it: the same correspondences (the search visits every point within its radius), a
+    run directly), for the default search (each bounded by the last iteration's match on the fine
+    grid, cells of a quarter of the max distance), a fine grid of half of it, and the coarse grid's
+    rings alone (no warm search, the search before 2026-12-21): the same correspondences, a
     different number of candidates per query."""
     if not ctx.device.startswith("cuda"):
         return []
@@ -232,9 +235,11 @@ def bench_icp_kernels(ctx: Context) -> list[tuple[str, Value]]:
     wv = wp.array(V, dtype=wp.vec3, device=ctx.device)
     wc = wp.array(cloud, dtype=wp.vec3, device=ctx.device)
     rows = []
-    for cell in (1.0, 0.5, 0.25):
+    for label, kw in (("warm search, fine cells 0.25 x max distance", {}),
+                      ("warm search, fine cells 0.5 x max distance", {"fine_cell_fraction": 0.5}),
+                      ("rings alone (cells of the max distance)", {"warm_search": False})):
         solver = ICP(len(V), max_distance_m=0.05, max_iteration=30, relative_fitness=0.0, relative_rmse=0.0,
-                     target_capacity=len(cloud), device=ctx.device, use_graph=False, cell_fraction=cell)
+                     target_capacity=len(cloud), device=ctx.device, use_graph=False, **kw)
 
         def call(solver=solver) -> None:
             solver.run(wv, wc, init=init)
@@ -242,8 +247,11 @@ def bench_icp_kernels(ctx: Context) -> list[tuple[str, Value]]:
         for _ in range(3):
             call()
         prof = warp_kernel_profile(call, device=ctx.device)
+        graphed = ICP(len(V), max_distance_m=0.05, max_iteration=30, relative_fitness=0.0, relative_rmse=0.0,
+                      target_capacity=len(cloud), device=ctx.device, **kw)
+        times = time_callable(lambda: graphed.run(wv, wc, init=init), device=ctx.device, runs=ctx.runs, warmup=3)
         rows.append(("align.icp.kernels", Value(
             value=prof.pop("gpu_ms"), unit="ms of GPU time, one 30-iteration run's Warp kernels",
-            size=f"{len(V)} template vertices onto {len(cloud)} points, grid cell {cell:g} x max distance",
-            extra={"cell_fraction": cell, **prof})))
+            size=f"{len(V)} template vertices onto {len(cloud)} points, {label}",
+            extra={"graph_median_ms": round(statistics.median(times), 4), **kw, **prof})))
     return rows

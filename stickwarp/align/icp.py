@@ -20,8 +20,9 @@ from stickwarp.kernels import align as K
 
 __all__ = ["ICP", "ICPResult", "icp"]
 
-# CUDA block sizes of the correspondence search (threads per source point) and of the solve
-ICP_SEARCH_LANES = 32
+# CUDA block size of the solve. (32 threads a source point's search, each testing a share of the
+# candidates, made it slower on the H200: 4.4 -> 5.9 ms a 30-iteration run; the grid walk they all
+# repeat is the cost, 2026-12-21.)
 ICP_SOLVE_LANES = 256
 
 _METHODS = {"point_to_point": K.ICP_POINT_TO_POINT, "point_to_plane": K.ICP_POINT_TO_PLANE}
@@ -55,14 +56,18 @@ class ICP:
         relative_fitness, relative_rmse: Open3D's convergence thresholds (rmse in metres).
         target_capacity: initial size of the target buffer (grows if needed).
         device: Warp device.
-        cell_fraction: the target grid's cell size as a fraction of ``max_distance_m``: the same
-            correspondences whatever it is (see :meth:`run`), only the cost of a query changes.
+        cell_fraction, fine_cell_fraction: the cells of the target's two grids as fractions of
+            ``max_distance_m``: the coarse grid's for a search without a match from the last
+            iteration, the fine grid's for a search bounded by it (``icp_correspond``). The same
+            correspondences whatever they are (see :meth:`run`), only the cost of a query changes.
+        warm_search: bound each search by the last iteration's match (``False``: the coarse grid's
+            rings alone; the same correspondences, for comparison).
     """
 
     def __init__(self, n_source: int, *, max_distance_m: float, method: str = "point_to_point",
                  max_iteration: int = 30, relative_fitness: float = 1e-6, relative_rmse: float = 1e-6,
                  target_capacity: int = 1 << 14, device: str = "cpu", use_graph: bool = True,
-                 cell_fraction: float = 1.0) -> None:
+                 cell_fraction: float = 1.0, fine_cell_fraction: float = 0.25, warm_search: bool = True) -> None:
         if method not in _METHODS:
             raise ValueError(f"method: expected one of {sorted(_METHODS)}, got {method!r}")
         if n_source < 1:
@@ -73,9 +78,12 @@ class ICP:
         self.max_iteration = int(max_iteration)
         self.relative_fitness = float(relative_fitness)
         self.relative_rmse = float(relative_rmse)
-        if not 0.0 < cell_fraction <= 1.0:
-            raise ValueError(f"cell_fraction: expected a fraction in (0, 1], got {cell_fraction!r}")
+        for name, value in (("cell_fraction", cell_fraction), ("fine_cell_fraction", fine_cell_fraction)):
+            if not 0.0 < value <= 1.0:
+                raise ValueError(f"{name}: expected a fraction in (0, 1], got {value!r}")
         self.cell_fraction = float(cell_fraction)
+        self.fine_cell_fraction = float(fine_cell_fraction)
+        self.warm_search = bool(warm_search)
         self.device = str(wp.get_device(device))
         d = self.device
         self.n_parts = max(1, min(256, self.n_source // 16))
@@ -91,11 +99,10 @@ class ICP:
         self.history = wp.zeros((self.max_iteration + 1, 2), dtype=wp.float64, device=d)
         self.result = wp.zeros(4, dtype=wp.float64, device=d)
         self._use_graph = use_graph and wp.get_device(d).is_cuda and cuda_graphs_allowed()
-        # threads per source point's search and per solve (see the kernels); 1 on CPU, where a
-        # block's tile reductions do not span its threads
-        cuda = wp.get_device(d).is_cuda
-        self.search_lanes = ICP_SEARCH_LANES if cuda else 1
-        self.solve_lanes = ICP_SOLVE_LANES if cuda else 1
+        # threads of the solve (see the kernel); 1 on CPU, where a block's tile reductions do not
+        # span its threads
+        self.solve_lanes = ICP_SOLVE_LANES if wp.get_device(d).is_cuda else 1
+        self.match = wp.full(self.n_source, -1, dtype=wp.int32, device=d)  # the last iteration's
         self._graph = None
         self._alloc_target(int(target_capacity))
 
@@ -107,6 +114,8 @@ class ICP:
         side = grid_dims(capacity)
         self.grid = wp.HashGrid(side, side, side, device=d)
         self.grid.reserve(capacity)
+        self.fine_grid = wp.HashGrid(side, side, side, device=d)
+        self.fine_grid.reserve(capacity)
         self._graph = None
 
     def _launch_all(self) -> None:
@@ -114,13 +123,15 @@ class ICP:
         wp.copy(self.transform, self.init)
         self.done.zero_()
         self.result.zero_()
+        self.match.fill_(-1)
         method = int(_METHODS[self.method])
-        sl, vl = self.search_lanes, self.solve_lanes
+        vl = self.solve_lanes
         for k in range(self.max_iteration + 1):
-            wp.launch(K.icp_correspond, dim=self.n_source * sl, block_dim=sl if sl > 1 else None,
-                      inputs=[self.done, self.transform, self.source, self.grid.id, self.target,
+            wp.launch(K.icp_correspond, dim=self.n_source,
+                      inputs=[self.done, self.transform, self.source, self.grid.id, self.fine_grid.id, self.target,
                               self.target_normals, self.max_distance_m, method, int(self._cull),
-                              self.source_normals, self.viewpoint, sl], outputs=[self.sums], device=d)
+                              self.source_normals, self.viewpoint, int(self.warm_search)],
+                      outputs=[self.match, self.sums], device=d)
             wp.launch(K.icp_partial, dim=(self.n_parts, 29), inputs=[self.done, self.sums], outputs=[self.partial], device=d)
             wp.launch(K.icp_solve, dim=vl, block_dim=vl if vl > 1 else None,
                       inputs=[self.done, self.partial, self.n_source, k, self.max_iteration,
@@ -182,6 +193,7 @@ class ICP:
         # (ties go to the lower index), so the cell only sets the cost; on CPU, on captured pipeline
         # runs, a whole max_distance took 2/3 of the time of half of it (1/4: 5x, more cells to walk)
         self.grid.build(self.target[:m], self.max_distance_m * self.cell_fraction)
+        self.fine_grid.build(self.target[:m], self.max_distance_m * self.fine_cell_fraction)
         if self._use_graph:
             if self._graph is None:
                 with wp.ScopedCapture(device=d) as capture:

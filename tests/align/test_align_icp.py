@@ -54,10 +54,11 @@ def test_icp_matches_open3d(method, device):
     assert rotation_error_deg(ours.transformation, T) < 5.0  # a round blob: point-to-point creeps
 
 
-@pytest.mark.parametrize("cell_fraction", [0.5, 0.25])
-def test_grid_cell_changes_no_correspondence(cell_fraction, device):
-    """The target grid's cell only sets a query's cost: every point within the radius is visited
-    whatever the cell, so the run is bit-identical to the default cell's."""
+@pytest.mark.parametrize("cells", [(0.5, 0.25, True), (1.0, 1.0, True), (0.25, 0.5, True), (1.0, 0.25, False)])
+def test_grid_cells_change_no_correspondence(cells, device):
+    """The target grids' cells only set a query's cost: the coarse grid's rings and the fine grid's
+    search bounded by the last match visit every point as near as the nearest, whatever the cells,
+    so the run is bit-identical to the defaults' (1, 0.25), and to the rings alone (no warm search)."""
     from stickwarp.align.icp import ICP
 
     rng = np.random.default_rng(4)
@@ -66,11 +67,15 @@ def test_grid_cell_changes_no_correspondence(cell_fraction, device):
     init = np.eye(4)
     init[:3, 3] = [0.02, -0.01, 0.015]
     out = []
-    for cell in (1.0, cell_fraction):
-        solver = ICP(len(source), max_distance_m=0.1, device=device, cell_fraction=cell)
+    for coarse, fine, warm in ((1.0, 0.25, True), cells):
+        solver = ICP(len(source), max_distance_m=0.1, device=device, cell_fraction=coarse, fine_cell_fraction=fine,
+                     warm_search=warm)
         solver.run(source, target, init=init)
         out.append(solver.fetch())
+    assert out[0].iterations > 3
     assert np.array_equal(out[0].transformation, out[1].transformation)
     assert out[0].fitness == out[1].fitness and out[0].iterations == out[1].iterations
     with pytest.raises(ValueError, match="cell_fraction"):
         ICP(10, max_distance_m=0.1, cell_fraction=0.0)
+    with pytest.raises(ValueError, match="fine_cell_fraction"):
+        ICP(10, max_distance_m=0.1, fine_cell_fraction=1.5)
