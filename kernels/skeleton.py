@@ -444,8 +444,20 @@ def lower_bound(keys: wp.array(dtype=float), n: int, value: float):
     return lo
 
 
+@wp.func
+def directionality(cov: wp.mat33):
+    """sigma = lambda_max / (lambda_0 + lambda_1 + lambda_2) (Huang et al. 2013, eq. 2); 0 without neighbours."""
+    tr = cov[0, 0] + cov[1, 1] + cov[2, 2]
+    s = float(0.0)
+    if tr > 0.0:
+        qm, d = wp.eig3(cov)
+        lmax = wp.max(wp.max(d[0], d[1]), d[2])
+        s = lmax / (d[0] + d[1] + d[2])
+    return s
+
+
 @wp.kernel
-def l1_partial(
+def l1_step(
     x: wp.array(dtype=wp.vec3),
     active: wp.array(dtype=wp.int32),
     fixed: wp.array(dtype=wp.int32),
@@ -456,27 +468,38 @@ def l1_partial(
     state_f: wp.array(dtype=float),
     lanes: int,
     min_dist: float,
-    part_q: wp.array2d(dtype=wp.vec4),
-    part_x: wp.array2d(dtype=wp.vec4),
-    part_c: wp.array2d(dtype=wp.mat33),
+    mu: float,
+    x_new: wp.array(dtype=wp.vec3),
+    sigma: wp.array(dtype=float),
 ):
-    """Partial sums of sample i over lane ``lane``'s share of its neighbours within h:
-    attraction sum_j alpha_ij (q_j - x_i), sum_j alpha_ij; repulsion sum_i' beta_ii' (x_i - x_i'),
-    sum_i' beta_ii'; weighted covariance sum_i' theta_ii' (x_i - x_i')(x_i - x_i')^T."""
-    i, lane = wp.tid()
+    """The fixed-point step of sample i (Huang et al. 2013, eq. 4):
+    x_i <- sum_j q_j alpha_ij / sum_j alpha_ij + mu sigma_i sum_i' (x_i - x_i') beta_ii' / sum_i' beta_ii',
+    the first term written as x_i + sum_j alpha_ij (q_j - x_i) / sum_j alpha_ij (same value, better rounding),
+    from the sums over its neighbours within h: attraction sum_j alpha_ij (q_j - x_i), sum_j alpha_ij;
+    repulsion sum_i' beta_ii' (x_i - x_i'), sum_i' beta_ii'; weighted covariance
+    sum_i' theta_ii' (x_i - x_i')(x_i - x_i')^T (sigma_i, eq. 2).
+
+    A block of ``lanes`` threads per sample (CUDA; 1 on the CPU): lane ``l`` takes every
+    ``lanes``-th neighbour from its ``l``-th, tile sums join the lanes' sums, lane 0 steps. (The
+    lanes' partial sums went through memory to a second kernel before: 1.4 ms of the H200's 5 ms
+    stage, 2026-12-21.)"""
+    tid = wp.tid()
+    i = tid / lanes
+    lane = tid - i * lanes
     sq = wp.vec3(0.0)
     sa = float(0.0)
     sx = wp.vec3(0.0)
     sb = float(0.0)
     cov = wp.mat33(0.0)
-    if active[i] != 0 and fixed[i] == 0:
+    xi = x[i]
+    moving = active[i] != 0 and fixed[i] == 0
+    if moving:
         h = state_f[SF_H]
         h2 = h * h
         inv = 4.0 / h2  # theta(r) = exp(-r^2 / (h/2)^2)
         md2 = min_dist * min_dist
         n = state_i[SI_COUNT]
         ns = state_i[SI_NSAMPLES]
-        xi = x[i]
         t = wp.dot(xi, axis[0])
         pad = h * 1.0e-3 + 1.0e-6  # keys are rounded; the distance test below is exact
         lo = lower_bound(qkeys, n, t - h - pad)
@@ -503,58 +526,17 @@ def l1_partial(
                     sx += beta * d
                     cov += th * wp.outer(d, d)
             k += lanes
-    part_q[i, lane] = wp.vec4(sq[0], sq[1], sq[2], sa)
-    part_x[i, lane] = wp.vec4(sx[0], sx[1], sx[2], sb)
-    part_c[i, lane] = cov
-
-
-@wp.func
-def directionality(cov: wp.mat33):
-    """sigma = lambda_max / (lambda_0 + lambda_1 + lambda_2) (Huang et al. 2013, eq. 2); 0 without neighbours."""
-    tr = cov[0, 0] + cov[1, 1] + cov[2, 2]
-    s = float(0.0)
-    if tr > 0.0:
-        qm, d = wp.eig3(cov)
-        lmax = wp.max(wp.max(d[0], d[1]), d[2])
-        s = lmax / (d[0] + d[1] + d[2])
-    return s
-
-
-@wp.kernel
-def l1_update(
-    x: wp.array(dtype=wp.vec3),
-    active: wp.array(dtype=wp.int32),
-    fixed: wp.array(dtype=wp.int32),
-    part_q: wp.array2d(dtype=wp.vec4),
-    part_x: wp.array2d(dtype=wp.vec4),
-    part_c: wp.array2d(dtype=wp.mat33),
-    lanes: int,
-    mu: float,
-    x_new: wp.array(dtype=wp.vec3),
-    sigma: wp.array(dtype=float),
-    state_f: wp.array(dtype=float),
-):
-    """The fixed-point step (Huang et al. 2013, eq. 4):
-    x_i <- sum_j q_j alpha_ij / sum_j alpha_ij + mu sigma_i sum_i' (x_i - x_i') beta_ii' / sum_i' beta_ii',
-    the first term written as x_i + sum_j alpha_ij (q_j - x_i) / sum_j alpha_ij (same value, better rounding)."""
-    i = wp.tid()
-    xi = x[i]
-    if active[i] == 0 or fixed[i] != 0:
+    if lanes > 1:  # every lane of the block gets here: ``moving`` is the sample's
+        sq = wp.tile_sum(wp.tile(sq, preserve_type=True))[0]
+        sa = wp.tile_sum(wp.tile(sa))[0]
+        sx = wp.tile_sum(wp.tile(sx, preserve_type=True))[0]
+        sb = wp.tile_sum(wp.tile(sb))[0]
+        cov = wp.tile_sum(wp.tile(cov, preserve_type=True))[0]
+    if lane != 0:
+        return
+    if not moving:
         x_new[i] = xi
         return
-    sq = wp.vec3(0.0)
-    sa = float(0.0)
-    sx = wp.vec3(0.0)
-    sb = float(0.0)
-    cov = wp.mat33(0.0)
-    for lane in range(lanes):
-        a = part_q[i, lane]
-        sq += wp.vec3(a[0], a[1], a[2])
-        sa += a[3]
-        b = part_x[i, lane]
-        sx += wp.vec3(b[0], b[1], b[2])
-        sb += b[3]
-        cov += part_c[i, lane]
     s = directionality(cov)
     sigma[i] = s
     xn = xi

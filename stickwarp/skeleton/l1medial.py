@@ -72,7 +72,7 @@ class L1MedialSolver:
         self.capacity = int(capacity)
         self.n_samples = int(cfg.n_samples)
         self.lanes = 1 if wp.get_device(device).is_cpu else max(1, int(cfg.lanes_cuda))
-        cap, ns, lanes = max(self.capacity, 1), self.n_samples, self.lanes
+        cap, ns = max(self.capacity, 1), self.n_samples
         self.keys = wp.zeros(2 * cap, dtype=float, device=device)
         self.values = wp.zeros(2 * cap, dtype=wp.int32, device=device)
         self.sorted_points = wp.zeros(cap, dtype=wp.vec3, device=device)
@@ -84,9 +84,6 @@ class L1MedialSolver:
         self.branch_next = wp.zeros(ns, dtype=wp.int32, device=device)
         self.sigma = wp.zeros(ns, dtype=float, device=device)
         self.sigma_smooth = wp.zeros(ns, dtype=float, device=device)
-        self.part_q = wp.zeros((ns, lanes), dtype=wp.vec4, device=device)
-        self.part_x = wp.zeros((ns, lanes), dtype=wp.vec4, device=device)
-        self.part_c = wp.zeros((ns, lanes), dtype=wp.mat33, device=device)
         self.state_i = wp.zeros(K.SI_SIZE, dtype=wp.int32, device=device)
         self.state_f = wp.zeros(K.SF_SIZE, dtype=float, device=device)
         self.cond = wp.zeros(1, dtype=wp.int32, device=device)
@@ -98,18 +95,12 @@ class L1MedialSolver:
     def _iteration(self) -> None:
         cfg, d = self.config, self.device
         wp.launch(
-            K.l1_partial,
-            dim=(self.n_samples, self.lanes),
+            K.l1_step,
+            dim=self.n_samples * self.lanes,
+            block_dim=self.lanes if self.lanes > 1 else None,
             inputs=[self.x, self.active, self.branch, self.sorted_points, self.keys, self._axis, self.state_i,
-                    self.state_f, self.lanes, cfg.min_distance_m],
-            outputs=[self.part_q, self.part_x, self.part_c],
-            device=d,
-        )
-        wp.launch(
-            K.l1_update,
-            dim=self.n_samples,
-            inputs=[self.x, self.active, self.branch, self.part_q, self.part_x, self.part_c, self.lanes, cfg.mu],
-            outputs=[self.x_new, self.sigma, self.state_f],
+                    self.state_f, self.lanes, cfg.min_distance_m, cfg.mu],
+            outputs=[self.x_new, self.sigma],
             device=d,
         )
         wp.launch(
