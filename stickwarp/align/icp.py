@@ -67,7 +67,7 @@ class ICP:
     def __init__(self, n_source: int, *, max_distance_m: float, method: str = "point_to_point",
                  max_iteration: int = 30, relative_fitness: float = 1e-6, relative_rmse: float = 1e-6,
                  target_capacity: int = 1 << 14, device: str = "cpu", use_graph: bool = True,
-                 cell_fraction: float = 1.0, fine_cell_fraction: float = 0.25, warm_search: bool = True) -> None:
+                 cell_fraction: float = 1.0, fine_cell_fraction: float = 0.5, warm_search: bool = True) -> None:
         if method not in _METHODS:
             raise ValueError(f"method: expected one of {sorted(_METHODS)}, got {method!r}")
         if n_source < 1:

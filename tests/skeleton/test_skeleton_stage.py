@@ -153,6 +153,10 @@ def test_graph_replay_matches_direct_launches_frame_after_frame(shot, device):
         # on the H200, 2026-12-21); the counts and the samples are exact
         move = "skeleton_mean_move_m"
         assert qa.pop(move) == pytest.approx(qb.pop(move), rel=1e-2 if device.startswith("cuda") else 1e-5)
+        # so is the skeleton residual's (float32 squares about bin means that are atomic sums of world
+        # coordinates): 0.03-0.05 % between any two runs on the H200, 2026-12-21
+        spread = "skeleton_residual_m"
+        assert qa.pop(spread) == pytest.approx(qb.pop(spread), rel=2e-3 if device.startswith("cuda") else 1e-5)
         assert qa == pytest.approx(qb, rel=1e-5, abs=1e-7), f"frame {t}"
         assert qa["skeleton_input_points"] > 100, f"frame {t}: {qa}"
         assert np.array_equal(a.bin_count.numpy(), b.bin_count.numpy()), f"frame {t}"
