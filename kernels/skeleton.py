@@ -577,6 +577,21 @@ def l1_commit(
             cond[0] = 0
 
 
+@wp.func
+def _insert_nearest(dist: vec8, val: vec8, kk: int, d2: float, v: float):
+    """(dist, val) with (d2, v) inserted into the first ``kk`` slots kept in increasing distance
+    (after the equal ones already there)."""
+    if d2 < dist[kk - 1]:
+        m = kk - 1
+        while m > 0 and dist[m - 1] > d2:
+            dist[m] = dist[m - 1]
+            val[m] = val[m - 1]
+            m -= 1
+        dist[m] = d2
+        val[m] = v
+    return dist, val
+
+
 @wp.kernel
 def l1_stage_end(
     x: wp.array(dtype=wp.vec3),
@@ -586,15 +601,24 @@ def l1_stage_end(
     state_i: wp.array(dtype=wp.int32),
     knn: int,
     branch_sigma: float,
+    lanes: int,
     fixed_next: wp.array(dtype=wp.int32),
     sigma_smooth: wp.array(dtype=float),
 ):
     """Branch points (section 4.2): sigma averaged over the sample's k nearest free samples
     (itself included); above ``branch_sigma`` the sample becomes a branch point and stays fixed.
-    The paper's tracing of candidates along the PCA direction (>= 5 per trace) is not done."""
-    i = wp.tid()
-    fixed_next[i] = fixed[i]
+    The paper's tracing of candidates along the PCA direction (>= 5 per trace) is not done.
+
+    A block of ``lanes`` threads per sample (CUDA; 1 on the CPU): lane ``l`` keeps the k nearest of
+    samples ``l, l + lanes, ...``, the lanes' lists are merged (ties between lanes: in lane order).
+    (One thread scanning every
+    sample took 170 us a launch on the H200, 2026-12-21.)"""
+    tid = wp.tid()
+    i = tid / lanes
+    lane = tid - i * lanes
     if active[i] == 0 or fixed[i] != 0:
+        if lane == 0:
+            fixed_next[i] = fixed[i]
         return
     ns = state_i[SI_NSAMPLES]
     xi = x[i]
@@ -602,17 +626,23 @@ def l1_stage_end(
     dist = vec8(BIG)
     val = vec8(0.0)
     kk = wp.min(knn, 8)
-    for k in range(ns):
+    for k in range(lane, ns, lanes):
         if active[k] != 0 and fixed[k] == 0:
-            d2 = wp.length_sq(x[k] - xi)
-            if d2 < dist[kk - 1]:
-                m = kk - 1
-                while m > 0 and dist[m - 1] > d2:
-                    dist[m] = dist[m - 1]
-                    val[m] = val[m - 1]
-                    m -= 1
-                dist[m] = d2
-                val[m] = sigma[k]
+            dist, val = _insert_nearest(dist, val, kk, wp.length_sq(x[k] - xi), sigma[k])
+    if lanes > 1:  # every lane merges (a tile element is read by the whole block), lane 0 writes
+        all_dist = wp.tile(dist, preserve_type=True)
+        all_val = wp.tile(val, preserve_type=True)
+        dist = vec8(BIG)
+        val = vec8(0.0)
+        for l in range(lanes):
+            dl = all_dist[l]
+            vl = all_val[l]
+            for m in range(kk):
+                if dl[m] < BIG:
+                    dist, val = _insert_nearest(dist, val, kk, dl[m], vl[m])
+    if lane != 0:
+        return
+    fixed_next[i] = fixed[i]
     total = float(0.0)
     cnt = int(0)
     for m in range(kk):

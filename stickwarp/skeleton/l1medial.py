@@ -139,8 +139,9 @@ class L1MedialSolver:
                                                             cfg.h_step_fraction], outputs=[self.cond], device=d)
             wp.capture_while(self.cond, self._iteration)
             wp.launch(
-                K.l1_stage_end, dim=ns,
-                inputs=[self.x, self.active, self.branch, self.sigma, self.state_i, cfg.sigma_knn, cfg.branch_sigma],
+                K.l1_stage_end, dim=ns * self.lanes, block_dim=self.lanes if self.lanes > 1 else None,
+                inputs=[self.x, self.active, self.branch, self.sigma, self.state_i, cfg.sigma_knn, cfg.branch_sigma,
+                        self.lanes],
                 outputs=[self.branch_next, self.sigma_smooth], device=d,
             )
         wp.copy(self.branch, self.branch_next)
