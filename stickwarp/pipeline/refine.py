@@ -13,7 +13,9 @@ millimetres. This refinement runs the other way round and robustly:
 * a damped Gauss-Newton step on the 6 pose parameters per iteration (the damping keeps the
   directions the cloud does not fix, e.g. a slide along a straight shaft, where they are).
 
-Tensor ops only (torch, on the run's device), a fixed number of iterations and no host reads.
+Tensor ops (torch, on the run's device) or, for :func:`refine_visible` on CUDA, Warp kernels
+(:mod:`stickwarp.kernels.refine`, two launches an iteration); a fixed number of iterations and no
+host reads in them.
 """
 
 from __future__ import annotations
@@ -133,6 +135,7 @@ def refine_visible(
     mode_range: tuple[float, float] = (-1.0, 3.0),
     mode_prior: float | None = None,
     mode_prior_scale_m: float = 0.002,
+    use_kernels: bool | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Rigid correction of an aligned template against a one-sided, cluttered cloud: template to cloud.
 
@@ -160,6 +163,12 @@ def refine_visible(
         mode_prior: standard deviation of a zero-mean Gaussian prior on each amplitude (mode units),
             weighted so that one standard deviation costs as much as every weighted pair off by
             ``mode_prior_scale_m``; ``None``: no prior.
+        use_kernels: each Gauss-Newton iteration as two Warp launches (:mod:`stickwarp.kernels.refine`:
+            pairing, residuals and the normal equations' terms per vertex; the totals, the damped
+            solve and the update on the device), recorded once and replayed, instead of ~25 torch
+            ops; ``None`` (default): on CUDA (the torch ops' launches were ~22 ms of host time a
+            call on the H200), the torch ops on the CPU (a k-d tree there). The two agree to float
+            rounding (tests); at most 3 modes.
 
     Returns:
         ``(R (3, 3), t (3,), inliers ())`` float64: the correction ``x -> R x + t`` (applied to the
@@ -184,8 +193,18 @@ def refine_visible(
     inliers = torch.zeros((), dtype=torch.float64, device=dev)
     if p.shape[0] < 10:
         return (R, t, inliers) if m is None else (R, t, inliers, a)
-    nearest = _nearest_of(p)
     c = v0.mean(0)
+    if use_kernels is None:
+        use_kernels = dev.type == "cuda"
+    if use_kernels:
+        if K > 3:
+            raise ValueError(f"refine_visible: the kernels take at most 3 modes, got {K}")
+        R, t, inliers, a = _refine_visible_kernels(
+            p, v0, n0, eye, m, c, radii_m=radii_m, iterations_per_radius=iterations_per_radius, occluder_m=occluder_m,
+            damping=damping, mode_range=mode_range,
+            prior_factor=None if m is None or mode_prior is None else (mode_prior_scale_m / mode_prior) ** 2)
+        return (R, t, inliers) if m is None else (R, t, inliers, a)
+    nearest = _nearest_of(p)
     for radius in radii_m:
         for _ in range(iterations_per_radius):
             vm = v0 if m is None else v0 + (a[:, None, None] * m).sum(0)
@@ -229,6 +248,53 @@ def refine_visible(
                 a = (a + x[6:]).clamp(mode_range[0], mode_range[1])
             inliers = (w > 0).sum().to(torch.float64)
     return (R, t, inliers) if m is None else (R, t, inliers, a)
+
+
+def _refine_visible_kernels(p: torch.Tensor, v0: torch.Tensor, n0: torch.Tensor, eye: torch.Tensor,
+                            m: torch.Tensor | None, c: torch.Tensor, *, radii_m: tuple[float, ...],
+                            iterations_per_radius: int, occluder_m: float, damping: float,
+                            mode_range: tuple[float, float], prior_factor: float | None
+                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`refine_visible`'s iterations as Warp launches (float64), the state (pose, amplitudes,
+    inliers) updated in place on the device: no host read. Returns ``(R, t, inliers, a)``."""
+    import warp as wp
+
+    from stickwarp.bendfit.surface import _warp_target
+    from stickwarp.kernels import refine as KR
+
+    dt, dev = torch.float64, v0.device
+    wdev, stream = _warp_target(dev)
+    V, K = v0.shape[0], 0 if m is None else m.shape[0]
+    R = torch.eye(3, dtype=dt, device=dev).reshape(1, 3, 3).contiguous()
+    t = torch.zeros((1, 3), dtype=dt, device=dev)
+    a = torch.zeros(max(K, 1), dtype=dt, device=dev)
+    inliers = torch.zeros(1, dtype=dt, device=dev)
+    rows = torch.empty((V, int(KR.REFINE_ROW)), dtype=dt, device=dev)
+    keep = [v0.contiguous(), n0.contiguous(), p.contiguous(),
+            (m if m is not None else torch.zeros((1, V, 3), dtype=dt, device=dev)).contiguous(),
+            c.reshape(1, 3).contiguous(), eye.reshape(1, 3).contiguous()]
+    f64 = wp.float64
+    W = {name: wp.from_torch(x, dtype=dtype) for name, x, dtype in (
+        ("R", R, wp.mat33d), ("t", t, wp.vec3d), ("a", a, wp.float64), ("inliers", inliers, wp.float64),
+        ("rows", rows, wp.float64), ("v0", keep[0], wp.vec3d), ("n0", keep[1], wp.vec3d), ("p", keep[2], wp.vec3d),
+        ("m", keep[3], wp.vec3d), ("c", keep[4], wp.vec3d), ("eye", keep[5], wp.vec3d))}
+    pairs = wp.launch(KR.refine_pairs_kernel, dim=V, device=wdev, record_cmd=True,
+                      inputs=[W["v0"], W["n0"], W["m"], K, W["a"], W["R"], W["t"], W["c"], W["eye"], W["p"],
+                              f64(radii_m[0]), f64(occluder_m)], outputs=[W["rows"]])
+    lanes = 256 if dev.type == "cuda" else 1
+    solve = wp.launch(KR.refine_solve_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None, device=wdev,
+                      record_cmd=True,
+                      inputs=[W["rows"], K, lanes, f64(damping), int(prior_factor is not None),
+                              f64(0.0 if prior_factor is None else prior_factor), f64(mode_range[0]),
+                              f64(mode_range[1]), W["c"]],
+                      outputs=[W["R"], W["t"], W["a"], W["inliers"]])
+    with wp.ScopedStream(stream, sync_enter=False):
+        for radius in radii_m:
+            pairs.set_param_by_name("radius", f64(radius))
+            for _ in range(iterations_per_radius):
+                pairs.launch()
+                solve.launch()
+    return R[0], t[0], inliers[0], a[:K]
 
 
 def _nearest_of(points: torch.Tensor):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from stickwarp.pipeline.diagnose import point_polyline_distance
@@ -115,3 +116,38 @@ def test_refine_visible_cpu_tree_matches_device_path(monkeypatch) -> None:
     for a, b in zip(tree + rigid_tree, dense + rigid_dense):
         assert torch.allclose(a, b, rtol=0.0, atol=1e-12), (a, b)
     assert float(tree[2]) > 100
+
+
+@pytest.mark.parametrize("prior", [None, 0.5])
+def test_refine_visible_kernels_match_the_torch_ops(prior, device) -> None:
+    """``refine_visible``'s iterations as Warp launches (pairing, normal equations, damped solve and
+    update on the device) against its torch ops, rigid and with a bend mode (its prior on and off),
+    on a one-sided cloud with clutter and a slab in front (an occluder): the same correction,
+    amplitude and inlier count to float rounding."""
+    rng = np.random.default_rng(3)
+    v, f = _cylinder()
+    eye = np.array([0.0, -3.0, 0.6])
+    mode = np.zeros_like(v)
+    mode[:, 1] = -(v[:, 2] / 1.2) ** 2 * 0.05
+    truth = v + 0.5 * mode
+    n = vertex_normals(truth, f)
+    facing = ((eye - truth) * n).sum(-1) > 0.2 * np.linalg.norm(eye - truth, axis=1)
+    pts = truth[facing][rng.choice(int(facing.sum()), 600, replace=False)] + rng.normal(0.0, 0.001, (600, 3))
+    mid = truth[facing & (np.abs(v[:, 2] - 0.6) < 0.1)]
+    slab = mid + 0.02 * (eye - mid) / np.linalg.norm(eye - mid, axis=1, keepdims=True)  # 2 cm toward the camera
+    clutter = rng.uniform([-0.3, -0.3, -0.1], [0.3, 0.3, 1.3], (400, 3))
+    cloud = torch.as_tensor(np.concatenate([pts, slab, clutter]), device=device)
+    start = v + np.array([0.004, -0.003, 0.0])
+    args = (cloud, torch.as_tensor(start, device=device), torch.as_tensor(vertex_normals(start, f), device=device),
+            torch.as_tensor(eye, device=device))
+    for kwargs in (dict(), dict(modes=torch.as_tensor(mode, device=device)[None], mode_range=(-2.0, 2.0),
+                                mode_prior=prior)):
+        kwargs["radii_m"] = (0.05, 0.03, 0.02, 0.012)
+        fused = refine_visible(*args, use_kernels=True, **kwargs)
+        ref = refine_visible(*args, use_kernels=False, **kwargs)
+        assert len(fused) == len(ref)
+        for a, b in zip(fused, ref):
+            assert a.shape == b.shape and a.device == b.device
+            assert torch.allclose(a, b, rtol=0.0, atol=1e-10), (a, b)
+        assert float(fused[2]) > 100
+        assert float((fused[1]).norm()) > 1e-3  # it moved: the start is 5 mm off
