@@ -444,6 +444,65 @@ def surface_ray_pairs_kernel(
     weights[tid] = w
 
 
+@wp.kernel
+def surface_nearest_pairs_kernel(
+    vertices: wp.array2d(dtype=wp.vec3d),
+    sections: wp.array2d(dtype=wp.mat33d),
+    rotation: wp.array(dtype=wp.mat33d),
+    rest_normals: wp.array(dtype=wp.vec3d),
+    usable: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3d),
+    eye: wp.array(dtype=wp.vec3d),
+    radius: wp.float64,
+    occluder: wp.float64,
+    targets: wp.array(dtype=wp.vec3d),
+    normals: wp.array(dtype=wp.vec3d),
+    residuals: wp.array(dtype=wp.float64),
+    weights: wp.array(dtype=wp.float64),
+    used: wp.array(dtype=wp.int32),
+):
+    """Per template vertex, the ``nearest`` pairing of ``fit_surface_bend``
+    (``stickwarp.bendfit.surface._nearest_pairs``) at fixed shapes: a usable (``usable`` bit 1)
+    camera-facing vertex (normal ``R Q n0``) pairs with its nearest cloud point (brute force; ties:
+    the lower index); the point-to-plane residual along the vertex normal and its Tukey weight (0:
+    not facing, further than ``radius``, an occluder more than ``occluder`` in front along the ray,
+    ``|r| >= radius``); ``used`` marks the facing vertices (the Jacobian's posed ones). No host
+    read (the torch pairing selects the facing vertices with a boolean index)."""
+    i = wp.tid()
+    zero = wp.float64(0.0)
+    v = vertices[0, i]
+    n = rotation[0] * (sections[0, i] * rest_normals[i])
+    e = eye[0]
+    ray = v - e
+    ray = ray / wp.max(wp.length(ray), wp.float64(1.0e-12))
+    targets[i] = v
+    normals[i] = n
+    residuals[i] = zero
+    weights[i] = zero
+    used[i] = 0
+    if (usable[i] & 1) == 0 or wp.dot(n, ray) >= zero:
+        return
+    used[i] = 1
+    best = wp.float64(1.0e300)
+    best_j = int(-1)
+    for j in range(points.shape[0]):
+        d = points[j] - v
+        d2 = wp.dot(d, d)
+        if d2 < best:
+            best = d2
+            best_j = j
+    if best_j < 0:
+        return
+    q = points[best_j]
+    targets[i] = q
+    r = wp.dot(v - q, n)
+    residuals[i] = r
+    u = r / radius
+    front = wp.dot(q - v, ray) < -occluder
+    if not front and wp.sqrt(best) < radius and wp.abs(u) < wp.float64(1.0):
+        weights[i] = (wp.float64(1.0) - u * u) * (wp.float64(1.0) - u * u)
+
+
 @wp.func
 def surface_posed_vertex(
     rest: wp.array(dtype=wp.vec3d),

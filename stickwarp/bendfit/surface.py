@@ -544,6 +544,11 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
 
 
 
+#: the kernel fit's ``nearest`` passes paired by ``surface_nearest_pairs_kernel`` (no host read):
+#: ``None`` on CUDA, the torch pairing on the CPU; True / False force it (tests)
+_NEAREST_PAIRS_KERNEL: bool | None = None
+
+
 def _nearest_pairs(v: torch.Tensor, n: torch.Tensor, usable: torch.Tensor, p: torch.Tensor, eye: torch.Tensor,
                    radius: float, occluder_m: float) -> tuple:
     """The ``nearest`` pairing of :func:`fit_surface_bend`: each usable camera-facing vertex of ``v``
@@ -728,6 +733,32 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
     usable_i = usable_i.contiguous()
     p64 = p.contiguous()
     n_p = p.shape[0]
+    # the nearest passes' pairing as a kernel at fixed shapes (every vertex a pair, weight 0 off the
+    # cut): no host read; by default on CUDA only (a brute-force search a vertex, one CPU thread)
+    nearest_kernel = (dev.type == "cuda") if _NEAREST_PAIRS_KERNEL is None else bool(_NEAREST_PAIRS_KERNEL)
+    if nearest_kernel and "nearest" in passes:
+        p64_n = wp.from_torch(p.contiguous(), dtype=wp.vec3d)
+        eye_n = eye.reshape(1, 3).contiguous()
+        nq = torch.empty((V, 3), dtype=dt, device=dev)
+        nn = torch.empty((V, 3), dtype=dt, device=dev)
+        nr = torch.empty(V, dtype=dt, device=dev)
+        nw = torch.empty(V, dtype=dt, device=dev)
+        nused = torch.empty(V, dtype=torch.int32, device=dev)
+        n_jac = torch.empty((15, V), dtype=dt, device=dev)
+        n_pv = torch.arange(V, dtype=torch.int32, device=dev)[:, None].expand(-1, 3).contiguous()
+        n_pb = torch.zeros((V, 3), dtype=dt, device=dev)
+        n_pb[:, 0] = 1.0
+        n_out = [wp.from_torch(nq, dtype=wp.vec3d), wp.from_torch(nn, dtype=wp.vec3d), wp.from_torch(nr, dtype=wp.float64),
+                 wp.from_torch(nw, dtype=wp.float64), wp.from_torch(nused, dtype=wp.int32)]
+        run_near = fit.record(KS.surface_nearest_pairs_kernel, V,
+                              [wp.from_torch(v_buf, dtype=wp.vec3d), wp.from_torch(Q_buf, dtype=wp.mat33d), W["R"],
+                               wp.from_torch(n_rest.contiguous(), dtype=wp.vec3d), wp.from_torch(usable_i, dtype=wp.int32),
+                               p64_n, wp.from_torch(eye_n, dtype=wp.vec3d), f64(radii_m[0]), f64(occluder_m)], n_out)
+        run_posed_near = fit.record(KS.surface_posed_used_kernel, (15, V), fit.posed_inputs(n_out[4]), [W["posed"]])
+        run_residual_near = fit.record(KS.surface_pair_residual_kernel, (15, V),
+                                       [W["posed"], wp.from_torch(n_pv, dtype=wp.vec3i), wp.from_torch(n_pb, dtype=wp.vec3d),
+                                        n_out[0], n_out[1], n_out[3]], [wp.from_torch(n_jac, dtype=wp.float64)])
+        keep_near = [p, eye_n, n_rest, n_pv, n_pb]  # the Warp views' memory
     if mesh is not None:
         mesh_obj, mesh_buf, p_wp, faces_wp = mesh
         hv = torch.empty((n_p, 3), dtype=torch.int32, device=dev)
@@ -757,6 +788,8 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
             run_deform.set_param_by_name("write_sections", int(pairing != "raycast"))
             if pairing == "raycast":
                 run_ray.set_param_by_name("radius", f64(radius))
+            elif nearest_kernel:
+                run_near.set_param_by_name("radius", f64(radius))
             for _ in range(iterations_per_radius):
                 run_table1.launch()
                 run_deform.launch()
@@ -770,6 +803,11 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                     run_posed_ray.launch()
                     run_residual_ray.launch()
                     r, w, r_jac = r_ray, w_ray, r_jac_ray
+                elif nearest_kernel:
+                    run_near.launch()
+                    run_posed_near.launch()
+                    run_residual_near.launch()
+                    r, w, r_jac = nr, nw, n_jac
                 else:
                     n = ((R @ Q_buf[0]) @ n_rest[..., None])[..., 0]
                     facing, fi, q, nf, r, u, ok = _nearest_pairs(v, n, usable, p, eye, radius, occluder_m)

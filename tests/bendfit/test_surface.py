@@ -359,10 +359,15 @@ def test_deform_kernels_match_the_torch_ops(device):
 @pytest.mark.parametrize("association, misses", [("nearest", False), ("raycast", False), ("raycast", True),
                                                   (("nearest", "nearest", "raycast", "raycast"), False),
                                                   (("nearest", "nearest", "raycast", "raycast"), True)])
-def test_kernel_iterations_match_the_torch_reference(association, misses, device):
+@pytest.mark.parametrize("nearest_kernel", [False, True])
+def test_kernel_iterations_match_the_torch_reference(association, misses, nearest_kernel, device, monkeypatch):
     """``fit_surface_bend``'s Gauss-Newton iterations as Warp kernels (pairing, Jacobian residuals,
     the damped step with every prior) against the all-torch reference, on a cloud with a glove slab
-    and clutter: the same pose, bend, inliers, RMS and robust cost to float rounding."""
+    and clutter: the same pose, bend, inliers, RMS and robust cost to float rounding; the ``nearest``
+    passes paired by the torch ops or by their fixed-shape kernel (the CUDA default)."""
+    if nearest_kernel and association == "raycast":
+        pytest.skip("no nearest pass")
+    monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", nearest_kernel)
     rng = np.random.default_rng(5)
     c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
     g = c.g
