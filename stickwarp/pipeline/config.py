@@ -250,7 +250,13 @@ class RunConfig:
         surface_fit_miss_from_heel_m: in the surface fit's ray passes, cloud points past the blade's
             outline pair with its closest surface point (``miss_from_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`, from this far along the shaft from the
-            heel, metres; negative: before it); ``None``: a ray that misses the template takes no part.
+            heel, metres; negative: before it); ``None`` (default): a ray that misses the template
+            takes no part. Measured at 0.0 on the generated slap and wrist shots (10 seeds each, CPU):
+            worse, vertex RMS 11.7 / 12.1 -> 16.3 / 16.8 mm, peak error A-B 0.69 / 0.82 -> 1.10 / 0.85
+            deg; the template slid toward the blade on almost every frame (mean +4 -> +10 mm): at the
+            true pose every point past the outline is not the stick's (the generator's stick points lie
+            on its surface), and the floor's next to the blade, kept by the motion mask's support,
+            pull the blade into the ice. It needs the floor's points out first.
         surface_fit_kernels: the surface fit's iterations as Warp kernels (the default); off: the same
             iterations as torch ops, the reference (tests compare the two to float rounding; a second
             rounding of the same estimator shows how far a run's figures move under it).
