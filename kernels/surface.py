@@ -503,6 +503,78 @@ def surface_nearest_pairs_kernel(
         weights[i] = (wp.float64(1.0) - u * u) * (wp.float64(1.0) - u * u)
 
 
+#: the normal equations' terms a lane accumulates: J^T W J's upper triangle (105), J^T W r (14),
+#: sum w, pairs of positive weight, sum w r^2
+surface_vec122d = wp.types.vector(length=122, dtype=wp.float64)
+surface_vec14d = wp.types.vector(length=14, dtype=wp.float64)
+
+
+@wp.kernel
+def surface_normal_equations_kernel(
+    residuals: wp.array2d(dtype=wp.float64),
+    values: wp.array(dtype=wp.float64),
+    weights: wp.array(dtype=wp.float64),
+    steps: wp.array(dtype=wp.float64),
+    lanes: int,
+    normal: wp.array2d(dtype=wp.float64),
+    gradient: wp.array(dtype=wp.float64),
+    weight_sum: wp.array(dtype=wp.float64),
+    stats: wp.array(dtype=wp.float64),
+):
+    """One block of ``lanes`` threads (CUDA: 32; CPU: 1, the pairs in order): ``A = J^T W J`` and
+    ``g = J^T W r`` from the 15 evaluations' residuals (row 0 at the state, row ``k + 1`` after
+    forward step ``steps[k]``: ``J[m, k] = (r_{k+1} - r_0) / h_k``; ``r``: ``values``), ``weight_sum = [sum w]``
+    and ``stats = [pairs with w > 0, sum w r^2]`` (lane ``l`` sums pairs ``l, l + lanes, ...``, then a tile
+    sum). Replaces ~12 torch ops an iteration (``_KernelFit.normal_equations`` and the fit's
+    inlier and RMS figures)."""
+    lane = wp.tid()
+    acc = surface_vec122d()
+    zero = wp.float64(0.0)
+    for m in range(lane, weights.shape[0], lanes):
+        wm = weights[m]
+        if wm != zero:
+            r0 = residuals[0, m]
+            J = surface_vec14d()
+            for k in range(14):
+                J[k] = (residuals[k + 1, m] - r0) / steps[k]
+            idx = int(0)
+            for a in range(14):
+                wa = J[a] * wm
+                for b in range(a, 14):
+                    acc[idx] = acc[idx] + wa * J[b]
+                    idx += 1
+                acc[105 + a] = acc[105 + a] + wa * values[m]
+            acc[119] = acc[119] + wm
+            if wm > zero:
+                acc[120] = acc[120] + wp.float64(1.0)
+            acc[121] = acc[121] + wm * values[m] * values[m]
+    if lanes > 1:
+        acc = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
+    if lane != 0:
+        return
+    idx = int(0)
+    for a in range(14):
+        for b in range(a, 14):
+            normal[a, b] = acc[idx]
+            normal[b, a] = acc[idx]
+            idx += 1
+        gradient[a] = acc[105 + a]
+    weight_sum[0] = acc[119]
+    stats[0] = acc[120]
+    stats[1] = acc[121]
+
+
+@wp.kernel
+def surface_fit_figures_kernel(weight_sum: wp.array(dtype=wp.float64), stats: wp.array(dtype=wp.float64),
+                               inliers: wp.array(dtype=wp.float64), rms: wp.array(dtype=wp.float64)):
+    """After an iteration with a pair (``weight_sum > 0``): the fit's inlier count and weighted RMS
+    residual (metres) from ``surface_normal_equations_kernel``'s ``stats``; else left as they are."""
+    ws = weight_sum[0]
+    if ws > wp.float64(0.0):
+        inliers[0] = stats[0]
+        rms[0] = wp.sqrt(stats[1] / wp.max(ws, wp.float64(1.0e-12)))
+
+
 @wp.func
 def surface_posed_vertex(
     rest: wp.array(dtype=wp.vec3d),

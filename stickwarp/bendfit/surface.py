@@ -547,6 +547,9 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
 #: the kernel fit's ``nearest`` passes paired by ``surface_nearest_pairs_kernel`` (no host read):
 #: ``None`` on CUDA, the torch pairing on the CPU; True / False force it (tests)
 _NEAREST_PAIRS_KERNEL: bool | None = None
+#: the kernel fit's normal equations by ``surface_normal_equations_kernel`` (fixed buffers): ``None``
+#: on CUDA, torch's matmul on the CPU; True / False force it (tests)
+_NORMAL_EQUATIONS_KERNEL: bool | None = None
 
 
 def _nearest_pairs(v: torch.Tensor, n: torch.Tensor, usable: torch.Tensor, p: torch.Tensor, eye: torch.Tensor,
@@ -655,6 +658,18 @@ class _KernelFit:
         torch.add(self.b, self.deltas[:, 6:], out=self.bends15)
         self._table15.launch()
 
+    def record_normal_equations(self, r_jac: torch.Tensor, w: torch.Tensor, r: torch.Tensor, stats: torch.Tensor,
+                                weight_sum: torch.Tensor | None = None):
+        """The recorded ``surface_normal_equations_kernel`` of fixed buffers: ``A``, ``g`` and the
+        weight sum in the fit's state (or in ``weight_sum``, (1,)), ``stats`` (2,) = [pairs, sum w r^2]."""
+        lanes = 32 if self.device.type == "cuda" else 1
+        ws = self.W["wsum"] if weight_sum is None else wp.from_torch(weight_sum, dtype=wp.float64)
+        return wp.launch(self.KS.surface_normal_equations_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None,
+                         device=self.wdev, record_cmd=True,
+                         inputs=[wp.from_torch(r_jac, dtype=wp.float64), wp.from_torch(r, dtype=wp.float64),
+                                 wp.from_torch(w, dtype=wp.float64), wp.from_torch(self.h, dtype=wp.float64), lanes],
+                         outputs=[self.W["A"], self.W["g"], ws, wp.from_torch(stats, dtype=wp.float64)])
+
     def normal_equations(self, r_jac: torch.Tensor, w: torch.Tensor, r: torch.Tensor) -> None:
         """``A = J^T W J`` and ``g = J^T W r`` from the 15 evaluations' residuals ``r_jac`` (15, M)."""
         J = ((r_jac[1:] - r_jac[0]) / self.h[:, None]).T
@@ -678,15 +693,25 @@ def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tenso
     run_step = fit.record_step(inv_var, mean, prior_scale_sq=1e-6, damping=1e-9, relative_damping=True,
                                min_gap_m=min_gap_m)
     fit.wsum.copy_(w.sum().reshape(1))
-    ww = w.repeat_interleave(3)
+    ww = w.repeat_interleave(3).contiguous()
     target = target.reshape(1, V, 3)
+    ne_kernel = (rest.device.type == "cuda") if _NORMAL_EQUATIONS_KERNEL is None else bool(_NORMAL_EQUATIONS_KERNEL)
+    if ne_kernel:  # one recorded launch for the normal equations (the prior's weight sum stays sum(w))
+        r_buf = torch.empty((15, V, 3), dtype=torch.float64, device=rest.device)
+        r_flat = r_buf.view(15, -1)
+        scratch = torch.empty(3, dtype=torch.float64, device=rest.device)
+        run_ne = fit.record_normal_equations(r_flat, ww, r_flat[0], scratch[1:], weight_sum=scratch[:1])
     with wp.ScopedStream(fit.stream, sync_enter=False):
         for _ in range(iterations):
             torch.mean(fit.rest @ fit.R.T + fit.t, 0, keepdim=True, out=fit.centre)
             fit.tables()
             run_posed.launch()
-            r = (fit.posed - target).reshape(15, -1)
-            fit.normal_equations(r, ww, r[0])
+            if ne_kernel:
+                torch.sub(fit.posed, target, out=r_buf)
+                run_ne.launch()
+            else:
+                r = (fit.posed - target).reshape(15, -1)
+                fit.normal_equations(r, ww, r[0])
             run_step.launch()
     return fit.R, fit.t, fit.b
 
@@ -783,6 +808,22 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                                       [wp.from_torch(r_jac_ray, dtype=wp.float64)])
     inliers = torch.zeros((), dtype=dt, device=dev)
     rms = torch.full((), float("nan"), dtype=dt, device=dev)
+    # the normal equations, the weight sum and the inlier / RMS figures as two recorded launches
+    # (fixed buffers: the ray passes' and the nearest kernel's) instead of ~12 torch ops; CUDA only
+    # by default (one CPU lane sums in another order than torch's matmul)
+    ne_kernel = (dev.type == "cuda") if _NORMAL_EQUATIONS_KERNEL is None else bool(_NORMAL_EQUATIONS_KERNEL)
+    run_ne = {}
+    if ne_kernel:
+        stats = torch.zeros(2, dtype=dt, device=dev)
+        inliers_buf = torch.zeros(1, dtype=dt, device=dev)
+        rms_buf = torch.full((1,), float("nan"), dtype=dt, device=dev)
+        inliers, rms = inliers_buf[0], rms_buf[0]
+        run_figures = fit.record(KS.surface_fit_figures_kernel, 1, [W["wsum"], wp.from_torch(stats, dtype=wp.float64)],
+                                 [wp.from_torch(inliers_buf, dtype=wp.float64), wp.from_torch(rms_buf, dtype=wp.float64)])
+        if mesh is not None:
+            run_ne["raycast"] = fit.record_normal_equations(r_jac_ray, w_ray, r_ray, stats)
+        if nearest_kernel and "nearest" in passes:
+            run_ne["nearest"] = fit.record_normal_equations(n_jac, nw, nr, stats)
     with wp.ScopedStream(fit.stream, sync_enter=False):
         for radius, pairing in zip(radii_m, passes):
             run_deform.set_param_by_name("write_sections", int(pairing != "raycast"))
@@ -826,6 +867,11 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                                       wp.from_torch(q.contiguous(), dtype=wp.vec3d),
                                       wp.from_torch(nf.contiguous(), dtype=wp.vec3d), wp.from_torch(w, dtype=wp.float64)],
                               outputs=[wp.from_torch(r_jac, dtype=wp.float64)])
+                if pairing in run_ne:
+                    run_ne[pairing].launch()
+                    run_step.launch()
+                    run_figures.launch()
+                    continue
                 fit.normal_equations(r_jac, w, r)
                 torch.sum(w, 0, keepdim=True, out=fit.wsum)
                 run_step.launch()

@@ -359,15 +359,15 @@ def test_deform_kernels_match_the_torch_ops(device):
 @pytest.mark.parametrize("association, misses", [("nearest", False), ("raycast", False), ("raycast", True),
                                                   (("nearest", "nearest", "raycast", "raycast"), False),
                                                   (("nearest", "nearest", "raycast", "raycast"), True)])
-@pytest.mark.parametrize("nearest_kernel", [False, True])
-def test_kernel_iterations_match_the_torch_reference(association, misses, nearest_kernel, device, monkeypatch):
+@pytest.mark.parametrize("cuda_kernels", [False, True])
+def test_kernel_iterations_match_the_torch_reference(association, misses, cuda_kernels, device, monkeypatch):
     """``fit_surface_bend``'s Gauss-Newton iterations as Warp kernels (pairing, Jacobian residuals,
     the damped step with every prior) against the all-torch reference, on a cloud with a glove slab
-    and clutter: the same pose, bend, inliers, RMS and robust cost to float rounding; the ``nearest``
-    passes paired by the torch ops or by their fixed-shape kernel (the CUDA default)."""
-    if nearest_kernel and association == "raycast":
-        pytest.skip("no nearest pass")
-    monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", nearest_kernel)
+    and clutter: the same pose, bend, inliers, RMS and robust cost to float rounding; with the CUDA
+    defaults' kernels or without (the ``nearest`` passes' fixed-shape pairing, the normal equations
+    and the fit's figures)."""
+    monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", cuda_kernels)
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", cuda_kernels)
     rng = np.random.default_rng(5)
     c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
     g = c.g
@@ -388,7 +388,8 @@ def test_kernel_iterations_match_the_torch_reference(association, misses, neares
     ref = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, use_kernels=False, **kw)
     assert float((fused.bend - ref.bend).abs().max()) < 1e-7, (fused.bend, ref.bend)
     assert float((fused.rotation - ref.rotation).abs().max()) < 1e-8
-    assert float((fused.translation - ref.translation).abs().max()) < 1e-9
+    # (the normal equations summed in another order than torch's matmul: 1.1e-9 m seen)
+    assert float((fused.translation - ref.translation).abs().max()) < 5e-9
     assert float(fused.inliers) == float(ref.inliers)
     assert abs(float(fused.residual_rms_m) - float(ref.residual_rms_m)) < 1e-9
     if association != "nearest":
@@ -421,10 +422,13 @@ def test_points_past_the_blade_outline_hold_the_slide_along_the_shaft(device):
 
 
 @pytest.mark.parametrize("candidates", [True, False])
-def test_vertex_fit_kernels_match_the_torch_reference(candidates, device):
-    """``fit_to_vertices``' iterations as Warp kernels (posed Jacobian, the damped step) against the
-    all-torch reference: the generator's bent stick from a start 1 deg / 5 mm off, with and without
-    the bottom-knot candidates."""
+@pytest.mark.parametrize("cuda_kernels", [False, True])
+def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, device, monkeypatch):
+    """``fit_to_vertices``' iterations as Warp kernels (posed Jacobian, the damped step; the normal
+    equations' kernel of the CUDA default or torch's matmul) against the all-torch reference: the
+    generator's bent stick from a start 1 deg / 5 mm off, with and without the bottom-knot
+    candidates."""
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", cuda_kernels)
     m, st = _state("three_point")
     g = m.stick
     rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
