@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from .surface import surface_nearest_index
+
 # nothing here is differentiated; the solve's small fixed loops stay loops (build time)
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
@@ -58,16 +60,11 @@ def refine_pairs_kernel(
     n = R * rest_normals[i]
     if wp.dot(eye - v, n) <= zero:  # back-facing: the cloud sees the other side
         return
-    best = wp.float64(1.0e300)
-    best_j = int(-1)
-    for j in range(points.shape[0]):
-        d = points[j] - v
-        d2 = wp.dot(d, d)
-        if d2 < best:
-            best = d2
-            best_j = j
+    best_j = surface_nearest_index(points, v)
     if best_j < 0:
         return
+    dq = points[best_j] - v
+    best = wp.dot(dq, dq)
     q = points[best_j]
     ray = v - eye
     ray = ray / wp.max(wp.length(ray), wp.float64(1.0e-12))

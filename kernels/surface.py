@@ -444,6 +444,20 @@ def surface_ray_pairs_kernel(
     weights[tid] = w
 
 
+@wp.func
+def surface_nearest_index(points: wp.array(dtype=wp.vec3d), v: wp.vec3d) -> int:
+    """Index of the point nearest ``v`` by a scan of all of them (ties: the lower index; -1: none)."""
+    best = wp.float64(1.0e300)
+    best_j = int(-1)
+    for j in range(points.shape[0]):
+        d = points[j] - v
+        d2 = wp.dot(d, d)
+        if d2 < best:
+            best = d2
+            best_j = j
+    return best_j
+
+
 @wp.kernel
 def surface_nearest_pairs_kernel(
     vertices: wp.array2d(dtype=wp.vec3d),
@@ -483,16 +497,11 @@ def surface_nearest_pairs_kernel(
     if (usable[i] & 1) == 0 or wp.dot(n, ray) >= zero:
         return
     used[i] = 1
-    best = wp.float64(1.0e300)
-    best_j = int(-1)
-    for j in range(points.shape[0]):
-        d = points[j] - v
-        d2 = wp.dot(d, d)
-        if d2 < best:
-            best = d2
-            best_j = j
+    best_j = surface_nearest_index(points, v)
     if best_j < 0:
         return
+    dq = points[best_j] - v
+    best = wp.dot(dq, dq)
     q = points[best_j]
     targets[i] = q
     r = wp.dot(v - q, n)
