@@ -496,7 +496,7 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
         ``(rotation (3, 3), translation (3,), bend (8,))`` float64.
     """
     if bend is None and bottom_knot_candidates_m:
-        best = None
+        fits, costs = [], []
         for sb in bottom_knot_candidates_m:
             start = torch.tensor([0.0] * 6 + [0.05, float(sb)], dtype=torch.float64, device=rest.device)
             R, t, b = fit_to_vertices(rest, target, rotation, translation, start, length_m=length_m, weights=weights,
@@ -506,10 +506,12 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
             v, _ = deform_template(rest.to(torch.float64), b, length_m=length_m, reference_m=reference_m,
                                    table_samples=table_samples, arc_m=arc_m)
             e = (v @ R.T + t - target.to(rest.device, torch.float64)).square().sum(-1)
-            cost = float((e if weights is None else e * weights.to(e)).sum())
-            if best is None or cost < best[0]:
-                best = (cost, R, t, b)
-        _, rotation, translation, bend = best
+            fits.append((R, t, b))
+            costs.append((e if weights is None else e * weights.to(e)).sum())
+        # the lowest cost, the first of equal ones, chosen on the device (a NaN cost never): no host
+        # read per candidate
+        k = torch.argmin(torch.nan_to_num(torch.stack(costs), nan=float("inf")))
+        rotation, translation, bend = (torch.stack(x)[k] for x in zip(*fits))
     dt, dev = torch.float64, rest.device
     rest = rest.to(dt)
     target = target.to(dev, dt)
