@@ -680,42 +680,89 @@ class _KernelFit:
         torch.matmul(Jw.T, r, out=self.g)
 
 
+class _VertexFitPlan:
+    """:func:`fit_to_vertices`' kernel state and recorded launches for one template, kept across
+    calls (the pipeline makes six a frame on the same template: each built its :class:`_KernelFit`
+    and recorded its launches again, ~20 torch ops and ~0.2 ms of host time a recorded launch on
+    the H200). A call copies its start, prior and weights into the plan's buffers; the arithmetic is
+    that of a fresh fit."""
+
+    def __init__(self, rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m: float, reference_m: float,
+                 table_samples: int, min_gap_m: float) -> None:
+        dt, dev = torch.float64, rest.device
+        V = rest.shape[0]
+        self.fit = fit = _KernelFit(rest, arc_m, torch.eye(3, dtype=dt, device=dev), torch.zeros(3, dtype=dt, device=dev),
+                                    torch.zeros(N_BEND, dtype=dt, device=dev), length_m=length_m,
+                                    reference_m=reference_m, table_samples=table_samples)
+        self.inv_var = torch.empty(N_BEND, dtype=dt, device=dev)
+        self.mean = torch.empty(N_BEND, dtype=dt, device=dev)
+        self.ww = torch.empty(3 * V, dtype=dt, device=dev)
+        self._everything = torch.ones(V, dtype=torch.int32, device=dev)
+        self.run_posed = fit.record(fit.KS.surface_posed_used_kernel, (15, V),
+                                    fit.posed_inputs(wp.from_torch(self._everything, dtype=wp.int32)), [fit.W["posed"]])
+        # fit_to_vertices' prior (k = 1e-6 sum(w)) and damping (1e-9 of each diagonal entry)
+        self.run_step = fit.record_step(self.inv_var, self.mean, prior_scale_sq=1e-6, damping=1e-9,
+                                        relative_damping=True, min_gap_m=min_gap_m)
+        self.ne_kernel = dev.type == "cuda" if _NORMAL_EQUATIONS_KERNEL is None else bool(_NORMAL_EQUATIONS_KERNEL)
+        self.r_buf = torch.empty((15, V, 3), dtype=dt, device=dev)
+        if self.ne_kernel:  # one recorded launch for the normal equations (the prior's weight sum stays sum(w))
+            r_flat = self.r_buf.view(15, -1)
+            self._scratch = torch.empty(3, dtype=dt, device=dev)
+            self.run_ne = fit.record_normal_equations(r_flat, self.ww, r_flat[0], self._scratch[1:],
+                                                      weight_sum=self._scratch[:1])
+
+    def run(self, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor, w: torch.Tensor,
+            mean: torch.Tensor, inv_var: torch.Tensor, iterations: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        fit = self.fit
+        V = fit.rest.shape[0]
+        fit.R3.copy_(R.reshape(1, 3, 3))
+        fit.t3.copy_(t.reshape(1, 3))
+        fit.b.copy_(b)
+        self.inv_var.copy_(inv_var)
+        self.mean.copy_(mean)
+        fit.wsum.copy_(w.sum().reshape(1))
+        self.ww.copy_(w.repeat_interleave(3))
+        target = target.reshape(1, V, 3)
+        with wp.ScopedStream(fit.stream, sync_enter=False):
+            for _ in range(iterations):
+                torch.mean(fit.rest @ fit.R.T + fit.t, 0, keepdim=True, out=fit.centre)
+                fit.tables()
+                self.run_posed.launch()
+                if self.ne_kernel:
+                    torch.sub(fit.posed, target, out=self.r_buf)
+                    self.run_ne.launch()
+                else:
+                    r = (fit.posed - target).reshape(15, -1)
+                    fit.normal_equations(r, self.ww, r[0])
+                self.run_step.launch()
+        # the plan's state is the next call's: the caller gets copies
+        return fit.R.clone(), fit.t.clone(), fit.b.clone()
+
+
+#: :class:`_VertexFitPlan` by template (the tensors' identity and version, the model's settings);
+#: the plan holds its template, so a key's memory is not reused while it stands
+_VERTEX_FIT_PLANS: dict[tuple, _VertexFitPlan] = {}
+_VERTEX_FIT_PLANS_MAX = 4
+
+
 def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor,
                         w: torch.Tensor, mean: torch.Tensor, inv_var: torch.Tensor, *, iterations: int,
                         length_m: float, reference_m: float, table_samples: int, min_gap_m: float,
                         arc_m: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The iterations of :func:`fit_to_vertices` with the Jacobian's posed vertices and the damped
-    step as Warp kernels (:class:`_KernelFit`)."""
-    fit = _KernelFit(rest, arc_m, R, t, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
-    V = rest.shape[0]
-    everything = torch.ones(V, dtype=torch.int32, device=rest.device)
-    run_posed = fit.record(fit.KS.surface_posed_used_kernel, (15, V),
-                           fit.posed_inputs(wp.from_torch(everything, dtype=wp.int32)), [fit.W["posed"]])
-    # fit_to_vertices' prior (k = 1e-6 sum(w)) and damping (1e-9 of each diagonal entry)
-    run_step = fit.record_step(inv_var, mean, prior_scale_sq=1e-6, damping=1e-9, relative_damping=True,
-                               min_gap_m=min_gap_m)
-    fit.wsum.copy_(w.sum().reshape(1))
-    ww = w.repeat_interleave(3).contiguous()
-    target = target.reshape(1, V, 3)
-    ne_kernel = (rest.device.type == "cuda") if _NORMAL_EQUATIONS_KERNEL is None else bool(_NORMAL_EQUATIONS_KERNEL)
-    if ne_kernel:  # one recorded launch for the normal equations (the prior's weight sum stays sum(w))
-        r_buf = torch.empty((15, V, 3), dtype=torch.float64, device=rest.device)
-        r_flat = r_buf.view(15, -1)
-        scratch = torch.empty(3, dtype=torch.float64, device=rest.device)
-        run_ne = fit.record_normal_equations(r_flat, ww, r_flat[0], scratch[1:], weight_sum=scratch[:1])
-    with wp.ScopedStream(fit.stream, sync_enter=False):
-        for _ in range(iterations):
-            torch.mean(fit.rest @ fit.R.T + fit.t, 0, keepdim=True, out=fit.centre)
-            fit.tables()
-            run_posed.launch()
-            if ne_kernel:
-                torch.sub(fit.posed, target, out=r_buf)
-                run_ne.launch()
-            else:
-                r = (fit.posed - target).reshape(15, -1)
-                fit.normal_equations(r, ww, r[0])
-            run_step.launch()
-    return fit.R, fit.t, fit.b
+    step as Warp kernels (:class:`_KernelFit`, kept per template in a :class:`_VertexFitPlan`)."""
+    def ident(x: torch.Tensor | None) -> tuple:
+        return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
+
+    key = (ident(rest), ident(arc_m), float(length_m), float(reference_m), int(table_samples), float(min_gap_m),
+           _NORMAL_EQUATIONS_KERNEL)
+    plan = _VERTEX_FIT_PLANS.get(key)
+    if plan is None:
+        while len(_VERTEX_FIT_PLANS) >= _VERTEX_FIT_PLANS_MAX:
+            _VERTEX_FIT_PLANS.pop(next(iter(_VERTEX_FIT_PLANS)))
+        plan = _VERTEX_FIT_PLANS[key] = _VertexFitPlan(rest, arc_m, length_m=length_m, reference_m=reference_m,
+                                                       table_samples=table_samples, min_gap_m=min_gap_m)
+    return plan.run(target, R, t, b, w, mean, inv_var, iterations)
 
 
 def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor,

@@ -445,3 +445,30 @@ def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, 
         assert float((a - b).abs().max()) < 1e-7 * max(1.0, float(b.abs().max())), (a, b)
     v, _ = S.deform_template(rest, fused[2], length_m=g.heel_s_m, arc_m=arc)
     assert float((v @ fused[0].T + fused[1] - target).norm(dim=-1).max()) < 0.01  # and it fits
+
+
+def test_vertex_fit_plan_is_reused_and_its_results_are_copies(device):
+    """``fit_to_vertices`` keeps one kernel plan per template across calls: a second call with
+    another start reuses it, gives what a fresh plan gives, and leaves the first call's results
+    as they were."""
+    m, st = _state("three_point")
+    g = m.stick
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    target = torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device)
+    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R1, t1 = _offset_pose(pose[:3, :3], pose[:3, 3])
+    kw = dict(length_m=g.heel_s_m, arc_m=arc, iterations=4)
+    b1 = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=torch.float64, device=device)
+    b2 = torch.tensor([0.0] * 6 + [0.05, 0.70], dtype=torch.float64, device=device)
+    S._VERTEX_FIT_PLANS.clear()
+    first = S.fit_to_vertices(rest, target, R1, t1, b1, **kw)
+    kept = [x.clone() for x in first]
+    second = S.fit_to_vertices(rest, target, pose[:3, :3], pose[:3, 3], b2, **kw)
+    assert len(S._VERTEX_FIT_PLANS) == 1
+    for a, b in zip(first, kept):
+        assert torch.equal(a, b)
+    S._VERTEX_FIT_PLANS.clear()
+    fresh = S.fit_to_vertices(rest, target, pose[:3, :3], pose[:3, 3], b2, **kw)
+    for a, b in zip(second, fresh):
+        assert torch.equal(a, b)
