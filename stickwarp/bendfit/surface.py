@@ -941,7 +941,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                      faces: torch.Tensor | None = None, pose_rotation_sd_rad: float | None = None,
                      pose_translation_sd_m: float | None = None, load_arc_m: float | None = None,
                      load_curvature_sd_per_m: float = 0.05, miss_from_m: float | None = None,
-                     use_kernels: bool = True) -> SurfaceFit:
+                     miss_vertices: torch.Tensor | None = None, use_kernels: bool = True) -> SurfaceFit:
     """Pose and bend of the template fitted to a one-sided, cluttered cloud (see the module doc).
 
     Args:
@@ -995,6 +995,8 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             shaft's direction, and the shaft a cylinder: their point-to-plane residuals do not see
             the template slide along the shaft (on generated shots, +10 to +70 mm toward the blade
             over the swing: most of the vertex error), the points past the blade's outline do.
+        miss_vertices: (V,) bool, instead of ``miss_from_m``: the vertices whose faces pair the points
+            past the outline (e.g. the blade away from its bottom edge, where the floor's points lie).
         use_kernels: each Gauss-Newton iteration's pairing (``raycast``), Jacobian and step as Warp
             kernels (:func:`_gauss_newton_kernels`, ~25 torch ops an iteration instead of ~100);
             ``False``: all torch ops, the reference (tests: the two agree to float rounding).
@@ -1026,6 +1028,11 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     if exclude_below_m is not None:
         usable = rest[:, 2] >= exclude_below_m
     misses = None if miss_from_m is None else rest[:, 2] >= miss_from_m
+    if miss_vertices is not None:
+        if miss_vertices.shape != (rest.shape[0],):
+            raise ValueError(f"fit_surface_bend: miss_vertices: expected ({rest.shape[0]},) bool, got "
+                             f"{tuple(miss_vertices.shape)}")
+        misses = miss_vertices.to(dev, torch.bool)
     zero = torch.zeros(14, dtype=dt, device=dev)
     arc = None if arc_m is None else arc_m.to(dev, dt)
     v_start, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,

@@ -256,7 +256,12 @@ class RunConfig:
             deg; the template slid toward the blade on almost every frame (mean +4 -> +10 mm): at the
             true pose every point past the outline is not the stick's (the generator's stick points lie
             on its surface), and the floor's next to the blade, kept by the motion mask's support,
-            pull the blade into the ice. It needs the floor's points out first.
+            pull the blade into the ice. It needs the floor's points out first: with the floor's points
+            removed by their labels (an oracle), the same term gave slap 11.7 -> 7.9 mm, the slide's
+            RMS 11.3 -> 6.5 mm, the angles unchanged within their spread.
+        surface_fit_miss_bottom_margin_m: with ``surface_fit_miss_from_heel_m``, the blade's faces
+            within this of its bottom edge (rest z, per 1 cm of rest x) pair no miss: the floor's points
+            lie past the bottom edge (metres; ``None``: the whole blade from the heel on).
         surface_fit_kernels: the surface fit's iterations as Warp kernels (the default); off: the same
             iterations as torch ops, the reference (tests compare the two to float rounding; a second
             rounding of the same estimator shows how far a run's figures move under it).
@@ -329,6 +334,7 @@ class RunConfig:
     surface_fit_hand_band_m: tuple[float, float] = (0.03, 0.065)
     surface_fit_hand_min_points: int = 30
     surface_fit_miss_from_heel_m: float | None = None
+    surface_fit_miss_bottom_margin_m: float | None = None
     surface_fit_kernels: bool = True
     plot: bool = True
     overlay_video: bool = True

@@ -633,6 +633,7 @@ class Pipeline:
                       load_curvature_sd_per_m=run.surface_fit_load_curvature_sd_per_m,
                       miss_from_m=None if run.surface_fit_miss_from_heel_m is None
                       else self.shaft_length + float(run.surface_fit_miss_from_heel_m),
+                      miss_vertices=self._miss_vertices(),
                       use_kernels=run.surface_fit_kernels)
         # the fit's inputs, by reference (no copies), for replays of other fit settings on the
         # same frames (perf/benchmarks/pipeline.py replay)
@@ -678,6 +679,25 @@ class Pipeline:
             frame.data["pose"] = fitted
         frame.data["aligned_vertices"] = fit.vertices.float()
         frame.quality["surface_fit_used"] = 1.0
+
+    def _miss_vertices(self) -> torch.Tensor | None:
+        """(V,) bool: the blade's vertices whose faces pair the points past the outline in the surface
+        fit (``run.surface_fit_miss_from_heel_m`` on and ``run.surface_fit_miss_bottom_margin_m`` set):
+        from the heel on, and at least the margin (rest z) above the blade's bottom edge at the same
+        rest x (1 cm columns): the floor's points lie past the bottom edge. Computed once."""
+        run = self.config.run
+        if run.surface_fit_miss_from_heel_m is None or run.surface_fit_miss_bottom_margin_m is None:
+            return None
+        if getattr(self, "_miss_mask", None) is None:
+            rest = self._rest_surface64
+            x, z = rest[:, 0], rest[:, 2]
+            blade = z >= self.shaft_length + float(run.surface_fit_miss_from_heel_m)
+            col = torch.floor(x / 0.01).long()
+            col = col - col.min()
+            bottom = torch.full((int(col.max()) + 1,), -float("inf"), dtype=z.dtype, device=z.device)
+            bottom = bottom.scatter_reduce(0, col[blade], z[blade], reduce="amax")
+            self._miss_mask = blade & (bottom[col] - z >= float(run.surface_fit_miss_bottom_margin_m))
+        return self._miss_mask
 
     def _fem(self, frame: Frame) -> None:
         tr = self.tracking

@@ -419,6 +419,14 @@ def test_points_past_the_blade_outline_hold_the_slide_along_the_shaft(device):
         slide[miss] = float(((fit.vertices - truth) @ axis).mean())
     assert slide[None] < -0.02, slide
     assert abs(slide[c.L]) < 0.003, slide
+    # the same vertices as a mask: the same fit
+    mask = c.rest[:, 2] >= c.L
+    by_mask = S.fit_surface_bend(torch.as_tensor(c.points, device=device), c.rest, c.normals, c.R0, t1, c.b_true,
+                                 view, miss_vertices=mask, **kw)
+    assert float(((by_mask.vertices - truth) @ axis).mean()) == slide[c.L]
+    with pytest.raises(ValueError, match="miss_vertices"):
+        S.fit_surface_bend(torch.as_tensor(c.points, device=device), c.rest, c.normals, c.R0, t1, c.b_true,
+                           view, miss_vertices=mask[:-1], **kw)
 
 
 @pytest.mark.parametrize("candidates", [True, False])

@@ -151,3 +151,29 @@ def test_refine_visible_kernels_match_the_torch_ops(prior, device) -> None:
             assert torch.allclose(a, b, rtol=0.0, atol=1e-10), (a, b)
         assert float(fused[2]) > 100
         assert float((fused[1]).norm()) > 1e-3  # it moved: the start is 5 mm off
+
+
+def test_miss_vertices_keep_the_blade_off_its_bottom_edge() -> None:
+    """The surface fit's miss mask (``run.surface_fit_miss_bottom_margin_m``): blade vertices only
+    (rest z from the heel on), none within the margin of the bottom edge of their 1 cm column."""
+    from types import SimpleNamespace
+
+    from stickwarp.pipeline.config import RunConfig
+    from stickwarp.pipeline.stages import Pipeline
+    from stickwarp.synth.scene import stick_geometry
+
+    g = stick_geometry()
+    rest = torch.as_tensor(np.asarray(g.vertices, np.float64))
+    run = RunConfig(surface_fit_miss_from_heel_m=0.0, surface_fit_miss_bottom_margin_m=0.03)
+    fake = SimpleNamespace(config=SimpleNamespace(run=run), _rest_surface64=rest, shaft_length=1.45)
+    mask = Pipeline._miss_vertices(fake)
+    z, x = rest[:, 2], rest[:, 0]
+    assert mask.shape == (rest.shape[0],) and 0 < int(mask.sum()) < int((z >= 1.45).sum())
+    assert bool((z[mask] >= 1.45).all())
+    col = torch.floor(x / 0.01).long()
+    for c in torch.unique(col[mask]):
+        blade_col = (col == c) & (z >= 1.45)
+        assert float(z[blade_col].max() - z[mask & (col == c)].max()) >= 0.03 - 1e-12
+    fake.config.run = RunConfig(surface_fit_miss_from_heel_m=0.0)
+    fake._miss_mask = None
+    assert Pipeline._miss_vertices(fake) is None
