@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .surface import surface_nearest_index
+from .surface import surface_nearest_index, surface_rotation_vector
 
 # nothing here is differentiated; the solve's small fixed loops stay loops (build time)
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
@@ -96,16 +96,6 @@ def refine_pairs_kernel(
         rows[i, 47 + a] = w * J[a] * r
 
 
-@wp.func
-def refine_exp_so3(w: wp.vec3d) -> wp.mat33d:
-    """``exp([w]x)`` as ``stickwarp.pipeline.refine._exp_so3`` (the angle clamped at 1e-12)."""
-    theta = wp.max(wp.length(w), wp.float64(1.0e-12))
-    a = w / theta
-    zero = wp.float64(0.0)
-    K = wp.mat33d(zero, -a[2], a[1], a[2], zero, -a[0], -a[1], a[0], zero)
-    return wp.identity(n=3, dtype=wp.float64) + wp.sin(theta) * K + (wp.float64(1.0) - wp.cos(theta)) * (K * K)
-
-
 @wp.kernel
 def refine_solve_kernel(
     rows: wp.array2d(dtype=wp.float64),
@@ -185,7 +175,7 @@ def refine_solve_kernel(
             acc -= A[r, c] * x[c]
         x[r] = acc / A[r, r]
     centre = centre_of[0]
-    dR = refine_exp_so3(wp.vec3d(x[0], x[1], x[2]))
+    dR = surface_rotation_vector(wp.vec3d(x[0], x[1], x[2]))
     rotation[0] = dR * rotation[0]
     translation[0] = dR * (translation[0] - centre) + centre + wp.vec3d(x[3], x[4], x[5])
     for m in range(n_modes):

@@ -102,7 +102,7 @@ class ICP:
         # threads of the solve (see the kernel); 1 on CPU, where a block's tile reductions do not
         # span its threads
         self.solve_lanes = ICP_SOLVE_LANES if wp.get_device(d).is_cuda else 1
-        self.match = wp.full(self.n_source, -1, dtype=wp.int32, device=d)  # the last iteration's
+        self.match = wp.full(self.n_source, -1, dtype=wp.int32, device=d)  # each point's last match (-1: none)
         self._graph = None
         self._alloc_target(int(target_capacity))
 

@@ -832,7 +832,6 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
         run_residual_near = fit.record(KS.surface_pair_residual_kernel, (15, V),
                                        [W["posed"], wp.from_torch(n_pv, dtype=wp.vec3i), wp.from_torch(n_pb, dtype=wp.vec3d),
                                         n_out[0], n_out[1], n_out[3]], [wp.from_torch(n_jac, dtype=wp.float64)])
-        keep_near = [p, eye_n, n_rest, n_pv, n_pb]  # the Warp views' memory
     if mesh is not None:
         mesh_obj, mesh_buf, p_wp, faces_wp = mesh
         hv = torch.empty((n_p, 3), dtype=torch.int32, device=dev)
@@ -1069,8 +1068,9 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         hv_wp = wp.empty(n_p, dtype=wp.vec3i, device=wdev)
         hb_wp = wp.empty(n_p, dtype=wp.vec3, device=wdev)
         ht_wp = wp.empty(n_p, dtype=float, device=wdev)
-        cv_wp = wp.empty(n_p, dtype=wp.vec3i, device=wdev)
-        cb_wp = wp.empty(n_p, dtype=wp.vec3, device=wdev)
+        if misses is not None:
+            cv_wp = wp.empty(n_p, dtype=wp.vec3i, device=wdev)
+            cb_wp = wp.empty(n_p, dtype=wp.vec3, device=wdev)
 
         def ray_pairs(v: torch.Tensor, radius: float) -> tuple[torch.Tensor, ...]:
             """(hit face vertex ids (N, 3), barycentric weights (N, 3), unit normals toward the

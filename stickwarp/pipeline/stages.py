@@ -126,6 +126,7 @@ class Pipeline:
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
         self._rest_normals = torch.as_tensor(rest_normals, device=device)
         self._rest_surface64 = self.rest_surface.double()  # the surface fit's, allocated once
+        self._miss_mask: torch.Tensor | None = None  # :meth:`_miss_vertices`, built on first use
         self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
         self._rest_sub64 = self._rest_surface64[self._surface_subsample]  # its starts' (a smooth skin)
         # the shaft's part of that subsample (rest z up to the heel): the support's crop without the blade
@@ -688,7 +689,7 @@ class Pipeline:
         run = self.config.run
         if run.surface_fit_miss_from_heel_m is None or run.surface_fit_miss_bottom_margin_m is None:
             return None
-        if getattr(self, "_miss_mask", None) is None:
+        if self._miss_mask is None:
             rest = self._rest_surface64
             x, z = rest[:, 0], rest[:, 2]
             blade = z >= self.shaft_length + float(run.surface_fit_miss_from_heel_m)

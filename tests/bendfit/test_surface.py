@@ -429,6 +429,20 @@ def test_points_past_the_blade_outline_hold_the_slide_along_the_shaft(device):
                            view, miss_vertices=mask[:-1], **kw)
 
 
+def _vertex_fit_case(device):
+    """The generator's three-point bend at its peak for ``fit_to_vertices``: ``(stick geometry, rest
+    (V, 3), its bent vertices (V, 3), arc lengths (V,), the true pose (4, 4), a start pose 1 deg /
+    5 mm off)``."""
+    m, st = _state("three_point")
+    g = m.stick
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    target = torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device)
+    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R1, t1 = _offset_pose(pose[:3, :3], pose[:3, 3])
+    return g, rest, target, arc, pose, R1, t1
+
+
 @pytest.mark.parametrize("candidates", [True, False])
 @pytest.mark.parametrize("cuda_kernels", [False, True])
 def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, device, monkeypatch):
@@ -437,13 +451,7 @@ def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, 
     generator's bent stick from a start 1 deg / 5 mm off, with and without the bottom-knot
     candidates."""
     monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", cuda_kernels)
-    m, st = _state("three_point")
-    g = m.stick
-    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
-    target = torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device)
-    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
-    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
-    R1, t1 = _offset_pose(pose[:3, :3], pose[:3, 3])
+    g, rest, target, arc, pose, R1, t1 = _vertex_fit_case(device)
     kw = dict(length_m=g.heel_s_m, arc_m=arc, iterations=6)
     if not candidates:
         kw["bend"] = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=torch.float64, device=device)
@@ -459,13 +467,7 @@ def test_vertex_fit_plan_is_reused_and_its_results_are_copies(device):
     """``fit_to_vertices`` keeps one kernel plan per template across calls: a second call with
     another start reuses it, gives what a fresh plan gives, and leaves the first call's results
     as they were."""
-    m, st = _state("three_point")
-    g = m.stick
-    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
-    target = torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device)
-    arc = torch.as_tensor(g.arc_s, dtype=torch.float64, device=device)
-    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
-    R1, t1 = _offset_pose(pose[:3, :3], pose[:3, 3])
+    g, rest, target, arc, pose, R1, t1 = _vertex_fit_case(device)
     kw = dict(length_m=g.heel_s_m, arc_m=arc, iterations=4)
     b1 = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=torch.float64, device=device)
     b2 = torch.tensor([0.0] * 6 + [0.05, 0.70], dtype=torch.float64, device=device)

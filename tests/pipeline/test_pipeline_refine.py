@@ -89,12 +89,9 @@ def test_point_polyline_distance() -> None:
     assert np.allclose(s, [0.25, 0.75])
 
 
-def test_refine_visible_cpu_tree_matches_device_path(monkeypatch) -> None:
-    """On CPU the refinement pairs by k-d trees; the device path (the distance matrices, no host
-    read in the iterations) gives the same correction, mode amplitude and inlier count."""
-    import stickwarp.pipeline.refine as refine
-
-    rng = np.random.default_rng(2)
+def _bent_cylinder_view(rng: np.random.Generator):
+    """The test cylinder bent by half of a bend mode, seen from 3 m: ``(v, f, eye, mode, truth, facing,
+    points)`` with 600 camera-facing points of the bent surface, 1 mm noise."""
     v, f = _cylinder()
     eye = np.array([0.0, -3.0, 0.6])
     mode = np.zeros_like(v)
@@ -103,6 +100,16 @@ def test_refine_visible_cpu_tree_matches_device_path(monkeypatch) -> None:
     n = vertex_normals(truth, f)
     facing = ((eye - truth) * n).sum(-1) > 0.2 * np.linalg.norm(eye - truth, axis=1)
     pts = truth[facing][rng.choice(int(facing.sum()), 600, replace=False)] + rng.normal(0.0, 0.001, (600, 3))
+    return v, f, eye, mode, truth, facing, pts
+
+
+def test_refine_visible_cpu_tree_matches_device_path(monkeypatch) -> None:
+    """On CPU the refinement pairs by k-d trees; the device path (the distance matrices, no host
+    read in the iterations) gives the same correction, mode amplitude and inlier count."""
+    import stickwarp.pipeline.refine as refine
+
+    rng = np.random.default_rng(2)
+    v, f, eye, mode, truth, facing, pts = _bent_cylinder_view(rng)
     clutter = rng.uniform([-0.3, -0.3, -0.1], [0.3, 0.3, 1.3], (400, 3))  # some inside the crop, most out
     cloud = torch.as_tensor(np.concatenate([pts, clutter]))
     start = v + np.array([0.004, -0.003, 0.0])
@@ -125,14 +132,7 @@ def test_refine_visible_kernels_match_the_torch_ops(prior, device) -> None:
     on a one-sided cloud with clutter and a slab in front (an occluder): the same correction,
     amplitude and inlier count to float rounding."""
     rng = np.random.default_rng(3)
-    v, f = _cylinder()
-    eye = np.array([0.0, -3.0, 0.6])
-    mode = np.zeros_like(v)
-    mode[:, 1] = -(v[:, 2] / 1.2) ** 2 * 0.05
-    truth = v + 0.5 * mode
-    n = vertex_normals(truth, f)
-    facing = ((eye - truth) * n).sum(-1) > 0.2 * np.linalg.norm(eye - truth, axis=1)
-    pts = truth[facing][rng.choice(int(facing.sum()), 600, replace=False)] + rng.normal(0.0, 0.001, (600, 3))
+    v, f, eye, mode, truth, facing, pts = _bent_cylinder_view(rng)
     mid = truth[facing & (np.abs(v[:, 2] - 0.6) < 0.1)]
     slab = mid + 0.02 * (eye - mid) / np.linalg.norm(eye - mid, axis=1, keepdims=True)  # 2 cm toward the camera
     clutter = rng.uniform([-0.3, -0.3, -0.1], [0.3, 0.3, 1.3], (400, 3))
@@ -165,7 +165,7 @@ def test_miss_vertices_keep_the_blade_off_its_bottom_edge() -> None:
     g = stick_geometry()
     rest = torch.as_tensor(np.asarray(g.vertices, np.float64))
     run = RunConfig(surface_fit_miss_from_heel_m=0.0, surface_fit_miss_bottom_margin_m=0.03)
-    fake = SimpleNamespace(config=SimpleNamespace(run=run), _rest_surface64=rest, shaft_length=1.45)
+    fake = SimpleNamespace(config=SimpleNamespace(run=run), _rest_surface64=rest, shaft_length=1.45, _miss_mask=None)
     mask = Pipeline._miss_vertices(fake)
     z, x = rest[:, 2], rest[:, 0]
     assert mask.shape == (rest.shape[0],) and 0 < int(mask.sum()) < int((z >= 1.45).sum())
