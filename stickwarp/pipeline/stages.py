@@ -121,7 +121,7 @@ class Pipeline:
                                           device=device)
         self._butt_region = torch.as_tensor(surface[:, 2] < (config.run.skeleton_butt_exclude_m or 0.0), device=device)
         self._skin_samples = 257
-        self._skin_const: tuple | None = None
+        self._skin = None  # :class:`stickwarp.pipeline.skin.PlaneSectionSkin`, built on first use
         self._normals_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (global source, its normals)
         self._faces_t = torch.as_tensor(np.asarray(template.surface_faces, dtype=np.int64), device=device)
         self._rest_normals = torch.as_tensor(rest_normals, device=device)
@@ -903,30 +903,13 @@ class Pipeline:
 
     def skin(self, curve: Any, rotation: torch.Tensor) -> torch.Tensor:
         """The rest template's surface bent along ``curve`` by plane-section kinematics, (V, 3) float32
-        world metres: a vertex at height ``z`` with section offset ``(x, y)`` goes to
-        ``c(s) + Q(s) (x, y, z - s)``, ``s = min(z, L)``, with the sections ``Q`` transported along the
-        curve's tangents from ``rotation`` (3, 3) at the butt (no FEM: for the in-frame passes)."""
-        from stickwarp.bendfit.model import transport_frames
+        world metres, the butt's section ``rotation`` (3, 3) (:class:`stickwarp.pipeline.skin.PlaneSectionSkin`;
+        no FEM: for the in-frame passes)."""
+        if self._skin is None:  # the rest template's sampling: the same every pass and frame
+            from stickwarp.pipeline.skin import PlaneSectionSkin
 
-        if self._skin_const is None:  # the rest template's sampling: the same every pass and frame
-            L = self.shaft_length
-            n = self._skin_samples
-            s = torch.linspace(0.0, L, n, dtype=torch.float64, device=self.device)
-            v = self.rest_surface.to(torch.float64)
-            arc = v[:, 2].clamp(0.0, L)
-            f = arc / (L / (n - 1))
-            i = f.floor().long().clamp(0, n - 2)
-            f = (f - i)[:, None]
-            off = torch.stack([v[:, 0], v[:, 1], v[:, 2] - arc], -1)[..., None]
-            self._skin_const = (s, i, i + 1, f, (f > 0.5)[..., None], off)
-        s, i, i1, f, upper, off = self._skin_const
-        c = curve.points(s).to(torch.float64)
-        t = curve.tangents(s).to(torch.float64)
-        t = t / t.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        Q = transport_frames(t, rotation)
-        ci = c[i] + f * (c[i1] - c[i])
-        Qi = torch.where(upper, Q[i1], Q[i])
-        return (ci + (Qi @ off)[..., 0]).float().contiguous()
+            self._skin = PlaneSectionSkin(self.rest_surface, self.shaft_length, samples=self._skin_samples)
+        return self._skin(curve, rotation)
 
     # ---------------------------------------------------------------- loop hooks
     def warm_up(self) -> None:
