@@ -607,6 +607,34 @@ def surface_posed_vertex(
 
 
 @wp.kernel
+def surface_vertex_prepare_kernel(
+    bend: wp.array(dtype=wp.float64),
+    deltas: wp.array2d(dtype=wp.float64),
+    rest_mean: wp.array(dtype=wp.vec3d),
+    rotation: wp.array(dtype=wp.mat33d),
+    translation: wp.array(dtype=wp.vec3d),
+    bends15: wp.array2d(dtype=wp.float64),
+    centre: wp.array(dtype=wp.vec3d),
+):
+    """Per (evaluation ``k``, bend parameter ``j``): ``bends15[k, j] = bend[j] + deltas[k, 6 + j]``
+    (the state's bend and each forward-difference step's); thread (0, 0) also the rotation centre,
+    the posed rest template's centroid ``R mean(rest) + t``. The vertex fit's iteration set-up in
+    one launch instead of four torch ops (CUDA; the CPU keeps the torch ops' rounding)."""
+    k, j = wp.tid()
+    bends15[k, j] = bend[j] + deltas[k, 6 + j]
+    if k == 0 and j == 0:
+        centre[0] = rotation[0] * rest_mean[0] + translation[0]
+
+
+@wp.kernel
+def surface_vertex_residual_kernel(posed: wp.array2d(dtype=wp.vec3d), target: wp.array(dtype=wp.vec3d),
+                                   residual: wp.array2d(dtype=wp.vec3d)):
+    """Per (evaluation, vertex): the posed vertex's offset from its target."""
+    k, i = wp.tid()
+    residual[k, i] = posed[k, i] - target[i]
+
+
+@wp.kernel
 def surface_posed_used_kernel(
     rest: wp.array(dtype=wp.vec3d),
     arc: wp.array(dtype=wp.float64),

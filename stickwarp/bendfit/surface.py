@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import warp as wp
@@ -710,6 +711,33 @@ class _VertexFitPlan:
             self._scratch = torch.empty(3, dtype=dt, device=dev)
             self.run_ne = fit.record_normal_equations(r_flat, self.ww, r_flat[0], self._scratch[1:],
                                                       weight_sum=self._scratch[:1])
+        # CUDA: the whole iteration as launches (the centre and the residuals too, no torch op), the
+        # iterations of a call replayed as one CUDA graph per count (host time a call ~1 ms -> a copy
+        # of the start and one graph launch); the CPU keeps the torch ops' rounding
+        fused = dev.type == "cuda" if _VERTEX_FIT_FUSED is None else bool(_VERTEX_FIT_FUSED)
+        self.fused = fused and self.ne_kernel
+        self._graphs: dict[int, Any] = {}
+        self._eager_counts: set[int] = set()
+        if self.fused:
+            from stickwarp.device import cuda_graphs_allowed
+
+            self.use_graph = dev.type == "cuda" and cuda_graphs_allowed()
+            self.target = torch.empty((V, 3), dtype=dt, device=dev)
+            self.rest_mean = fit.rest.mean(0, keepdim=True)
+            W, KS = fit.W, fit.KS
+            self.iteration = [
+                fit.record(KS.surface_vertex_prepare_kernel, (15, N_BEND),
+                           [W["b"], wp.from_torch(fit.deltas, dtype=wp.float64),
+                            wp.from_torch(self.rest_mean, dtype=wp.vec3d), W["R"], W["t"]],
+                           [W["bends15"], W["centre"]]),
+                fit._table15,
+                self.run_posed,
+                fit.record(KS.surface_vertex_residual_kernel, (15, V),
+                           [W["posed"], wp.from_torch(self.target, dtype=wp.vec3d)],
+                           [wp.from_torch(self.r_buf, dtype=wp.vec3d)]),
+                self.run_ne,
+                self.run_step,
+            ]
 
     def run(self, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor, w: torch.Tensor,
             mean: torch.Tensor, inv_var: torch.Tensor, iterations: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -724,6 +752,10 @@ class _VertexFitPlan:
         self.ww.copy_(w.repeat_interleave(3))
         target = target.reshape(1, V, 3)
         with wp.ScopedStream(fit.stream, sync_enter=False):
+            if self.fused:
+                self.target.copy_(target[0])
+                self._iterate(int(iterations))
+                return fit.R.clone(), fit.t.clone(), fit.b.clone()
             for _ in range(iterations):
                 torch.mean(fit.rest @ fit.R.T + fit.t, 0, keepdim=True, out=fit.centre)
                 fit.tables()
@@ -738,10 +770,33 @@ class _VertexFitPlan:
         # the plan's state is the next call's: the caller gets copies
         return fit.R.clone(), fit.t.clone(), fit.b.clone()
 
+    def _iterate(self, iterations: int) -> None:
+        """``iterations`` fused iterations on the plan's buffers: launched, or on CUDA from the
+        second call of a count on replayed as one captured graph (the first call loads the modules)."""
+        graph = self._graphs.get(iterations)
+        if graph is not None:
+            wp.capture_launch(graph)
+            return
+        if self.use_graph and iterations in self._eager_counts:
+            with wp.ScopedCapture(device=self.fit.wdev, force_module_load=False) as capture:
+                self._launch(iterations)
+            self._graphs[iterations] = capture.graph
+            wp.capture_launch(capture.graph)
+            return
+        self._eager_counts.add(iterations)
+        self._launch(iterations)
+
+    def _launch(self, iterations: int) -> None:
+        for _ in range(iterations):
+            for launch in self.iteration:
+                launch.launch()
+
 
 #: :class:`_VertexFitPlan` by template (the tensors' identity and version, the model's settings);
 #: the plan holds its template, so a key's memory is not reused while it stands
 _VERTEX_FIT_PLANS: dict[tuple, _VertexFitPlan] = {}
+#: the plan's fused iterations (every step a Warp launch, CUDA graphs on CUDA): None = on CUDA only
+_VERTEX_FIT_FUSED: bool | None = None
 _VERTEX_FIT_PLANS_MAX = 4
 
 
@@ -755,7 +810,7 @@ def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tenso
         return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
 
     key = (ident(rest), ident(arc_m), float(length_m), float(reference_m), int(table_samples), float(min_gap_m),
-           _NORMAL_EQUATIONS_KERNEL)
+           _NORMAL_EQUATIONS_KERNEL, _VERTEX_FIT_FUSED)
     plan = _VERTEX_FIT_PLANS.get(key)
     if plan is None:
         while len(_VERTEX_FIT_PLANS) >= _VERTEX_FIT_PLANS_MAX:

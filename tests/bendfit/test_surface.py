@@ -444,13 +444,14 @@ def _vertex_fit_case(device):
 
 
 @pytest.mark.parametrize("candidates", [True, False])
-@pytest.mark.parametrize("cuda_kernels", [False, True])
+@pytest.mark.parametrize("cuda_kernels", [False, True, "fused"])
 def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, device, monkeypatch):
     """``fit_to_vertices``' iterations as Warp kernels (posed Jacobian, the damped step; the normal
-    equations' kernel of the CUDA default or torch's matmul) against the all-torch reference: the
-    generator's bent stick from a start 1 deg / 5 mm off, with and without the bottom-knot
-    candidates."""
-    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", cuda_kernels)
+    equations' kernel of the CUDA default or torch's matmul; ``fused``: every step a launch, the
+    CUDA default, graphs on CUDA) against the all-torch reference: the generator's bent stick from a
+    start 1 deg / 5 mm off, with and without the bottom-knot candidates."""
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", bool(cuda_kernels))
+    monkeypatch.setattr(S, "_VERTEX_FIT_FUSED", cuda_kernels == "fused" or (False if cuda_kernels is False else None))
     g, rest, target, arc, pose, R1, t1 = _vertex_fit_case(device)
     kw = dict(length_m=g.heel_s_m, arc_m=arc, iterations=6)
     if not candidates:
@@ -463,10 +464,14 @@ def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, 
     assert float((v @ fused[0].T + fused[1] - target).norm(dim=-1).max()) < 0.01  # and it fits
 
 
-def test_vertex_fit_plan_is_reused_and_its_results_are_copies(device):
+@pytest.mark.parametrize("fused", [None, True])
+def test_vertex_fit_plan_is_reused_and_its_results_are_copies(fused, device, monkeypatch):
     """``fit_to_vertices`` keeps one kernel plan per template across calls: a second call with
     another start reuses it, gives what a fresh plan gives, and leaves the first call's results
-    as they were."""
+    as they were (``fused``: every step a launch; on CUDA the repeated calls are graph replays)."""
+    if fused:
+        monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", True)
+        monkeypatch.setattr(S, "_VERTEX_FIT_FUSED", True)
     g, rest, target, arc, pose, R1, t1 = _vertex_fit_case(device)
     kw = dict(length_m=g.heel_s_m, arc_m=arc, iterations=4)
     b1 = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=torch.float64, device=device)
