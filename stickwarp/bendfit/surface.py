@@ -498,21 +498,42 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
     """
     if bend is None and bottom_knot_candidates_m:
         fits, costs = [], []
-        for sb in bottom_knot_candidates_m:
-            start = torch.tensor([0.0] * 6 + [0.05, float(sb)], dtype=torch.float64, device=rest.device)
-            R, t, b = fit_to_vertices(rest, target, rotation, translation, start, length_m=length_m, weights=weights,
-                                      iterations=candidate_iterations, reference_m=reference_m,
-                                      table_samples=table_samples, knot_sd_m=knot_sd_m, min_gap_m=min_gap_m, arc_m=arc_m,
-                                      use_kernels=use_kernels)
-            v, _ = deform_template(rest.to(torch.float64), b, length_m=length_m, reference_m=reference_m,
-                                   table_samples=table_samples, arc_m=arc_m)
-            e = (v @ R.T + t - target.to(rest.device, torch.float64)).square().sum(-1)
-            fits.append((R, t, b))
-            costs.append((e if weights is None else e * weights.to(e)).sum())
+        plan = None
+        if use_kernels and candidate_iterations > 0 and rest.dtype == torch.float64 and _use_kernels(
+                rest, rest.new_zeros(N_BEND), arc_m):
+            plan = _vertex_fit_plan(rest, arc_m, length_m=length_m, reference_m=reference_m,
+                                    table_samples=table_samples, min_gap_m=min_gap_m)
+            plan = plan if plan.fused else None
+        if plan is not None:  # the candidates' fits and costs in the plan's graphs: no torch op between
+            dt, dev = torch.float64, rest.device
+            tgt = target.to(dev, dt)
+            R0, t0 = rotation.to(dev, dt), translation.to(dev, dt)
+            w = torch.ones(rest.shape[0], dtype=dt, device=dev) if weights is None else weights.to(dev, dt)
+            starts = torch.zeros((len(bottom_knot_candidates_m), N_BEND), dtype=dt, device=dev)
+            starts[:, 6] = 0.05
+            starts[:, 7] = torch.tensor([float(x) for x in bottom_knot_candidates_m], dtype=dt)
+            mean, inv_var = _bend_prior(starts[0], knot_sd_m=knot_sd_m, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
+            means = mean.expand(starts.shape[0], -1).clone()
+            means[:, 6:] = starts[:, 6:]  # the prior's mean: the start's knots (as a fresh call's)
+            for k in range(starts.shape[0]):
+                fits.append(plan.run(tgt, R0, t0, starts[k], w, means[k], inv_var, candidate_iterations,
+                                     with_cost=True))
+        else:
+            for sb in bottom_knot_candidates_m:
+                start = torch.tensor([0.0] * 6 + [0.05, float(sb)], dtype=torch.float64, device=rest.device)
+                R, t, b = fit_to_vertices(rest, target, rotation, translation, start, length_m=length_m,
+                                          weights=weights, iterations=candidate_iterations, reference_m=reference_m,
+                                          table_samples=table_samples, knot_sd_m=knot_sd_m, min_gap_m=min_gap_m,
+                                          arc_m=arc_m, use_kernels=use_kernels)
+                v, _ = deform_template(rest.to(torch.float64), b, length_m=length_m, reference_m=reference_m,
+                                       table_samples=table_samples, arc_m=arc_m)
+                e = (v @ R.T + t - target.to(rest.device, torch.float64)).square().sum(-1)
+                fits.append((R, t, b, (e if weights is None else e * weights.to(e)).sum()))
         # the lowest cost, the first of equal ones, chosen on the device (a NaN cost never): no host
         # read per candidate
+        Rs, ts, bs, costs = zip(*fits)
         k = torch.argmin(torch.nan_to_num(torch.stack(costs), nan=float("inf")))
-        rotation, translation, bend = (torch.stack(x)[k] for x in zip(*fits))
+        rotation, translation, bend = torch.stack(Rs)[k], torch.stack(ts)[k], torch.stack(bs)[k]
     dt, dev = torch.float64, rest.device
     rest = rest.to(dt)
     target = target.to(dev, dt)
@@ -717,7 +738,7 @@ class _VertexFitPlan:
         fused = dev.type == "cuda" if _VERTEX_FIT_FUSED is None else bool(_VERTEX_FIT_FUSED)
         self.fused = fused and self.ne_kernel
         self._graphs: dict[int, Any] = {}
-        self._eager_counts: set[int] = set()
+        self._eager_counts: set[tuple[int, bool]] = set()
         if self.fused:
             from stickwarp.device import cuda_graphs_allowed
 
@@ -738,9 +759,16 @@ class _VertexFitPlan:
                 self.run_ne,
                 self.run_step,
             ]
+            # the state's cost after the last step: the same evaluation without the step (the
+            # normal equations' stats[1] = sum w |v - target|^2; A and g are recomputed by any next call)
+            self.evaluation = self.iteration[:-1]
 
     def run(self, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor, w: torch.Tensor,
-            mean: torch.Tensor, inv_var: torch.Tensor, iterations: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            mean: torch.Tensor, inv_var: torch.Tensor, iterations: int, with_cost: bool = False) -> tuple:
+        """``(R, t, b)`` after ``iterations`` steps from the given start (copies); ``with_cost``
+        (fused plans only): and the weighted squared vertex distance at the result, () tensor."""
+        if with_cost and not self.fused:
+            raise ValueError("_VertexFitPlan.run: with_cost needs the fused iterations")
         fit = self.fit
         V = fit.rest.shape[0]
         fit.R3.copy_(R.reshape(1, 3, 3))
@@ -754,8 +782,9 @@ class _VertexFitPlan:
         with wp.ScopedStream(fit.stream, sync_enter=False):
             if self.fused:
                 self.target.copy_(target[0])
-                self._iterate(int(iterations))
-                return fit.R.clone(), fit.t.clone(), fit.b.clone()
+                self._iterate(int(iterations), with_cost)
+                out = (fit.R.clone(), fit.t.clone(), fit.b.clone())
+                return (*out, self._scratch[2].clone()) if with_cost else out
             for _ in range(iterations):
                 torch.mean(fit.rest @ fit.R.T + fit.t, 0, keepdim=True, out=fit.centre)
                 fit.tables()
@@ -770,25 +799,30 @@ class _VertexFitPlan:
         # the plan's state is the next call's: the caller gets copies
         return fit.R.clone(), fit.t.clone(), fit.b.clone()
 
-    def _iterate(self, iterations: int) -> None:
-        """``iterations`` fused iterations on the plan's buffers: launched, or on CUDA from the
-        second call of a count on replayed as one captured graph (the first call loads the modules)."""
-        graph = self._graphs.get(iterations)
+    def _iterate(self, iterations: int, with_cost: bool) -> None:
+        """``iterations`` fused iterations on the plan's buffers (and the result's evaluation):
+        launched, or on CUDA from the second call of a kind on replayed as one captured graph (the
+        first call loads the modules)."""
+        key = (iterations, with_cost)
+        graph = self._graphs.get(key)
         if graph is not None:
             wp.capture_launch(graph)
             return
-        if self.use_graph and iterations in self._eager_counts:
+        if self.use_graph and key in self._eager_counts:
             with wp.ScopedCapture(device=self.fit.wdev, force_module_load=False) as capture:
-                self._launch(iterations)
-            self._graphs[iterations] = capture.graph
+                self._launch(iterations, with_cost)
+            self._graphs[key] = capture.graph
             wp.capture_launch(capture.graph)
             return
-        self._eager_counts.add(iterations)
-        self._launch(iterations)
+        self._eager_counts.add(key)
+        self._launch(iterations, with_cost)
 
-    def _launch(self, iterations: int) -> None:
+    def _launch(self, iterations: int, with_cost: bool) -> None:
         for _ in range(iterations):
             for launch in self.iteration:
+                launch.launch()
+        if with_cost:
+            for launch in self.evaluation:
                 launch.launch()
 
 
@@ -806,6 +840,14 @@ def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tenso
                         arc_m: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The iterations of :func:`fit_to_vertices` with the Jacobian's posed vertices and the damped
     step as Warp kernels (:class:`_KernelFit`, kept per template in a :class:`_VertexFitPlan`)."""
+    plan = _vertex_fit_plan(rest, arc_m, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
+                            min_gap_m=min_gap_m)
+    return plan.run(target, R, t, b, w, mean, inv_var, iterations)
+
+
+def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m: float, reference_m: float,
+                     table_samples: int, min_gap_m: float) -> _VertexFitPlan:
+    """The template's :class:`_VertexFitPlan` (made on first use, kept in :data:`_VERTEX_FIT_PLANS`)."""
     def ident(x: torch.Tensor | None) -> tuple:
         return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
 
@@ -817,7 +859,7 @@ def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tenso
             _VERTEX_FIT_PLANS.pop(next(iter(_VERTEX_FIT_PLANS)))
         plan = _VERTEX_FIT_PLANS[key] = _VertexFitPlan(rest, arc_m, length_m=length_m, reference_m=reference_m,
                                                        table_samples=table_samples, min_gap_m=min_gap_m)
-    return plan.run(target, R, t, b, w, mean, inv_var, iterations)
+    return plan
 
 
 def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor,

@@ -487,3 +487,16 @@ def test_vertex_fit_plan_is_reused_and_its_results_are_copies(fused, device, mon
     fresh = S.fit_to_vertices(rest, target, pose[:3, :3], pose[:3, 3], b2, **kw)
     for a, b in zip(second, fresh):
         assert torch.equal(a, b)
+    if fused:  # the candidates' cost from the plan's last evaluation: the squared distances at the result
+        (plan,) = S._VERTEX_FIT_PLANS.values()
+        mean, inv_var = S._bend_prior(b1, knot_sd_m=0.3, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
+        w = torch.ones(rest.shape[0], dtype=torch.float64, device=device)
+        R, t, b, cost = plan.run(target, R1, t1, b1, w, mean, inv_var, 3, with_cost=True)
+        v, _ = S.deform_template(rest, b, length_m=g.heel_s_m, arc_m=arc)
+        want = (v @ R.T + t - target).square().sum()
+        assert float(abs(cost - want)) < 1e-9 * float(want), (float(cost), float(want))
+    elif not S._VERTEX_FIT_PLANS[next(iter(S._VERTEX_FIT_PLANS))].fused:
+        with pytest.raises(ValueError, match="with_cost"):
+            next(iter(S._VERTEX_FIT_PLANS.values())).run(target, R1, t1, b1, torch.ones(rest.shape[0], dtype=torch.float64,
+                                                                                        device=device),
+                                                         b1, b1, 1, with_cost=True)
