@@ -574,6 +574,22 @@ def surface_normal_equations_kernel(
 
 
 @wp.kernel
+def surface_ray_cost_kernel(weights: wp.array(dtype=wp.float64), lanes: int, cost: wp.array(dtype=wp.float64)):
+    """One block of ``lanes`` threads: ``fit_surface_bend``'s robust cost from the ray pairs' Tukey
+    weights ``w = (1 - u^2)^2`` (0 off the cut-off or the surface): the sum over the points of
+    Tukey's rho in units of its ceiling, ``1 - (1 - u^2)^3 = 1 - w^(3/2)`` (1 for a point unpaired)."""
+    lane = wp.tid()
+    acc = wp.float64(0.0)
+    for m in range(lane, weights.shape[0], lanes):
+        w = weights[m]
+        acc += wp.float64(1.0) - w * wp.sqrt(w)
+    if lanes > 1:
+        acc = wp.tile_sum(wp.tile(acc))[0]
+    if lane == 0:
+        cost[0] = acc
+
+
+@wp.kernel
 def surface_fit_figures_kernel(weight_sum: wp.array(dtype=wp.float64), stats: wp.array(dtype=wp.float64),
                                inliers: wp.array(dtype=wp.float64), rms: wp.array(dtype=wp.float64)):
     """After an iteration with a pair (``weight_sum > 0``): the fit's inlier count and weighted RMS

@@ -869,13 +869,16 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                           prior_scale_m: float, load_arc_m: float | None, load_curvature_sd_per_m: float,
                           pose_inv_var: torch.Tensor | None, R_start: torch.Tensor, t_start: torch.Tensor,
                           c_rest: torch.Tensor, length_m: float, reference_m: float, table_samples: int,
-                          min_gap_m: float, mesh: tuple | None, misses: torch.Tensor | None = None
-                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                          min_gap_m: float, mesh: tuple | None, misses: torch.Tensor | None = None,
+                          final_cost: bool = False) -> tuple:
     """The iterations of :func:`fit_surface_bend` with the pairing (``raycast``), the residuals of the
     Jacobian's 15 evaluations and the damped step as Warp kernels (:class:`_KernelFit`), the state
     updated in place on the device: no host sync in a ``raycast`` iteration (a ``nearest`` one keeps
     its camera-facing vertices' selection). An iteration without a pair leaves the state as it is
-    (the torch loop ends the pass there; the same result). Returns ``(R, t, bend, inliers, rms)``."""
+    (the torch loop ends the pass there; the same result). Returns ``(R, t, bend, inliers, rms,
+    final)``; ``final``: with ``final_cost``, a ``raycast`` last pass and the normal equations' kernel
+    (CUDA), ``(posed vertices (V, 3), cost ())`` of the result, the cost at the last cut-off as
+    :func:`fit_surface_bend`'s torch ray pairs give it (else ``None``)."""
     dt, dev, f64 = torch.float64, rest.device, wp.float64
     fit = _KernelFit(rest, arc, R, t, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
     KS, W, V = fit.KS, fit.W, rest.shape[0]
@@ -1023,7 +1026,23 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                 paired = fit.wsum[0] > 0
                 inliers = torch.where(paired, (w > 0).sum().to(dt), inliers)
                 rms = torch.where(paired, torch.sqrt((w * r * r).sum() / fit.wsum[0].clamp_min(1e-12)), rms)
-    return fit.R, fit.t, fit.b, inliers, rms
+        final = None
+        if final_cost and mesh is not None and ne_kernel and passes[-1] == "raycast":
+            # the result's surface and its cost: the same launches once more at the last cut-off
+            # (instead of ~45 torch ops of ray pairs and a deform a fit)
+            cost = torch.empty(1, dtype=dt, device=dev)
+            lanes = 32 if dev.type == "cuda" else 1
+            run_deform.set_param_by_name("write_sections", 0)
+            run_ray.set_param_by_name("radius", f64(radii_m[-1]))
+            run_table1.launch()
+            run_deform.launch()
+            mesh_buf.copy_(v)
+            mesh_obj.refit()
+            run_ray.launch()
+            wp.launch(KS.surface_ray_cost_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None, device=fit.wdev,
+                      inputs=[wp.from_torch(w_ray, dtype=wp.float64), lanes], outputs=[wp.from_torch(cost, dtype=wp.float64)])
+            final = (v, cost[0])
+    return fit.R, fit.t, fit.b, inliers, rms, final
 
 
 def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, rotation: torch.Tensor,
@@ -1212,13 +1231,17 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 ok = ok | take
             return hvc, hb, nf, r, ok
     if p.shape[0] >= 10 and use_kernels:
-        R, t, b, inliers, rms = _gauss_newton_kernels(
+        R, t, b, inliers, rms, final = _gauss_newton_kernels(
             rest, n_rest, arc, R, t, b, eye, p, usable, mean, inv_var, radii_m=radii_m, passes=passes,
             iterations_per_radius=iterations_per_radius, occluder_m=occluder_m, damping=damping,
             prior_scale_m=prior_scale_m, load_arc_m=load_arc_m, load_curvature_sd_per_m=load_curvature_sd_per_m,
             pose_inv_var=pose_inv_var, R_start=R_start, t_start=t_start, c_rest=c_rest, length_m=length_m,
             reference_m=reference_m, table_samples=table_samples, min_gap_m=min_gap_m,
-            mesh=(mesh, mesh_buf, p_wp, faces_wp) if "raycast" in passes else None, misses=misses)
+            mesh=(mesh, mesh_buf, p_wp, faces_wp) if "raycast" in passes else None, misses=misses,
+            final_cost=True)
+        if final is not None:
+            vb, cost = final
+            return SurfaceFit(R, t, b, vb, inliers, rms, cost)
     elif p.shape[0] >= 10:
         for radius, pairing in zip(radii_m, passes):
             for _ in range(iterations_per_radius):

@@ -392,8 +392,9 @@ def test_kernel_iterations_match_the_torch_reference(association, misses, cuda_k
     assert float((fused.translation - ref.translation).abs().max()) < 5e-9
     assert float(fused.inliers) == float(ref.inliers)
     assert abs(float(fused.residual_rms_m) - float(ref.residual_rms_m)) < 1e-9
-    if association != "nearest":
-        assert abs(float(fused.cost) - float(ref.cost)) < 1e-3
+    if association != "nearest":  # (with the CUDA defaults' kernels: the cost and surface from one more ray pass)
+        assert abs(float(fused.cost) - float(ref.cost)) < 1e-3, (float(fused.cost), float(ref.cost))
+    assert float((fused.vertices - ref.vertices).abs().max()) < 1e-7
     # and it moved: the start is 20 % short of the bend
     assert float((fused.bend - b0).abs().max()) > 1e-3
     if misses:  # points past the outline were paired: more inliers than without
