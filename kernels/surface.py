@@ -643,6 +643,40 @@ def surface_vertex_prepare_kernel(
 
 
 @wp.kernel
+def surface_gn_prepare_kernel(
+    vertices: wp.array(dtype=wp.vec3d),
+    bend: wp.array(dtype=wp.float64),
+    deltas: wp.array2d(dtype=wp.float64),
+    lanes: int,
+    refit_mesh: int,
+    centre: wp.array(dtype=wp.vec3d),
+    bends15: wp.array2d(dtype=wp.float64),
+    mesh_points: wp.array(dtype=wp.vec3),
+    used: wp.array(dtype=wp.int32),
+):
+    """One block of ``lanes`` threads, a surface fit iteration's set-up after the deform: the
+    rotation centre (the posed vertices' centroid, a tile sum), the 15 evaluations' bends
+    (``bend + deltas[:, 6:]``) and, with ``refit_mesh``, the ray mesh's float32 points and the
+    pairs' vertex marks cleared. One launch instead of four torch ops (CUDA)."""
+    lane = wp.tid()
+    acc = wp.vec3d()
+    for i in range(lane, vertices.shape[0], lanes):
+        v = vertices[i]
+        acc += v
+        if refit_mesh != 0:
+            mesh_points[i] = wp.vec3(wp.float32(v[0]), wp.float32(v[1]), wp.float32(v[2]))
+            used[i] = 0
+    for m in range(lane, 15 * 8, lanes):
+        k = m // 8
+        j = m - 8 * k
+        bends15[k, j] = bend[j] + deltas[k, 6 + j]
+    if lanes > 1:
+        acc = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
+    if lane == 0:
+        centre[0] = acc / wp.float64(vertices.shape[0])
+
+
+@wp.kernel
 def surface_vertex_residual_kernel(posed: wp.array2d(dtype=wp.vec3d), target: wp.array(dtype=wp.vec3d),
                                    residual: wp.array2d(dtype=wp.vec3d)):
     """Per (evaluation, vertex): the posed vertex's offset from its target."""

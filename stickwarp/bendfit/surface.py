@@ -637,7 +637,7 @@ class _KernelFit:
             ("centre", self.centre, wp.vec3d), ("pose_deltas", self._keep[1], wp.float64),
             ("A", self.A, wp.float64), ("g", self.g, wp.float64), ("wsum", self.wsum, wp.float64),
             ("b", self.b, wp.float64), ("bends15", self.bends15, wp.float64), ("work", self._keep[2], wp.float64),
-            ("rhs", self._keep[3], wp.float64))}
+            ("rhs", self._keep[3], wp.float64), ("pose_deltas_full", self.deltas, wp.float64))}
         self._table15 = self.record(KS.surface_centreline_table_kernel, 15,
                                     [self.W["bends15"], wp.float64(self.length_m), wp.float64(self.reference_m)],
                                     [self.W["table"]])
@@ -972,8 +972,20 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
             run_ne["raycast"] = fit.record_normal_equations(r_jac_ray, w_ray, r_ray, stats)
         if nearest_kernel and "nearest" in passes:
             run_ne["nearest"] = fit.record_normal_equations(n_jac, nw, nr, stats)
+    run_prepare = None
+    if ne_kernel:  # the centre, the bends, the mesh points and the marks in one launch (another sum order)
+        lanes = 256 if dev.type == "cuda" else 1
+        mesh_points = mesh[1] if mesh is not None else torch.empty((V, 3), dtype=torch.float32, device=dev)
+        marks = used_ray if mesh is not None else torch.empty(V, dtype=torch.int32, device=dev)
+        run_prepare = wp.launch(KS.surface_gn_prepare_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None,
+                                device=fit.wdev, record_cmd=True,
+                                inputs=[wp.from_torch(v, dtype=wp.vec3d), W["b"], W["pose_deltas_full"], lanes, 0],
+                                outputs=[W["centre"], W["bends15"], wp.from_torch(mesh_points, dtype=wp.vec3),
+                                         wp.from_torch(marks, dtype=wp.int32)])
     with wp.ScopedStream(fit.stream, sync_enter=False):
         for radius, pairing in zip(radii_m, passes):
+            if run_prepare is not None:
+                run_prepare.set_param_by_name("refit_mesh", int(pairing == "raycast"))
             run_deform.set_param_by_name("write_sections", int(pairing != "raycast"))
             if pairing == "raycast":
                 run_ray.set_param_by_name("radius", f64(radius))
@@ -982,12 +994,18 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
             for _ in range(iterations_per_radius):
                 run_table1.launch()
                 run_deform.launch()
-                torch.mean(v, 0, keepdim=True, out=fit.centre)
-                fit.tables()
+                if run_prepare is not None:
+                    run_prepare.launch()
+                    fit._table15.launch()
+                else:
+                    torch.mean(v, 0, keepdim=True, out=fit.centre)
+                    fit.tables()
                 if pairing == "raycast":
-                    mesh_buf.copy_(v)
+                    if run_prepare is None:
+                        mesh_buf.copy_(v)
                     mesh_obj.refit()
-                    used_ray.zero_()
+                    if run_prepare is None:
+                        used_ray.zero_()
                     run_ray.launch()
                     run_posed_ray.launch()
                     run_residual_ray.launch()
