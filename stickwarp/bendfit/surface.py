@@ -738,6 +738,7 @@ class _VertexFitPlan:
         fused = dev.type == "cuda" if _VERTEX_FIT_FUSED is None else bool(_VERTEX_FIT_FUSED)
         self.fused = fused and self.ne_kernel
         self._graphs: dict[int, Any] = {}
+        self._last_inputs: dict[str, tuple[torch.Tensor, tuple]] = {}
         self._eager_counts: set[tuple[int, bool]] = set()
         if self.fused:
             from stickwarp.device import cuda_graphs_allowed
@@ -774,14 +775,18 @@ class _VertexFitPlan:
         fit.R3.copy_(R.reshape(1, 3, 3))
         fit.t3.copy_(t.reshape(1, 3))
         fit.b.copy_(b)
-        self.inv_var.copy_(inv_var)
         self.mean.copy_(mean)
-        fit.wsum.copy_(w.sum().reshape(1))
-        self.ww.copy_(w.repeat_interleave(3))
+        if self._changed("inv_var", inv_var):
+            self.inv_var.copy_(inv_var)
+        if self._changed("w", w):
+            fit.wsum.copy_(w.sum().reshape(1))
+            self.ww.copy_(w.repeat_interleave(3))
+        fresh_target = self._changed("target", target)
         target = target.reshape(1, V, 3)
         with wp.ScopedStream(fit.stream, sync_enter=False):
             if self.fused:
-                self.target.copy_(target[0])
+                if fresh_target:
+                    self.target.copy_(target[0])
                 self._iterate(int(iterations), with_cost)
                 out = (fit.R.clone(), fit.t.clone(), fit.b.clone())
                 return (*out, self._scratch[2].clone()) if with_cost else out
@@ -798,6 +803,17 @@ class _VertexFitPlan:
                 self.run_step.launch()
         # the plan's state is the next call's: the caller gets copies
         return fit.R.clone(), fit.t.clone(), fit.b.clone()
+
+    def _changed(self, name: str, x: torch.Tensor) -> bool:
+        """Whether input ``name`` differs from the last call's (another tensor, or written since):
+        the candidates of one call share their target, weights and prior (the tensor is held, so
+        its identity is not reused)."""
+        key = (x.data_ptr(), x._version, tuple(x.shape), x.dtype)
+        last = self._last_inputs.get(name)
+        if last is not None and last[0] is x and last[1] == key:
+            return False
+        self._last_inputs[name] = (x, key)
+        return True
 
     def _iterate(self, iterations: int, with_cost: bool) -> None:
         """``iterations`` fused iterations on the plan's buffers (and the result's evaluation):

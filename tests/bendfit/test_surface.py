@@ -488,6 +488,15 @@ def test_vertex_fit_plan_is_reused_and_its_results_are_copies(fused, device, mon
     fresh = S.fit_to_vertices(rest, target, pose[:3, :3], pose[:3, 3], b2, **kw)
     for a, b in zip(second, fresh):
         assert torch.equal(a, b)
+    # the plan copies an input again when it was written in place since the last call (the same tensor)
+    (plan,) = S._VERTEX_FIT_PLANS.values()
+    mean, inv_var = S._bend_prior(b2, knot_sd_m=0.3, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
+    w = torch.ones(rest.shape[0], dtype=torch.float64, device=device)
+    moved = target.clone()
+    _, ta, _ = plan.run(moved, pose[:3, :3], pose[:3, 3], b2, w, mean, inv_var, 4)
+    moved.add_(torch.tensor([0.0, 0.0, 0.02], dtype=torch.float64, device=device))
+    _, tb, _ = plan.run(moved, pose[:3, :3], pose[:3, 3], b2, w, mean, inv_var, 4)
+    assert abs(float(tb[2] - ta[2]) - 0.02) < 1e-6
     if fused:  # the candidates' cost from the plan's last evaluation: the squared distances at the result
         (plan,) = S._VERTEX_FIT_PLANS.values()
         mean, inv_var = S._bend_prior(b1, knot_sd_m=0.3, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
