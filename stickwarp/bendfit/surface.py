@@ -168,6 +168,30 @@ def _warp_target(dev: torch.device) -> tuple:
     return wp.device_from_torch(dev), stream
 
 
+#: :func:`_deform_kernels`' per-template constants (the arc lengths, the unposed pose, an unused
+#: sections buffer), by the template's identity; each entry holds its tensors, so no identity is reused
+_DEFORM_CONSTANTS: dict[tuple, dict[str, Any]] = {}
+
+
+def _deform_constants(rest: torch.Tensor, arc_m: torch.Tensor | None, length_m: float) -> dict[str, Any]:
+    def ident(x: torch.Tensor | None) -> tuple:
+        return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
+
+    key = (ident(rest), ident(arc_m), length_m)
+    const = _DEFORM_CONSTANTS.get(key)
+    if const is None:
+        while len(_DEFORM_CONSTANTS) >= 8:
+            _DEFORM_CONSTANTS.pop(next(iter(_DEFORM_CONSTANTS)))
+        f64, dev = torch.float64, rest.device
+        const = _DEFORM_CONSTANTS[key] = {
+            "held": (rest, arc_m),
+            "arc": rest[:, 2].clamp(0.0, length_m) if arc_m is None else arc_m.to(dev, f64).contiguous(),
+            "eye": torch.eye(3, dtype=f64, device=dev), "zero": torch.zeros(3, dtype=f64, device=dev),
+            "zero_deltas": torch.zeros((1, 6), dtype=f64, device=dev),
+            "no_sections": torch.empty((1, 1, 3, 3), dtype=f64, device=dev)}
+    return const
+
+
 def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float, reference_m: float,
                     table_samples: int, arc_m: torch.Tensor | None, sections: bool,
                     pose: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
@@ -183,17 +207,17 @@ def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float,
     f64 = torch.float64
     rest_c = rest.contiguous()
     bends_c = bends.contiguous()
-    s = rest_c[:, 2].clamp(0.0, float(length_m)) if arc_m is None else arc_m.to(dev, f64).contiguous()
+    const = _deform_constants(rest_c, arc_m, float(length_m))
+    s = const["arc"]
     table = torch.empty((B, table_samples, 3), dtype=f64, device=dev)
     verts = torch.empty((B, V, 3), dtype=f64, device=dev)
-    Q = torch.empty((B, V, 3, 3) if sections else (1, 1, 3, 3), dtype=f64, device=dev)
+    Q = torch.empty((B, V, 3, 3), dtype=f64, device=dev) if sections else const["no_sections"]
     bends_w = wp.from_torch(bends_c, dtype=wp.float64)
     table_w = wp.from_torch(table, dtype=wp.vec3d)
     wp.launch(KS.surface_centreline_table_kernel, dim=B, device=wdev, stream=stream,
               inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[table_w])
     if pose is None:
-        R, t, c = torch.eye(3, dtype=f64, device=dev), torch.zeros(3, dtype=f64, device=dev), torch.zeros(3, dtype=f64, device=dev)
-        deltas = torch.zeros((1, 6), dtype=f64, device=dev)
+        R, t, c, deltas = const["eye"], const["zero"], const["zero"], const["zero_deltas"]
         posed = 0
     else:  # read on the device: no host sync per call
         R, t, c, deltas = (x.to(f64).contiguous() for x in pose)
