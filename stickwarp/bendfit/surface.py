@@ -64,7 +64,7 @@ import warp as wp
 from stickwarp.bendfit import model as M
 
 __all__ = ["N_BEND", "SurfaceFit", "deform_template", "fit_to_vertices", "fit_surface_bend", "centreline",
-           "surface_normals", "hand_zones", "scaled_start", "profile_start"]
+           "surface_normals", "hand_zones", "scaled_start", "profile_start", "profile_starts"]
 
 #: bend parameters: ``kappa_1 (a, b, c)``, ``kappa_2 (a, b, c)``, ``(s_t, s_b)``; units 1/m, 1/m^2, m
 N_BEND = 8
@@ -372,27 +372,58 @@ def profile_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch
     Returns:
         ``(rotation (3, 3), translation (3,), bend (8,))``.
     """
-    b0 = bend.to(rest.dtype)
-    b = _profile_bend(b0, profile, length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m)
-    return _overlay(rest, rotation, translation, b0, b, length_m=length_m, reference_m=reference_m)
+    return profile_starts(rest, rotation, translation, bend, (profile,), length_m=length_m, load_arc_m=load_arc_m,
+                          reference_m=reference_m)[0][:3]
+
+
+def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
+                   profiles: tuple[str, ...], *, length_m: float, load_arc_m: float, reference_m: float = 0.6
+                   ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """:func:`profile_start` for several profiles of one start: the start's surface, knots and turn
+    found once (one host read), and each start's posed surface (V, 3) returned beside it (the
+    pipeline crops the cloud around its starts' surfaces).
+
+    Returns:
+        per profile ``(rotation (3, 3), translation (3,), bend (8,), surface (V, 3))``.
+    """
+    dt = rest.dtype
+    b0 = bend.to(dt)
+    if not profiles:
+        return []
+    heel = torch.tensor([float(length_m)], dtype=dt, device=b0.device)
+    turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0]  # (2,) rad
+    st, sb, *turn = torch.cat([b0[6:8], turn]).tolist()
+    target = deform_template(rest, b0, length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
+        + translation.to(dt)
+    out = []
+    for profile in profiles:
+        b = _profile_bend(b0, profile, length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m,
+                          knots_turn=(st, sb, turn))
+        R, t, moved = _kabsch_onto(rest, target, b, length_m=length_m, reference_m=reference_m)
+        out.append((R, t, b, moved @ R.T + t))
+    return out
 
 
 def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m: float,
-                  reference_m: float) -> torch.Tensor:
+                  reference_m: float, knots_turn: tuple | None = None) -> torch.Tensor:
     """The bend parameters (8,) of :func:`profile_start`: ``b0``'s turn to the heel and knots, the
-    curvature along ``profile``'s shape."""
+    curvature along ``profile``'s shape (``knots_turn``: ``(s_t, s_b, [turn_1, turn_2])`` of ``b0``,
+    read already)."""
     if profile == "between":  # the two loadings' curvatures averaged: the same turn, half the top hand's moment
-        kw = dict(length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m)
+        kw = dict(length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m, knots_turn=knots_turn)
         b = _profile_bend(b0, "cantilever", **kw)
         b[_KAPPA] = 0.5 * (b[_KAPPA] + _profile_bend(b0, "three_point", **kw)[_KAPPA])
         return b
     if profile not in ("cantilever", "three_point"):
         raise ValueError(f"profile_start: profile: expected 'cantilever', 'three_point' or 'between', got {profile!r}")
     dt, dev = b0.dtype, b0.device
-    st, sb = float(b0[6]), float(b0[7])
+    if knots_turn is None:
+        heel = torch.tensor([float(length_m)], dtype=dt, device=dev)
+        turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0]  # (2,) rad
+        st, sb, *turn = torch.cat([b0[6:8], turn]).tolist()
+    else:
+        st, sb, turn = knots_turn
     sl, L = max(float(load_arc_m), sb + 1e-3), float(length_m)
-    heel = torch.tensor([L], dtype=dt, device=dev)
-    turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0].tolist()  # (2,) rad
     b = b0.clone()
     for comp in range(2):
         if profile == "cantilever":  # kappa = k0 (s_L - s) / (s_L - s_t) below the top knot
@@ -416,13 +447,22 @@ def _overlay(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tens
     dt = rest.dtype
     target = deform_template(rest, bend.to(dt), length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
         + translation.to(dt)
+    R, t, _ = _kabsch_onto(rest, target, moved_bend, length_m=length_m, reference_m=reference_m)
+    return R, t, moved_bend
+
+
+def _kabsch_onto(rest: torch.Tensor, target: torch.Tensor, moved_bend: torch.Tensor, *, length_m: float,
+                 reference_m: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(R, t, moved surface (V, 3) unposed)``: the rigid pose of ``moved_bend``'s surface that best
+    overlays ``target`` (V, 3), least squares."""
+    dt = rest.dtype
     moved = deform_template(rest, moved_bend, length_m=length_m, reference_m=reference_m)[0]
     ca, cb = moved.mean(0), target.mean(0)
     U, _, Vt = torch.linalg.svd((moved - ca).T @ (target - cb))
     D = torch.eye(3, dtype=dt, device=rest.device)
     D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
     R = Vt.T @ D @ U.T
-    return R, cb - R @ ca, moved_bend
+    return R, cb - R @ ca, moved
 
 
 def surface_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:

@@ -609,8 +609,11 @@ class Pipeline:
         load_arc = None if beyond is None else self.shaft_length + float(beyond)
         profile_load_arc = self.shaft_length + float(RunConfig.surface_fit_load_beyond_heel_m if beyond is None
                                                      else beyond)
-        starts += [S.profile_start(rest_sub, R, t, b, prof, length_m=self.shaft_length, load_arc_m=profile_load_arc)
-                   for prof in run.surface_fit_start_profiles]
+        surfaces = [None] * len(starts)  # the starts' posed surfaces, where known
+        for Rk, tk, bk, vk in S.profile_starts(rest_sub, R, t, b, tuple(run.surface_fit_start_profiles),
+                                               length_m=self.shaft_length, load_arc_m=profile_load_arc):
+            starts.append((Rk, tk, bk))
+            surfaces.append(vk)
         crop_m = 0.05
         if len(starts) > 1 and points.shape[0]:
             # one crop for every start, so that their costs count the same points
@@ -618,8 +621,9 @@ class Pipeline:
 
             near = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
             points64 = points.double()
-            for Rk, tk, bk in starts:
-                vk = S.deform_template(rest_sub, bk, length_m=self.shaft_length)[0] @ Rk.T + tk
+            for (Rk, tk, bk), vk in zip(starts, surfaces):
+                if vk is None:
+                    vk = S.deform_template(rest_sub, bk, length_m=self.shaft_length)[0] @ Rk.T + tk
                 near |= _within(points64, vk, crop_m, 4096)
             points, crop_m = points[near], None
         kwargs = dict(length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),

@@ -235,6 +235,25 @@ def test_scaled_start_keeps_the_surface_in_place_and_scales_the_curvature(device
     assert abs(float(torch.det(R2)) - 1.0) < 1e-9
 
 
+def test_profile_starts_are_profile_start_each_with_its_surface(device):
+    """``profile_starts``: per profile exactly ``profile_start``'s result (one host read for all),
+    with the start's posed surface."""
+    m, st = _state("three_point")
+    g = m.stick
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)[::4].contiguous()
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices[::4], dtype=torch.float64, device=device),
+                                   pose[:3, :3], pose[:3, 3], length_m=g.heel_s_m, iterations=6)
+    profiles = ("cantilever", "three_point", "between")
+    many = S.profile_starts(rest, R0, t0, b0, profiles, length_m=g.heel_s_m, load_arc_m=m.s_load_m)
+    assert len(many) == 3 and S.profile_starts(rest, R0, t0, b0, (), length_m=g.heel_s_m, load_arc_m=1.6) == []
+    for profile, (R, t, b, surface) in zip(profiles, many):
+        R1, t1, b1 = S.profile_start(rest, R0, t0, b0, profile, length_m=g.heel_s_m, load_arc_m=m.s_load_m)
+        assert torch.equal(R, R1) and torch.equal(t, t1) and torch.equal(b, b1)
+        v = S.deform_template(rest, b, length_m=g.heel_s_m)[0] @ R.T + t
+        assert torch.equal(surface, v)
+
+
 def test_raycast_hits_on_the_excluded_butt_pair_nothing(device):
     """``exclude_below_m`` holds for the rays' hits too: the points seen on the butt's first 0.2 m
     alone give no pair and each costs 1 (a glove there cannot be explained by turning the butt into
