@@ -28,6 +28,13 @@ object of name -> ``fit_surface_bend`` keyword overrides; prints each variant's 
     python perf/benchmarks/pipeline.py replay --shot wrist --seed 3 --root /tmp/sw \
         --variants '{"now": {}, "butt 0.25": {"exclude_below_m": 0.25}}'
 
+``ops`` (a command of this file): the host-side launches a frame inside one stage (torch calls that
+may launch a kernel, Warp launches), by the function that makes them; on a CPU run the CUDA defaults'
+kernel paths are forced, so a machine without a GPU counts the CUDA path (whose curve stage is
+host-bound: its time is its launch count)::
+
+    python perf/benchmarks/pipeline.py ops --shot slap --seed 0 --frames 7 --root /tmp/sw [--stage curve]
+
 ``accuracy`` (a command of this file, not a timed benchmark): generates shots (slap and wrist,
 several seeds, the generator's occlusion and clutter on), runs the pipeline, and prints the
 table of :func:`stickwarp.pipeline.evaluate.format_table` against the issue's targets. ``--config FILE``
@@ -286,6 +293,104 @@ def profile(shot: str, seed: int, frames: int, device: str, root: Path, config_f
     return "\n".join(out)
 
 
+#: torch calls that launch nothing (views, metadata, host reads): left out of :func:`ops`' counts
+_NO_LAUNCH = frozenset(("__get__", "size", "dim", "is_contiguous", "data_ptr", "stride", "element_size", "numel",
+                        "__len__", "is_floating_point", "storage_offset", "contiguous", "view", "reshape",
+                        "__getitem__", "__format__", "tolist", "item", "__bool__", "__int__", "__float__",
+                        "dim_order", "untyped_storage"))
+
+
+def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None,
+        load_profile: str = "cantilever", *, stage: str = "curve", from_frame: int = 3, cuda_paths: bool = True,
+        top: int = 25) -> dict:
+    """Host-side launches a frame inside one stage: torch calls (those that may launch a kernel) and
+    Warp launches (direct, recorded, graph), by the stickwarp function that makes them.
+
+    On CUDA the curve stage is host-bound (~30 us a torch op on the H200): its op count is its time,
+    and this counts it on any machine. ``cuda_paths``: the CUDA defaults' kernel paths forced on a
+    CPU run (the surface fit's nearest pairs, normal equations and fused vertex plan, the refine and
+    skin kernels), so a CPU count is the CUDA path's but for its CUDA graphs: what CUDA replays as
+    one graph (the vertex plan's iterations, the skeleton's) counts its launches here. Returns ``{"frames", "torch_per_frame",
+    "warp_calls_per_frame" (launches and recordings), "torch_top", "warp_top": ["calls a frame  where", ...]}``.
+    """
+    import collections
+    import functools
+    import sys
+
+    import warp as wp
+    from torch.overrides import TorchFunctionMode
+
+    import stickwarp.bendfit.surface as S
+    import stickwarp.pipeline.refine as RF
+    import stickwarp.pipeline.skin as SK
+    from stickwarp.pipeline import run_shot
+    from stickwarp.pipeline import stages as stages_mod
+
+    counts: collections.Counter = collections.Counter()
+    warp_counts: collections.Counter = collections.Counter()
+    state = {"on": False, "frames": 0}
+
+    def where() -> str:
+        f = sys._getframe(2)
+        while f is not None and "stickwarp" not in f.f_code.co_filename:
+            f = f.f_back
+        return "?" if f is None else f"{f.f_code.co_filename.split('stickwarp/')[-1]}:{f.f_code.co_name}"
+
+    class Count(TorchFunctionMode):
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            if getattr(func, "__name__", "") not in _NO_LAUNCH:
+                counts[where()] += 1
+            return func(*args, **(kwargs or {}))
+
+    saved = []
+
+    def patch(obj, name, value):
+        saved.append((obj, name, getattr(obj, name)))
+        setattr(obj, name, value)
+
+    def counted(fn):
+        @functools.wraps(fn)
+        def call(*a, **k):
+            if state["on"]:
+                warp_counts[where()] += 1
+            return fn(*a, **k)
+        return call
+
+    if cuda_paths:
+        for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED"):
+            patch(S, flag, True)
+        patch(RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True))
+        skin_init = SK.PlaneSectionSkin.__init__
+        patch(SK.PlaneSectionSkin, "__init__", lambda self, *a, **k: skin_init(self, *a, **{**k, "use_kernels": True}))
+    patch(wp, "launch", counted(wp.launch))
+    patch(wp, "capture_launch", counted(wp.capture_launch))
+    patch(wp.Launch, "launch", counted(wp.Launch.launch))
+    original = getattr(stages_mod.Pipeline, f"_{stage}")
+
+    def wrapped(self, frame, *a, **k):
+        if frame.index < from_frame:
+            return original(self, frame, *a, **k)
+        state["on"], state["frames"] = True, state["frames"] + 1
+        try:
+            with Count():
+                return original(self, frame, *a, **k)
+        finally:
+            state["on"] = False
+
+    patch(stages_mod.Pipeline, f"_{stage}", wrapped)
+    try:
+        name, shot_dir, _ = _generated(shot, seed, frames, device, root, load_profile)
+        run_shot(shot_dir, root / f"{name}_ops", device=device, config=_config_file(config_file))
+    finally:
+        for obj, attr, value in reversed(saved):
+            setattr(obj, attr, value)
+    n = max(state["frames"], 1)
+    return {"frames": state["frames"], "torch_per_frame": sum(counts.values()) / n,
+            "warp_calls_per_frame": sum(warp_counts.values()) / n,
+            "torch_top": [f"{v / n:7.1f} {k}" for k, v in counts.most_common(top)],
+            "warp_top": [f"{v / n:7.1f} {k}" for k, v in warp_counts.most_common(top)]}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -315,6 +420,11 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--stage", default=None, choices=list(STAGES), help="profile inside this stage only")
     pr.add_argument("--top", type=int, default=45)
     pr.add_argument("--from-frame", type=int, default=11, help="profile from this frame on")
+    op = sub.add_parser("ops", parents=[one_shot], help="torch calls and Warp launches a frame inside one stage")
+    op.add_argument("--stage", default="curve", choices=list(STAGES))
+    op.add_argument("--from-frame", type=int, default=3, help="count from this frame on")
+    op.add_argument("--no-cuda-paths", action="store_true", help="count the device's own paths (default on a CPU "
+                    "run: the CUDA defaults' kernel paths forced)")
     args = p.parse_args(argv)
     import warp as wp
 
@@ -333,6 +443,13 @@ def main(argv: list[str] | None = None) -> int:
         args.root.mkdir(parents=True, exist_ok=True)
         print(profile(args.shot, args.seed, args.frames, device, args.root, args.config, args.load_profile,
                       top=args.top, stage=args.stage, from_frame=args.from_frame))
+        return 0
+    if args.command == "ops":
+        import json
+
+        args.root.mkdir(parents=True, exist_ok=True)
+        print(json.dumps(ops(args.shot, args.seed, args.frames, device, args.root, args.config, args.load_profile,
+                             stage=args.stage, from_frame=args.from_frame, cuda_paths=not args.no_cuda_paths), indent=1))
         return 0
     if args.command == "diagnose":
         args.root.mkdir(parents=True, exist_ok=True)
