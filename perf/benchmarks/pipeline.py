@@ -320,9 +320,10 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
     import warp as wp
     from torch.overrides import TorchFunctionMode
 
+    import importlib
+
     import stickwarp.bendfit.surface as S
     import stickwarp.pipeline.refine as RF
-    import stickwarp.pipeline.skin as SK
     from stickwarp.pipeline import run_shot
     from stickwarp.pipeline import stages as stages_mod
 
@@ -344,9 +345,10 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
 
     saved = []
 
-    def patch(obj, name, value):
-        saved.append((obj, name, getattr(obj, name)))
-        setattr(obj, name, value)
+    def patch(obj, name, value):  # (an older checkout may lack a switch: counted as it is)
+        if hasattr(obj, name):
+            saved.append((obj, name, getattr(obj, name)))
+            setattr(obj, name, value)
 
     def counted(fn):
         @functools.wraps(fn)
@@ -360,8 +362,14 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
         for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED"):
             patch(S, flag, True)
         patch(RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True))
-        skin_init = SK.PlaneSectionSkin.__init__
-        patch(SK.PlaneSectionSkin, "__init__", lambda self, *a, **k: skin_init(self, *a, **{**k, "use_kernels": True}))
+        try:
+            SK = importlib.import_module("stickwarp.pipeline.skin")
+        except ImportError:
+            SK = None
+        if SK is not None:
+            skin_init = SK.PlaneSectionSkin.__init__
+            patch(SK.PlaneSectionSkin, "__init__",
+                  lambda self, *a, **k: skin_init(self, *a, **{**k, "use_kernels": True}))
     patch(wp, "launch", counted(wp.launch))
     patch(wp, "capture_launch", counted(wp.capture_launch))
     patch(wp.Launch, "launch", counted(wp.Launch.launch))
