@@ -889,11 +889,20 @@ class _VertexFitPlan:
             wp.capture_launch(graph)
             return
         if self.use_graph and key in self._eager_counts:
-            with wp.ScopedCapture(device=self.fit.wdev, force_module_load=False) as capture:
-                self._launch(iterations, with_cost)
-            self._graphs[key] = capture.graph
-            wp.capture_launch(capture.graph)
-            return
+            try:
+                with wp.ScopedCapture(device=self.fit.wdev, force_module_load=False) as capture:
+                    self._launch(iterations, with_cost)
+            except Exception as exc:  # launched directly from now on: slower, the same results
+                import warnings
+
+                self.use_graph = False
+                warnings.warn(f"surface fit: the vertex fit's CUDA graph capture failed ({type(exc).__name__}: {exc}); "
+                              f"its kernels are launched directly (STICKWARP_CUDA_GRAPHS=0 skips the capture)",
+                              RuntimeWarning, stacklevel=2)
+            else:
+                self._graphs[key] = capture.graph
+                wp.capture_launch(capture.graph)
+                return
         self._eager_counts.add(key)
         self._launch(iterations, with_cost)
 

@@ -235,6 +235,47 @@ def test_scaled_start_keeps_the_surface_in_place_and_scales_the_curvature(device
     assert abs(float(torch.det(R2)) - 1.0) < 1e-9
 
 
+def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch):
+    """The fused plan's second call of an iteration count is captured (CUDA) and gives what the
+    first, launched, call gave; where a capture fails (on the CPU: graphs forced on and a capture
+    that raises) the plan warns and launches directly, with the same results."""
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", True)
+    monkeypatch.setattr(S, "_VERTEX_FIT_FUSED", True)
+    g, rest, target, arc, pose, R1, t1 = _vertex_fit_case(device)
+    S._VERTEX_FIT_PLANS.clear()
+    b = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=torch.float64, device=device)
+    plan = S._vertex_fit_plan(rest, arc, length_m=g.heel_s_m, reference_m=0.6, table_samples=129, min_gap_m=0.05)
+    mean, inv_var = S._bend_prior(b, knot_sd_m=0.3, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
+    w = torch.ones(rest.shape[0], dtype=torch.float64, device=device)
+    if torch.device(device).type != "cuda":
+        class Refused:
+            def __init__(self, *a, **k):
+                pass
+
+            def __enter__(self):
+                raise RuntimeError("no capture here")
+
+            def __exit__(self, *exc):
+                return False
+
+        plan.use_graph = True
+        monkeypatch.setattr(S.wp, "ScopedCapture", Refused)
+    first = plan.run(target, R1, t1, b, w, mean, inv_var, 3, with_cost=True)
+    if torch.device(device).type == "cuda":
+        second = plan.run(target, R1, t1, b, w, mean, inv_var, 3, with_cost=True)
+        assert (3, True) in plan._graphs
+        third = plan.run(target, R1, t1, b, w, mean, inv_var, 3, with_cost=True)  # the replay
+        for a, c, d in zip(first, second, third):
+            assert torch.equal(a, c) and torch.equal(a, d)
+    else:
+        with pytest.warns(RuntimeWarning, match="graph capture failed"):
+            second = plan.run(target, R1, t1, b, w, mean, inv_var, 3, with_cost=True)
+        assert not plan.use_graph and not plan._graphs
+        for a, c in zip(first, second):
+            assert torch.equal(a, c)
+    S._VERTEX_FIT_PLANS.clear()
+
+
 def test_profile_starts_are_profile_start_each_with_its_surface(device):
     """``profile_starts``: per profile exactly ``profile_start``'s result (one host read for all),
     with the start's posed surface."""
