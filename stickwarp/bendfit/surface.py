@@ -168,16 +168,18 @@ def _warp_target(dev: torch.device) -> tuple:
     return wp.device_from_torch(dev), stream
 
 
+def _tensor_key(x: torch.Tensor | None) -> tuple:
+    """A cache key of a tensor's identity and contents' version (held by the cache, so not reused)."""
+    return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
+
+
 #: :func:`_deform_kernels`' per-template constants (the arc lengths, the unposed pose, an unused
 #: sections buffer), by the template's identity; each entry holds its tensors, so no identity is reused
 _DEFORM_CONSTANTS: dict[tuple, dict[str, Any]] = {}
 
 
 def _deform_constants(rest: torch.Tensor, arc_m: torch.Tensor | None, length_m: float) -> dict[str, Any]:
-    def ident(x: torch.Tensor | None) -> tuple:
-        return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
-
-    key = (ident(rest), ident(arc_m), length_m)
+    key = (_tensor_key(rest), _tensor_key(arc_m), length_m)
     const = _DEFORM_CONSTANTS.get(key)
     if const is None:
         while len(_DEFORM_CONSTANTS) >= 8:
@@ -392,7 +394,7 @@ def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torc
         return []
     heel = torch.tensor([float(length_m)], dtype=dt, device=b0.device)
     turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0]  # (2,) rad
-    st, sb, *turn = torch.cat([b0[6:8], turn]).tolist()
+    st, sb, *turn = torch.cat([b0[6:8], turn]).tolist()  # the one host read
     target = deform_template(rest, b0, length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
         + translation.to(dt)
     out = []
@@ -405,10 +407,10 @@ def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torc
 
 
 def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m: float,
-                  reference_m: float, knots_turn: tuple | None = None) -> torch.Tensor:
-    """The bend parameters (8,) of :func:`profile_start`: ``b0``'s turn to the heel and knots, the
+                  reference_m: float, knots_turn: tuple) -> torch.Tensor:
+    """The bend parameters (8,) of :func:`profile_starts`: ``b0``'s turn to the heel and knots, the
     curvature along ``profile``'s shape (``knots_turn``: ``(s_t, s_b, [turn_1, turn_2])`` of ``b0``,
-    read already)."""
+    read on the host by the caller)."""
     if profile == "between":  # the two loadings' curvatures averaged: the same turn, half the top hand's moment
         kw = dict(length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m, knots_turn=knots_turn)
         b = _profile_bend(b0, "cantilever", **kw)
@@ -417,12 +419,7 @@ def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m
     if profile not in ("cantilever", "three_point"):
         raise ValueError(f"profile_start: profile: expected 'cantilever', 'three_point' or 'between', got {profile!r}")
     dt, dev = b0.dtype, b0.device
-    if knots_turn is None:
-        heel = torch.tensor([float(length_m)], dtype=dt, device=dev)
-        turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0]  # (2,) rad
-        st, sb, *turn = torch.cat([b0[6:8], turn]).tolist()
-    else:
-        st, sb, turn = knots_turn
+    st, sb, turn = knots_turn
     sl, L = max(float(load_arc_m), sb + 1e-3), float(length_m)
     b = b0.clone()
     for comp in range(2):
@@ -801,7 +798,7 @@ class _VertexFitPlan:
         # of the start and one graph launch); the CPU keeps the torch ops' rounding
         fused = dev.type == "cuda" if _VERTEX_FIT_FUSED is None else bool(_VERTEX_FIT_FUSED)
         self.fused = fused and self.ne_kernel
-        self._graphs: dict[int, Any] = {}
+        self._graphs: dict[tuple[int, bool], Any] = {}  # (iterations, with_cost) -> captured graph
         self._last_inputs: dict[str, tuple[torch.Tensor, tuple]] = {}
         self._eager_counts: set[tuple[int, bool]] = set()
         if self.fused:
@@ -937,10 +934,7 @@ def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tenso
 def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m: float, reference_m: float,
                      table_samples: int, min_gap_m: float) -> _VertexFitPlan:
     """The template's :class:`_VertexFitPlan` (made on first use, kept in :data:`_VERTEX_FIT_PLANS`)."""
-    def ident(x: torch.Tensor | None) -> tuple:
-        return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
-
-    key = (ident(rest), ident(arc_m), float(length_m), float(reference_m), int(table_samples), float(min_gap_m),
+    key = (_tensor_key(rest), _tensor_key(arc_m), float(length_m), float(reference_m), int(table_samples), float(min_gap_m),
            _NORMAL_EQUATIONS_KERNEL, _VERTEX_FIT_FUSED)
     plan = _VERTEX_FIT_PLANS.get(key)
     if plan is None:
