@@ -365,6 +365,7 @@ def surface_ray_pairs_kernel(
     radius: wp.float64,
     occluder: wp.float64,
     misses: int,
+    count: wp.array(dtype=wp.int32),
     hit_vertices: wp.array(dtype=wp.vec3i),
     hit_bary: wp.array(dtype=wp.vec3d),
     normals: wp.array(dtype=wp.vec3d),
@@ -381,13 +382,23 @@ def surface_ray_pairs_kernel(
 
     ``misses`` non-zero: a point whose ray misses pairs with the closest surface point within
     ``radius`` when that face has a vertex with ``usable`` bit 2 (the blade), along the unit
-    direction from the point to it (its residual the distance, metres)."""
+    direction from the point to it (its residual the distance, metres).
+
+    ``count[0]``: the live points; a thread past it (a padded buffer's tail) writes a pair of weight
+    0 and no mark."""
     tid = wp.tid()
+    zero = wp.float64(0.0)
+    if tid >= count[0]:
+        hit_vertices[tid] = wp.vec3i(0, 0, 0)
+        hit_bary[tid] = wp.vec3d(zero, zero, zero)
+        normals[tid] = wp.vec3d(zero, zero, zero)
+        residuals[tid] = zero
+        weights[tid] = zero
+        return
     e = eye[0]
     ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
     d = wp.normalize(points[tid] - ef)
     q = wp.mesh_query_ray(mesh, ef, d, max_t)
-    zero = wp.float64(0.0)
     hv = wp.vec3i(0, 0, 0)
     hb = wp.vec3d(zero, zero, zero)
     ht = wp.float64(-1.0)
@@ -458,6 +469,20 @@ def surface_nearest_index(points: wp.array(dtype=wp.vec3d), v: wp.vec3d) -> int:
     return best_j
 
 
+@wp.func
+def surface_nearest_index_of(points: wp.array(dtype=wp.vec3d), n: int, v: wp.vec3d) -> int:
+    """Index of the point nearest ``v`` among the first ``n`` (ties: the lower index; -1: none)."""
+    best = wp.float64(1.0e300)
+    best_j = int(-1)
+    for j in range(n):
+        d = points[j] - v
+        d2 = wp.dot(d, d)
+        if d2 < best:
+            best = d2
+            best_j = j
+    return best_j
+
+
 @wp.kernel
 def surface_nearest_pairs_kernel(
     vertices: wp.array2d(dtype=wp.vec3d),
@@ -466,6 +491,7 @@ def surface_nearest_pairs_kernel(
     rest_normals: wp.array(dtype=wp.vec3d),
     usable: wp.array(dtype=wp.int32),
     points: wp.array(dtype=wp.vec3d),
+    count: wp.array(dtype=wp.int32),
     eye: wp.array(dtype=wp.vec3d),
     radius: wp.float64,
     occluder: wp.float64,
@@ -481,7 +507,8 @@ def surface_nearest_pairs_kernel(
     the lower index); the point-to-plane residual along the vertex normal and its Tukey weight (0:
     not facing, further than ``radius``, an occluder more than ``occluder`` in front along the ray,
     ``|r| >= radius``); ``used`` marks the facing vertices (the Jacobian's posed ones). No host
-    read (the torch pairing selects the facing vertices with a boolean index)."""
+    read (the torch pairing selects the facing vertices with a boolean index). ``count[0]``: the
+    live points (the first of ``points``)."""
     i = wp.tid()
     zero = wp.float64(0.0)
     v = vertices[0, i]
@@ -497,7 +524,7 @@ def surface_nearest_pairs_kernel(
     if (usable[i] & 1) == 0 or wp.dot(n, ray) >= zero:
         return
     used[i] = 1
-    best_j = surface_nearest_index(points, v)
+    best_j = surface_nearest_index_of(points, count[0], v)
     if best_j < 0:
         return
     dq = points[best_j] - v
@@ -574,13 +601,15 @@ def surface_normal_equations_kernel(
 
 
 @wp.kernel
-def surface_ray_cost_kernel(weights: wp.array(dtype=wp.float64), lanes: int, cost: wp.array(dtype=wp.float64)):
+def surface_ray_cost_kernel(weights: wp.array(dtype=wp.float64), count: wp.array(dtype=wp.int32), lanes: int,
+                            cost: wp.array(dtype=wp.float64)):
     """One block of ``lanes`` threads: ``fit_surface_bend``'s robust cost from the ray pairs' Tukey
-    weights ``w = (1 - u^2)^2`` (0 off the cut-off or the surface): the sum over the points of
-    Tukey's rho in units of its ceiling, ``1 - (1 - u^2)^3 = 1 - w^(3/2)`` (1 for a point unpaired)."""
+    weights ``w = (1 - u^2)^2`` (0 off the cut-off or the surface): the sum over the live points
+    (the first ``count[0]``) of Tukey's rho in units of its ceiling, ``1 - (1 - u^2)^3 = 1 - w^(3/2)``
+    (1 for a point unpaired)."""
     lane = wp.tid()
     acc = wp.float64(0.0)
-    for m in range(lane, weights.shape[0], lanes):
+    for m in range(lane, count[0], lanes):
         w = weights[m]
         acc += wp.float64(1.0) - w * wp.sqrt(w)
     if lanes > 1:

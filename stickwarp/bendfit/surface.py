@@ -666,7 +666,9 @@ class _KernelFit:
     time with 20 of them on the H200) and replayed each iteration."""
 
     def __init__(self, rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor, t: torch.Tensor,
-                 b: torch.Tensor, *, length_m: float, reference_m: float, table_samples: int) -> None:
+                 b: torch.Tensor, *, length_m: float, reference_m: float, table_samples: int,
+                 state: torch.Tensor | None = None) -> None:
+        """``state``: a (20,) float64 buffer to hold the pose and bend (R 9, t 3, bend 8; else new ones)."""
         from stickwarp.kernels import surface as KS
 
         self.KS = KS
@@ -675,9 +677,10 @@ class _KernelFit:
         self.length_m, self.reference_m = float(length_m), float(reference_m)
         self.step_m = self.length_m / (table_samples - 1)
         V = rest.shape[0]
-        self.R3 = R.to(dt).reshape(1, 3, 3).clone()
-        self.t3 = t.to(dt).reshape(1, 3).clone()
-        self.b = b.to(dt).clone()
+        if state is None:
+            state = torch.empty(20, dtype=dt, device=dev)
+        state.copy_(torch.cat([R.to(dt).reshape(9), t.to(dt).reshape(3), b.to(dt)]))
+        self.R3, self.t3, self.b = state[:9].view(1, 3, 3), state[9:12].view(1, 3), state[12:20]
         self.R, self.t = self.R3[0], self.t3[0]  # views of the state the step kernel writes
         self.rest = rest.contiguous()
         self.arc = (self.rest[:, 2].clamp(0.0, self.length_m) if arc is None else arc.to(dev, dt)).contiguous()
@@ -945,162 +948,310 @@ def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m
     return plan
 
 
-def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, R: torch.Tensor,
-                          t: torch.Tensor, b: torch.Tensor, eye: torch.Tensor, p: torch.Tensor, usable: torch.Tensor,
-                          mean: torch.Tensor, inv_var: torch.Tensor, *, radii_m: tuple[float, ...],
-                          passes: tuple[str, ...], iterations_per_radius: int, occluder_m: float, damping: float,
-                          prior_scale_m: float, load_arc_m: float | None, load_curvature_sd_per_m: float,
-                          pose_inv_var: torch.Tensor | None, R_start: torch.Tensor, t_start: torch.Tensor,
-                          c_rest: torch.Tensor, length_m: float, reference_m: float, table_samples: int,
-                          min_gap_m: float, mesh: tuple | None, misses: torch.Tensor | None = None,
-                          final_cost: bool = False) -> tuple:
-    """The iterations of :func:`fit_surface_bend` with the pairing (``raycast``), the residuals of the
-    Jacobian's 15 evaluations and the damped step as Warp kernels (:class:`_KernelFit`), the state
-    updated in place on the device: no host sync in a ``raycast`` iteration (a ``nearest`` one keeps
-    its camera-facing vertices' selection). An iteration without a pair leaves the state as it is
-    (the torch loop ends the pass there; the same result). Returns ``(R, t, bend, inliers, rms,
-    final)``; ``final``: with ``final_cost``, a ``raycast`` last pass and the normal equations' kernel
-    (CUDA), ``(posed vertices (V, 3), cost ())`` of the result, the cost at the last cut-off as
-    :func:`fit_surface_bend`'s torch ray pairs give it (else ``None``)."""
-    dt, dev, f64 = torch.float64, rest.device, wp.float64
-    fit = _KernelFit(rest, arc, R, t, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
-    KS, W, V = fit.KS, fit.W, rest.shape[0]
-    R, b = fit.R, fit.b
-    run_step = fit.record_step(inv_var, mean, prior_scale_sq=prior_scale_m ** 2, damping=damping,
-                               relative_damping=False, min_gap_m=min_gap_m, load_arc_m=load_arc_m,
-                               load_curvature_sd_per_m=load_curvature_sd_per_m, pose_inv_var=pose_inv_var,
-                               R_start=R_start, t_start=t_start, c_rest=c_rest)
-    # the bent template posed in the world (zero increment about a zero centre); its sections for
-    # the nearest passes' normals
-    v_buf = torch.empty((1, V, 3), dtype=dt, device=dev)
-    Q_buf = torch.empty((1, V, 3, 3), dtype=dt, device=dev)
-    table1 = torch.empty((1, table_samples, 3), dtype=dt, device=dev)
-    zero_c = torch.zeros((1, 3), dtype=dt, device=dev)
-    zero_d = torch.zeros((1, 6), dtype=dt, device=dev)
-    v = v_buf[0]
-    b_w, table1_w = wp.from_torch(b.view(1, N_BEND), dtype=wp.float64), wp.from_torch(table1, dtype=wp.vec3d)
-    run_table1 = fit.record(KS.surface_centreline_table_kernel, 1, [b_w, f64(length_m), f64(reference_m)], [table1_w])
-    run_deform = fit.record(KS.surface_deform_kernel, (1, V),
-                            [W["rest"], W["arc"], b_w, table1_w, f64(reference_m), f64(fit.step_m), 1, W["R"], W["t"],
-                             wp.from_torch(zero_c, dtype=wp.vec3d), wp.from_torch(zero_d, dtype=wp.float64), 1],
-                            [wp.from_torch(v_buf, dtype=wp.vec3d), wp.from_torch(Q_buf, dtype=wp.mat33d)])
-    usable_i = usable.to(torch.int32)  # bit 1: pairs a ray's hit; bit 2: a miss (``misses``)
-    if misses is not None:
-        usable_i = usable_i + 2 * misses.to(torch.int32)
-    usable_i = usable_i.contiguous()
-    p64 = p.contiguous()
-    n_p = p.shape[0]
-    # the nearest passes' pairing as a kernel at fixed shapes (every vertex a pair, weight 0 off the
-    # cut): no host read; by default on CUDA only (a brute-force search a vertex, one CPU thread)
-    nearest_kernel = (dev.type == "cuda") if _NEAREST_PAIRS_KERNEL is None else bool(_NEAREST_PAIRS_KERNEL)
-    if nearest_kernel and "nearest" in passes:
-        p64_n = wp.from_torch(p.contiguous(), dtype=wp.vec3d)
-        eye_n = eye.reshape(1, 3).contiguous()
-        nq = torch.empty((V, 3), dtype=dt, device=dev)
-        nn = torch.empty((V, 3), dtype=dt, device=dev)
-        nr = torch.empty(V, dtype=dt, device=dev)
-        nw = torch.empty(V, dtype=dt, device=dev)
-        nused = torch.empty(V, dtype=torch.int32, device=dev)
-        n_jac = torch.empty((15, V), dtype=dt, device=dev)
-        n_pv = torch.arange(V, dtype=torch.int32, device=dev)[:, None].expand(-1, 3).contiguous()
-        n_pb = torch.zeros((V, 3), dtype=dt, device=dev)
-        n_pb[:, 0] = 1.0
-        n_out = [wp.from_torch(nq, dtype=wp.vec3d), wp.from_torch(nn, dtype=wp.vec3d), wp.from_torch(nr, dtype=wp.float64),
-                 wp.from_torch(nw, dtype=wp.float64), wp.from_torch(nused, dtype=wp.int32)]
-        run_near = fit.record(KS.surface_nearest_pairs_kernel, V,
-                              [wp.from_torch(v_buf, dtype=wp.vec3d), wp.from_torch(Q_buf, dtype=wp.mat33d), W["R"],
-                               wp.from_torch(n_rest.contiguous(), dtype=wp.vec3d), wp.from_torch(usable_i, dtype=wp.int32),
-                               p64_n, wp.from_torch(eye_n, dtype=wp.vec3d), f64(radii_m[0]), f64(occluder_m)], n_out)
-        run_posed_near = fit.record(KS.surface_posed_used_kernel, (15, V), fit.posed_inputs(n_out[4]), [W["posed"]])
-        run_residual_near = fit.record(KS.surface_pair_residual_kernel, (15, V),
-                                       [W["posed"], wp.from_torch(n_pv, dtype=wp.vec3i), wp.from_torch(n_pb, dtype=wp.vec3d),
-                                        n_out[0], n_out[1], n_out[3]], [wp.from_torch(n_jac, dtype=wp.float64)])
-    if mesh is not None:
-        mesh_obj, mesh_buf, p_wp, faces_wp = mesh
-        hv = torch.empty((n_p, 3), dtype=torch.int32, device=dev)
-        hb = torch.empty((n_p, 3), dtype=dt, device=dev)
-        nf_ray = torch.empty((n_p, 3), dtype=dt, device=dev)
-        r_ray = torch.empty(n_p, dtype=dt, device=dev)
-        w_ray = torch.empty(n_p, dtype=dt, device=dev)
-        r_jac_ray = torch.empty((15, n_p), dtype=dt, device=dev)
-        used_ray = torch.empty(V, dtype=torch.int32, device=dev)
-        eye64 = eye.reshape(1, 3).contiguous()
-        ray_out = [wp.from_torch(hv, dtype=wp.vec3i), wp.from_torch(hb, dtype=wp.vec3d),
-                   wp.from_torch(nf_ray, dtype=wp.vec3d), wp.from_torch(r_ray, dtype=wp.float64),
-                   wp.from_torch(w_ray, dtype=wp.float64), wp.from_torch(used_ray, dtype=wp.int32)]
-        p64_w = wp.from_torch(p64, dtype=wp.vec3d)
-        run_ray = fit.record(KS.surface_ray_pairs_kernel, n_p,
-                             [mesh_obj.id, wp.from_torch(eye64, dtype=wp.vec3d), p_wp, p64_w, 100.0, faces_wp,
-                              wp.from_torch(v, dtype=wp.vec3d), wp.from_torch(usable_i, dtype=wp.int32),
-                              f64(radii_m[0]), f64(occluder_m), int(misses is not None)], ray_out)
-        run_posed_ray = fit.record(KS.surface_posed_used_kernel, (15, V), fit.posed_inputs(ray_out[5]), [W["posed"]])
-        run_residual_ray = fit.record(KS.surface_pair_residual_kernel, (15, n_p),
-                                      [W["posed"], ray_out[0], ray_out[1], p64_w, ray_out[2], ray_out[4]],
-                                      [wp.from_torch(r_jac_ray, dtype=wp.float64)])
-    inliers = torch.zeros((), dtype=dt, device=dev)
-    rms = torch.full((), float("nan"), dtype=dt, device=dev)
-    # the normal equations, the weight sum and the inlier / RMS figures as two recorded launches
-    # (fixed buffers: the ray passes' and the nearest kernel's) instead of ~12 torch ops; CUDA only
-    # by default (one CPU lane sums in another order than torch's matmul)
-    ne_kernel = (dev.type == "cuda") if _NORMAL_EQUATIONS_KERNEL is None else bool(_NORMAL_EQUATIONS_KERNEL)
-    run_ne = {}
-    if ne_kernel:
-        stats = torch.zeros(2, dtype=dt, device=dev)
-        inliers_buf = torch.zeros(1, dtype=dt, device=dev)
-        rms_buf = torch.full((1,), float("nan"), dtype=dt, device=dev)
-        inliers, rms = inliers_buf[0], rms_buf[0]
-        run_figures = fit.record(KS.surface_fit_figures_kernel, 1, [W["wsum"], wp.from_torch(stats, dtype=wp.float64)],
-                                 [wp.from_torch(inliers_buf, dtype=wp.float64), wp.from_torch(rms_buf, dtype=wp.float64)])
-        if mesh is not None:
-            run_ne["raycast"] = fit.record_normal_equations(r_jac_ray, w_ray, r_ray, stats)
-        if nearest_kernel and "nearest" in passes:
-            run_ne["nearest"] = fit.record_normal_equations(n_jac, nw, nr, stats)
-    run_prepare = None
-    if ne_kernel:  # the centre, the bends, the mesh points and the marks in one launch (another sum order)
-        lanes = 256 if dev.type == "cuda" else 1
-        mesh_points = mesh[1] if mesh is not None else torch.empty((V, 3), dtype=torch.float32, device=dev)
-        marks = used_ray if mesh is not None else torch.empty(V, dtype=torch.int32, device=dev)
-        run_prepare = wp.launch(KS.surface_gn_prepare_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None,
-                                device=fit.wdev, record_cmd=True,
-                                inputs=[wp.from_torch(v, dtype=wp.vec3d), W["b"], W["pose_deltas_full"], lanes, 0],
-                                outputs=[W["centre"], W["bends15"], wp.from_torch(mesh_points, dtype=wp.vec3),
-                                         wp.from_torch(marks, dtype=wp.int32)])
-    with wp.ScopedStream(fit.stream, sync_enter=False):
-        for radius, pairing in zip(radii_m, passes):
-            if run_prepare is not None:
-                run_prepare.set_param_by_name("refit_mesh", int(pairing == "raycast"))
-            run_deform.set_param_by_name("write_sections", int(pairing != "raycast"))
+#: :func:`fit_surface_bend`'s iterations replayed as one CUDA graph a call (:class:`_SurfaceFitPlan`,
+#: the points in padded buffers): ``None`` on CUDA when every step is a kernel; True / False force it
+#: (tests: the CPU replays Warp's CPU graphs)
+_SURFACE_FIT_GRAPH: bool | None = None
+#: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
+_SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
+_SURFACE_FIT_PLANS_MAX = 4
+#: the graph plan's smallest point capacity; it doubles past it (a new capacity is captured again)
+_SURFACE_FIT_MIN_CAPACITY = 1024
+
+
+class _SurfaceFitPlan:
+    """The Gauss-Newton iterations of :func:`fit_surface_bend` as Warp kernels (:class:`_KernelFit`)
+    for one template and one set of fit settings, kept across calls: the pairing (``raycast``, and
+    ``nearest`` with :data:`_NEAREST_PAIRS_KERNEL`), the residuals of the Jacobian's 15 evaluations
+    and the damped step, the state updated in place on the device (no host sync in an iteration).
+    An iteration without a pair leaves the state as it is (the torch loop ends the pass there; the
+    same result).
+
+    The pipeline makes two fits a frame on one template: each built its buffers, its ray mesh and
+    ~170 recorded launches again (~30 torch ops of set-up, ~0.2 ms of host time a recorded launch on
+    the H200). A plan allocates and records once; a call copies its start, prior, viewpoint and
+    points into the plan's buffers. With every step a kernel (CUDA: the defaults) the points live
+    in buffers of a capacity (padded, a device-side count: the kernels skip the tail, so the sums
+    are those of the live points) and a call's iterations and result cost are **one CUDA graph**
+    (captured on the second call of a capacity; a failed capture warns and launches directly).
+    Otherwise (the CPU's torch pairing and normal equations) the buffers are sized to each call's
+    points and the ray mesh is built from the call's start, as a fresh fit would."""
+
+    def __init__(self, rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, usable_i: torch.Tensor,
+                 faces: torch.Tensor | None, *, passes: tuple[str, ...], radii_m: tuple[float, ...],
+                 iterations_per_radius: int, occluder_m: float, damping: float, prior_scale_m: float,
+                 load_arc_m: float | None, load_curvature_sd_per_m: float, pose_inv_var: torch.Tensor | None,
+                 length_m: float, reference_m: float, table_samples: int, min_gap_m: float, misses: bool) -> None:
+        from stickwarp.device import cuda_graphs_allowed
+
+        dt, dev, f64 = torch.float64, rest.device, wp.float64
+        self.passes, self.radii = tuple(passes), tuple(float(r) for r in radii_m)
+        self.iterations = int(iterations_per_radius)
+        self.occluder, self.misses = float(occluder_m), bool(misses)
+        self.reference_m, self.length_m = float(reference_m), float(length_m)
+        V = rest.shape[0]
+        # the result in one buffer (one copy out): R (9), t (3), bend (8), inliers, rms, cost
+        self.out = torch.zeros(23, dtype=dt, device=dev)
+        self.out_init = torch.tensor([0.0, float("nan")], dtype=dt, device=dev)
+        fit = self.fit = _KernelFit(rest, arc, torch.eye(3, dtype=dt, device=dev), torch.zeros(3, dtype=dt, device=dev),
+                                    torch.zeros(N_BEND, dtype=dt, device=dev), length_m=length_m,
+                                    reference_m=reference_m, table_samples=table_samples, state=self.out[:20])
+        KS, W = fit.KS, fit.W
+        self.start_pose = torch.zeros(12, dtype=dt, device=dev)  # the pose prior's R_start (9), t_start (3)
+        self.mean = torch.empty(N_BEND, dtype=dt, device=dev)
+        self.inv_var = torch.empty(N_BEND, dtype=dt, device=dev)
+        self.eye = torch.zeros((1, 3), dtype=dt, device=dev)
+        self.run_step = fit.record_step(self.inv_var, self.mean, prior_scale_sq=prior_scale_m ** 2, damping=damping,
+                                        relative_damping=False, min_gap_m=min_gap_m, load_arc_m=load_arc_m,
+                                        load_curvature_sd_per_m=load_curvature_sd_per_m, pose_inv_var=pose_inv_var,
+                                        R_start=self.start_pose[:9].view(1, 3, 3), t_start=self.start_pose[9:].view(1, 3),
+                                        c_rest=rest.mean(0))
+        # the bent template posed in the world (zero increment about a zero centre); its sections for
+        # the nearest passes' normals
+        self.v_buf = torch.empty((1, V, 3), dtype=dt, device=dev)
+        self.Q_buf = torch.empty((1, V, 3, 3), dtype=dt, device=dev)
+        table1 = torch.empty((1, table_samples, 3), dtype=dt, device=dev)
+        self._consts = (table1, torch.zeros((1, 3), dtype=dt, device=dev), torch.zeros((1, 6), dtype=dt, device=dev))
+        self.v = self.v_buf[0]
+        b_w, table1_w = wp.from_torch(fit.b.view(1, N_BEND), dtype=wp.float64), wp.from_torch(table1, dtype=wp.vec3d)
+        self.run_table1 = fit.record(KS.surface_centreline_table_kernel, 1, [b_w, f64(length_m), f64(reference_m)],
+                                     [table1_w])
+        self.run_deform = fit.record(KS.surface_deform_kernel, (1, V),
+                                     [W["rest"], W["arc"], b_w, table1_w, f64(reference_m), f64(fit.step_m), 1, W["R"],
+                                      W["t"], wp.from_torch(self._consts[1], dtype=wp.vec3d),
+                                      wp.from_torch(self._consts[2], dtype=wp.float64), 1],
+                                     [wp.from_torch(self.v_buf, dtype=wp.vec3d), wp.from_torch(self.Q_buf, dtype=wp.mat33d)])
+        self.n_rest = n_rest.contiguous()
+        self.usable_i = usable_i.contiguous()  # bit 1: pairs a ray's hit; bit 2: a miss
+        self.usable = (self.usable_i & 1) != 0
+        self.faces = None if faces is None else faces.to(dev, torch.int32).reshape(-1).contiguous()
+        self.raycast = "raycast" in self.passes
+        if self.raycast and self.faces is None:
+            raise ValueError("fit_surface_bend: association='raycast' needs the template's faces (F, 3)")
+        self.nearest_kernel = (dev.type == "cuda") if _NEAREST_PAIRS_KERNEL is None else bool(_NEAREST_PAIRS_KERNEL)
+        self.ne_kernel = (dev.type == "cuda") if _NORMAL_EQUATIONS_KERNEL is None else bool(_NORMAL_EQUATIONS_KERNEL)
+        # the ray mesh's float32 points (the prepare kernel writes them on CUDA) and its pairs' marks
+        self.mesh_points = torch.empty((V, 3), dtype=torch.float32, device=dev)
+        self.used_ray = torch.zeros(V, dtype=torch.int32, device=dev)
+        self.mesh = None
+        if self.nearest_kernel and "nearest" in self.passes:
+            self.nq = torch.empty((V, 3), dtype=dt, device=dev)
+            self.nn = torch.empty((V, 3), dtype=dt, device=dev)
+            self.nr = torch.empty(V, dtype=dt, device=dev)
+            self.nw = torch.empty(V, dtype=dt, device=dev)
+            self.nused = torch.empty(V, dtype=torch.int32, device=dev)
+            self.n_jac = torch.empty((15, V), dtype=dt, device=dev)
+            n_pv = torch.arange(V, dtype=torch.int32, device=dev)[:, None].expand(-1, 3).contiguous()
+            n_pb = torch.zeros((V, 3), dtype=dt, device=dev)
+            n_pb[:, 0] = 1.0
+            self._consts += (n_pv, n_pb)
+            self.n_out = [wp.from_torch(self.nq, dtype=wp.vec3d), wp.from_torch(self.nn, dtype=wp.vec3d),
+                          wp.from_torch(self.nr, dtype=wp.float64), wp.from_torch(self.nw, dtype=wp.float64),
+                          wp.from_torch(self.nused, dtype=wp.int32)]
+            self.run_posed_near = fit.record(KS.surface_posed_used_kernel, (15, V), fit.posed_inputs(self.n_out[4]),
+                                             [W["posed"]])
+            self.run_residual_near = fit.record(
+                KS.surface_pair_residual_kernel, (15, V),
+                [W["posed"], wp.from_torch(n_pv, dtype=wp.vec3i), wp.from_torch(n_pb, dtype=wp.vec3d), self.n_out[0],
+                 self.n_out[1], self.n_out[3]], [wp.from_torch(self.n_jac, dtype=wp.float64)])
+        # the normal equations, the weight sum and the inlier / RMS figures as two recorded launches
+        # instead of ~12 torch ops; CUDA only by default (one CPU lane sums in another order than
+        # torch's matmul)
+        self.stats = torch.zeros(2, dtype=dt, device=dev)
+        self.run_ne: dict[str, Any] = {}
+        if self.ne_kernel:
+            self.run_figures = fit.record(KS.surface_fit_figures_kernel, 1,
+                                          [W["wsum"], wp.from_torch(self.stats, dtype=wp.float64)],
+                                          [wp.from_torch(self.out[20:21], dtype=wp.float64),
+                                           wp.from_torch(self.out[21:22], dtype=wp.float64)])
+            if self.nearest_kernel and "nearest" in self.passes:
+                self.run_ne["nearest"] = fit.record_normal_equations(self.n_jac, self.nw, self.nr, self.stats)
+            # the centre, the bends, the mesh points and the marks in one launch (another sum order)
+            lanes = 256 if dev.type == "cuda" else 1
+            self.run_prepare = wp.launch(KS.surface_gn_prepare_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None,
+                                         device=fit.wdev, record_cmd=True,
+                                         inputs=[wp.from_torch(self.v, dtype=wp.vec3d), W["b"], W["pose_deltas_full"],
+                                                 lanes, 0],
+                                         outputs=[W["centre"], W["bends15"], wp.from_torch(self.mesh_points, dtype=wp.vec3),
+                                                  wp.from_torch(self.used_ray, dtype=wp.int32)])
+        # every step a kernel: the iterations replay as one graph over padded point buffers
+        graph = (dev.type == "cuda") if _SURFACE_FIT_GRAPH is None else bool(_SURFACE_FIT_GRAPH)
+        self.padded = (graph and self.ne_kernel and (self.nearest_kernel or "nearest" not in self.passes)
+                       and (self.raycast and self.passes[-1] == "raycast"))
+        self.use_graph = self.padded and (dev.type != "cuda" or cuda_graphs_allowed())
+        self.capacity = 0
+        self.count = torch.zeros(1, dtype=torch.int32, device=dev)
+        self._graph = None
+        self._eager_runs = 0
+
+    @property
+    def needs_start_surface(self) -> bool:
+        """Whether the next :meth:`run` builds its ray mesh from ``v_start``."""
+        return self.raycast and (self.mesh is None or not self.padded)
+
+    def _bind_points(self, n: int) -> None:
+        """Point buffers for ``n`` points (padded: a capacity of at least ``n``; else exactly ``n``)
+        and the launches that read them, recorded again when they change."""
+        if self.padded:
+            if n <= self.capacity:
+                return
+            cap = max(_SURFACE_FIT_MIN_CAPACITY, 1 << (n - 1).bit_length())
+        else:
+            if n == self.capacity:
+                return
+            cap = n
+        fit, KS, W = self.fit, self.fit.KS, self.fit.W
+        dt, dev, f64 = torch.float64, self.out.device, wp.float64
+        self.capacity, self._graph, self._eager_runs = cap, None, 0
+        self.p64 = torch.zeros((cap, 3), dtype=dt, device=dev)
+        self.p32 = torch.zeros((cap, 3), dtype=torch.float32, device=dev)
+        p64_w, count_w = wp.from_torch(self.p64, dtype=wp.vec3d), wp.from_torch(self.count, dtype=wp.int32)
+        eye_w = wp.from_torch(self.eye, dtype=wp.vec3d)
+        if self.nearest_kernel and "nearest" in self.passes:
+            V = self.v.shape[0]
+            self.run_near = fit.record(KS.surface_nearest_pairs_kernel, V,
+                                       [wp.from_torch(self.v_buf, dtype=wp.vec3d), wp.from_torch(self.Q_buf, dtype=wp.mat33d),
+                                        W["R"], wp.from_torch(self.n_rest, dtype=wp.vec3d),
+                                        wp.from_torch(self.usable_i, dtype=wp.int32), p64_w, count_w, eye_w,
+                                        f64(self.radii[0]), f64(self.occluder)], self.n_out)
+        if not self.raycast:
+            return
+        self.hv = torch.empty((cap, 3), dtype=torch.int32, device=dev)
+        self.hb = torch.empty((cap, 3), dtype=dt, device=dev)
+        self.nf_ray = torch.empty((cap, 3), dtype=dt, device=dev)
+        self.r_ray = torch.empty(cap, dtype=dt, device=dev)
+        self.w_ray = torch.empty(cap, dtype=dt, device=dev)
+        self.r_jac_ray = torch.empty((15, cap), dtype=dt, device=dev)
+        ray_out = [wp.from_torch(self.hv, dtype=wp.vec3i), wp.from_torch(self.hb, dtype=wp.vec3d),
+                   wp.from_torch(self.nf_ray, dtype=wp.vec3d), wp.from_torch(self.r_ray, dtype=wp.float64),
+                   wp.from_torch(self.w_ray, dtype=wp.float64), wp.from_torch(self.used_ray, dtype=wp.int32)]
+        self.run_ray = fit.record(KS.surface_ray_pairs_kernel, cap,
+                                  [0 if self.mesh is None else self.mesh.id, eye_w,
+                                   wp.from_torch(self.p32, dtype=wp.vec3), p64_w, 100.0,
+                                   wp.from_torch(self.faces), wp.from_torch(self.v, dtype=wp.vec3d),
+                                   wp.from_torch(self.usable_i, dtype=wp.int32), f64(self.radii[0]),
+                                   f64(self.occluder), int(self.misses), count_w], ray_out)
+        self.run_posed_ray = fit.record(KS.surface_posed_used_kernel, (15, self.v.shape[0]), fit.posed_inputs(ray_out[5]),
+                                        [W["posed"]])
+        self.run_residual_ray = fit.record(KS.surface_pair_residual_kernel, (15, cap),
+                                           [W["posed"], ray_out[0], ray_out[1], p64_w, ray_out[2], ray_out[4]],
+                                           [wp.from_torch(self.r_jac_ray, dtype=wp.float64)])
+        if self.ne_kernel:
+            self.run_ne["raycast"] = fit.record_normal_equations(self.r_jac_ray, self.w_ray, self.r_ray, self.stats)
+            lanes = 32 if dev.type == "cuda" else 1
+            self.run_cost = wp.launch(KS.surface_ray_cost_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None,
+                                      device=fit.wdev, record_cmd=True,
+                                      inputs=[wp.from_torch(self.w_ray, dtype=wp.float64), count_w, lanes],
+                                      outputs=[wp.from_torch(self.out[22:23], dtype=wp.float64)])
+
+    def run(self, p: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor, eye: torch.Tensor,
+            mean: torch.Tensor, inv_var: torch.Tensor, v_start: torch.Tensor | None, *, final_cost: bool) -> tuple:
+        """The fit from the start ``(R, t, b)`` (also the pose prior's centre) on the points ``p``
+        (N, 3) float64; ``v_start`` (V, 3): the start's posed surface (the ray mesh of an unpadded
+        plan is built from it). Returns ``(R, t, bend, inliers, rms, final)`` (copies); ``final``:
+        with ``final_cost``, a ``raycast`` last pass and the normal equations' kernel, ``(posed
+        vertices (V, 3), cost ())`` of the result, the cost at the last cut-off as
+        :func:`fit_surface_bend`'s torch ray pairs give it (else ``None``)."""
+        fit = self.fit
+        n = int(p.shape[0])
+        self._bind_points(n)
+        start = torch.cat([R.reshape(9), t.reshape(3), b, self.out_init])
+        self.out[:22].copy_(start)
+        self.start_pose.copy_(start[:12])
+        self.mean.copy_(mean)
+        self.inv_var.copy_(inv_var)
+        self.eye.copy_(eye.reshape(1, 3))
+        self.p64[:n].copy_(p)
+        if self.raycast:
+            self.p32[:n].copy_(p)
+        self.count.fill_(n)
+        if self.needs_start_surface:  # the ray mesh built from the start's surface, as a fresh fit's
+            # (padded: once, then refitted every iteration: a graph holds the mesh's id)
+            self.mesh_points.copy_(v_start)
+            self.mesh = wp.Mesh(points=wp.from_torch(self.mesh_points, dtype=wp.vec3), indices=wp.from_torch(self.faces))
+            self.run_ray.set_param_by_name("mesh", self.mesh.id)
+            self._graph, self._eager_runs = None, 0
+        with_final = bool(final_cost) and self.raycast and self.ne_kernel and self.passes[-1] == "raycast"
+        with wp.ScopedStream(fit.stream, sync_enter=False):
+            if self.padded:
+                self._replay(with_final)
+                figures = None
+            else:
+                figures = self._iterate(with_final, self.p64)
+        if figures is not None:  # the torch normal equations' figures
+            self.out[20:22].copy_(torch.stack(figures))
+        out = self.out.clone()
+        final = (self.v.clone(), out[22]) if with_final else None
+        return out[:9].view(3, 3), out[9:12], out[12:20], out[20], out[21], final
+
+    def _replay(self, with_final: bool) -> None:
+        """The iterations on the padded buffers: launched on a capacity's first call (it loads the
+        modules), then captured once and replayed as one graph."""
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+            return
+        if self.use_graph and self._eager_runs > 0:
+            try:
+                with wp.ScopedCapture(device=self.fit.wdev, force_module_load=False) as capture:
+                    self._iterate(with_final, None)
+            except Exception as exc:  # launched directly from now on: slower, the same results
+                import warnings
+
+                self.use_graph = False
+                warnings.warn(f"surface fit: the CUDA graph capture of its iterations failed ({type(exc).__name__}: "
+                              f"{exc}); its kernels are launched directly (STICKWARP_CUDA_GRAPHS=0 skips the capture)",
+                              RuntimeWarning, stacklevel=3)
+            else:
+                self._graph = capture.graph
+                wp.capture_launch(self._graph)
+                return
+        self._eager_runs += 1
+        self._iterate(with_final, None)
+
+    def _iterate(self, with_final: bool, p: torch.Tensor | None) -> tuple | None:
+        """The passes' iterations (and with ``with_final`` the result's surface and cost); ``p``: the
+        points, for the torch pairing. Returns the torch normal equations' ``(inliers, rms)``, or
+        ``None`` where the figures kernel wrote them."""
+        fit, KS, W = self.fit, self.fit.KS, self.fit.W
+        dt, dev, f64 = torch.float64, self.out.device, wp.float64
+        R, V, v = fit.R, self.v.shape[0], self.v
+        inliers = torch.zeros((), dtype=dt, device=dev)
+        rms = torch.full((), float("nan"), dtype=dt, device=dev)
+        for radius, pairing in zip(self.radii, self.passes):
+            if self.ne_kernel:
+                self.run_prepare.set_param_by_name("refit_mesh", int(pairing == "raycast"))
+            self.run_deform.set_param_by_name("write_sections", int(pairing != "raycast"))
             if pairing == "raycast":
-                run_ray.set_param_by_name("radius", f64(radius))
-            elif nearest_kernel:
-                run_near.set_param_by_name("radius", f64(radius))
-            for _ in range(iterations_per_radius):
-                run_table1.launch()
-                run_deform.launch()
-                if run_prepare is not None:
-                    run_prepare.launch()
+                self.run_ray.set_param_by_name("radius", f64(radius))
+            elif self.nearest_kernel:
+                self.run_near.set_param_by_name("radius", f64(radius))
+            for _ in range(self.iterations):
+                self.run_table1.launch()
+                self.run_deform.launch()
+                if self.ne_kernel:
+                    self.run_prepare.launch()
                     fit._table15.launch()
                 else:
                     torch.mean(v, 0, keepdim=True, out=fit.centre)
                     fit.tables()
                 if pairing == "raycast":
-                    if run_prepare is None:
-                        mesh_buf.copy_(v)
-                    mesh_obj.refit()
-                    if run_prepare is None:
-                        used_ray.zero_()
-                    run_ray.launch()
-                    run_posed_ray.launch()
-                    run_residual_ray.launch()
-                    r, w, r_jac = r_ray, w_ray, r_jac_ray
-                elif nearest_kernel:
-                    run_near.launch()
-                    run_posed_near.launch()
-                    run_residual_near.launch()
-                    r, w, r_jac = nr, nw, n_jac
+                    if not self.ne_kernel:
+                        self.mesh_points.copy_(v)
+                    self.mesh.refit()
+                    if not self.ne_kernel:
+                        self.used_ray.zero_()
+                    self.run_ray.launch()
+                    self.run_posed_ray.launch()
+                    self.run_residual_ray.launch()
+                    r, w, r_jac = self.r_ray, self.w_ray, self.r_jac_ray
+                elif self.nearest_kernel:
+                    self.run_near.launch()
+                    self.run_posed_near.launch()
+                    self.run_residual_near.launch()
+                    r, w, r_jac = self.nr, self.nw, self.n_jac
                 else:
-                    n = ((R @ Q_buf[0]) @ n_rest[..., None])[..., 0]
-                    facing, fi, q, nf, r, u, ok = _nearest_pairs(v, n, usable, p, eye, radius, occluder_m)
+                    n = ((R @ self.Q_buf[0]) @ self.n_rest[..., None])[..., 0]
+                    facing, fi, q, nf, r, u, ok = _nearest_pairs(v, n, self.usable, p, self.eye[0], radius, self.occluder)
                     if fi is None:
                         break
                     w = torch.where(ok, (1.0 - u * u) ** 2, torch.zeros_like(u)).contiguous()
@@ -1116,34 +1267,44 @@ def _gauss_newton_kernels(rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.T
                                       wp.from_torch(q.contiguous(), dtype=wp.vec3d),
                                       wp.from_torch(nf.contiguous(), dtype=wp.vec3d), wp.from_torch(w, dtype=wp.float64)],
                               outputs=[wp.from_torch(r_jac, dtype=wp.float64)])
-                if pairing in run_ne:
-                    run_ne[pairing].launch()
-                    run_step.launch()
-                    run_figures.launch()
+                if pairing in self.run_ne:
+                    self.run_ne[pairing].launch()
+                    self.run_step.launch()
+                    self.run_figures.launch()
                     continue
                 fit.normal_equations(r_jac, w, r)
                 torch.sum(w, 0, keepdim=True, out=fit.wsum)
-                run_step.launch()
+                self.run_step.launch()
                 paired = fit.wsum[0] > 0
                 inliers = torch.where(paired, (w > 0).sum().to(dt), inliers)
                 rms = torch.where(paired, torch.sqrt((w * r * r).sum() / fit.wsum[0].clamp_min(1e-12)), rms)
-        final = None
-        if final_cost and mesh is not None and ne_kernel and passes[-1] == "raycast":
+        if with_final:
             # the result's surface and its cost: the same launches once more at the last cut-off
             # (instead of ~45 torch ops of ray pairs and a deform a fit)
-            cost = torch.empty(1, dtype=dt, device=dev)
-            lanes = 32 if dev.type == "cuda" else 1
-            run_deform.set_param_by_name("write_sections", 0)
-            run_ray.set_param_by_name("radius", f64(radii_m[-1]))
-            run_table1.launch()
-            run_deform.launch()
-            mesh_buf.copy_(v)
-            mesh_obj.refit()
-            run_ray.launch()
-            wp.launch(KS.surface_ray_cost_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None, device=fit.wdev,
-                      inputs=[wp.from_torch(w_ray, dtype=wp.float64), lanes], outputs=[wp.from_torch(cost, dtype=wp.float64)])
-            final = (v, cost[0])
-    return fit.R, fit.t, fit.b, inliers, rms, final
+            self.run_deform.set_param_by_name("write_sections", 0)
+            self.run_ray.set_param_by_name("radius", f64(self.radii[-1]))
+            self.run_prepare.set_param_by_name("refit_mesh", 1)
+            self.run_table1.launch()
+            self.run_deform.launch()
+            self.run_prepare.launch()
+            self.mesh.refit()
+            self.run_ray.launch()
+            self.run_cost.launch()
+        return None if self.ne_kernel else (inliers, rms)
+
+
+def _surface_fit_plan(key: tuple, held: tuple, make: "callable") -> _SurfaceFitPlan:
+    """The :class:`_SurfaceFitPlan` of ``key`` (the template's tensors' identities and the fit's
+    settings; ``held``: those tensors, kept with the plan so that no identity is reused while it
+    stands), made by ``make()`` on first use and kept in :data:`_SURFACE_FIT_PLANS`."""
+    key = (*key, _NEAREST_PAIRS_KERNEL, _NORMAL_EQUATIONS_KERNEL, _SURFACE_FIT_GRAPH)
+    plan = _SURFACE_FIT_PLANS.get(key)
+    if plan is None:
+        while len(_SURFACE_FIT_PLANS) >= _SURFACE_FIT_PLANS_MAX:
+            _SURFACE_FIT_PLANS.pop(next(iter(_SURFACE_FIT_PLANS)))
+        plan = _SURFACE_FIT_PLANS[key] = make()
+        plan._held = held
+    return plan
 
 
 def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, rotation: torch.Tensor,
@@ -1214,7 +1375,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         miss_vertices: (V,) bool, instead of ``miss_from_m``: the vertices whose faces pair the points
             past the outline (e.g. the blade away from its bottom edge, where the floor's points lie).
         use_kernels: each Gauss-Newton iteration's pairing (``raycast``), Jacobian and step as Warp
-            kernels (:func:`_gauss_newton_kernels`, ~25 torch ops an iteration instead of ~100);
+            kernels (:class:`_SurfaceFitPlan`, ~25 torch ops an iteration instead of ~100);
             ``False``: all torch ops, the reference (tests: the two agree to float rounding).
 
     Returns:
@@ -1228,10 +1389,11 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     from stickwarp.pipeline.refine import _within
 
     dt, dev = torch.float64, rest.device
+    rest_in, normals_in = rest, rest_normals
     rest = rest.to(dt)
     n_rest = rest_normals.to(dev, dt)
     R, t = rotation.to(dev, dt), translation.to(dev, dt)
-    R_start, t_start, c_rest = R.clone(), t.clone(), rest.mean(0)
+    R_start, t_start = R, t
     pose_inv_var = None
     if pose_rotation_sd_rad is not None or pose_translation_sd_m is not None:
         sr = float("inf") if pose_rotation_sd_rad is None else float(pose_rotation_sd_rad)
@@ -1240,41 +1402,81 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     b = bend.to(dev, dt)
     eye = viewpoint.to(dev, dt).reshape(3)
     p = points.to(dev, dt)
-    usable = torch.ones(rest.shape[0], dtype=torch.bool, device=dev)
-    if exclude_below_m is not None:
-        usable = rest[:, 2] >= exclude_below_m
-    misses = None if miss_from_m is None else rest[:, 2] >= miss_from_m
-    if miss_vertices is not None:
-        if miss_vertices.shape != (rest.shape[0],):
-            raise ValueError(f"fit_surface_bend: miss_vertices: expected ({rest.shape[0]},) bool, got "
-                             f"{tuple(miss_vertices.shape)}")
-        misses = miss_vertices.to(dev, torch.bool)
-    zero = torch.zeros(14, dtype=dt, device=dev)
+    if miss_vertices is not None and miss_vertices.shape != (rest.shape[0],):
+        raise ValueError(f"fit_surface_bend: miss_vertices: expected ({rest.shape[0]},) bool, got "
+                         f"{tuple(miss_vertices.shape)}")
+
+    def usable_and_misses() -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(V,) bool: the vertices a pair may use; (V,) bool or None: those whose faces pair a miss."""
+        usable = torch.ones(rest.shape[0], dtype=torch.bool, device=dev)
+        if exclude_below_m is not None:
+            usable = rest[:, 2] >= exclude_below_m
+        misses = None if miss_from_m is None else rest[:, 2] >= miss_from_m
+        if miss_vertices is not None:
+            misses = miss_vertices.to(dev, torch.bool)
+        return usable, misses
+
     arc = None if arc_m is None else arc_m.to(dev, dt)
-    v_start, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
-                                 arc_m=arc)
-    v_start = v_start @ R.T + t
+    posed_start: list[torch.Tensor] = []
+
+    def start_surface() -> torch.Tensor:
+        """(V, 3) the start's bent, posed surface (deformed once, on first use)."""
+        if not posed_start:
+            v0, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
+                                    arc_m=arc)
+            posed_start.append(v0 @ R.T + t)
+        return posed_start[0]
+
     if p.shape[0] and crop_m is not None:
-        p = p[_within(p, v_start, crop_m, 4096)]
+        p = p[_within(p, start_surface(), crop_m, 4096)]
     mean, inv_var = _bend_prior(b, knot_sd_m=knot_sd_m, curvature_sd_per_m=curvature_sd_per_m,
                                 slope_sd_per_m2=slope_sd_per_m2)
     if second_component_scale != 1.0:  # the bend out of the load's plane: held closer to zero
         inv_var = torch.cat([inv_var[:3], inv_var[3:6] / second_component_scale ** 2, inv_var[6:]])
-    inliers = torch.zeros((), dtype=dt, device=dev)
-    rms = torch.full((), float("nan"), dtype=dt, device=dev)
     passes = (association,) * len(radii_m) if isinstance(association, str) else tuple(association)
     if len(passes) != len(radii_m) or not set(passes) <= {"nearest", "raycast"}:
         raise ValueError(f"fit_surface_bend: association: expected 'nearest', 'raycast' or one of them per pass "
                          f"({len(radii_m)} passes), got {association!r}")
+    if "raycast" in passes and p.shape[0] >= 10 and faces is None:
+        raise ValueError("fit_surface_bend: association='raycast' needs the template's faces (F, 3)")
+    if p.shape[0] >= 10 and use_kernels:
+        settings = dict(passes=passes, radii_m=tuple(float(r) for r in radii_m),
+                        iterations_per_radius=int(iterations_per_radius), occluder_m=float(occluder_m),
+                        damping=float(damping), prior_scale_m=float(prior_scale_m),
+                        load_arc_m=None if load_arc_m is None else float(load_arc_m),
+                        load_curvature_sd_per_m=float(load_curvature_sd_per_m), length_m=float(length_m),
+                        reference_m=float(reference_m), table_samples=int(table_samples), min_gap_m=float(min_gap_m),
+                        misses=miss_from_m is not None or miss_vertices is not None)
+        plan_faces = faces if "raycast" in passes else None
+        key = (_tensor_key(rest_in), _tensor_key(normals_in), _tensor_key(arc_m), _tensor_key(plan_faces),
+               exclude_below_m, miss_from_m, _tensor_key(miss_vertices), pose_rotation_sd_rad, pose_translation_sd_m,
+               tuple(sorted(settings.items())))
+
+        def make_plan() -> _SurfaceFitPlan:
+            usable, misses = usable_and_misses()
+            usable_i = usable.to(torch.int32)  # bit 1: pairs a ray's hit; bit 2: a miss
+            if misses is not None:
+                usable_i = usable_i + 2 * misses.to(torch.int32)
+            return _SurfaceFitPlan(rest, n_rest, arc, usable_i, plan_faces, pose_inv_var=pose_inv_var, **settings)
+
+        plan = _surface_fit_plan(key, (rest_in, normals_in, arc_m, plan_faces, miss_vertices), make_plan)
+        R, t, b, inliers, rms, final = plan.run(p, R, t, b, eye, mean, inv_var,
+                                                start_surface() if plan.needs_start_surface else None, final_cost=True)
+        if final is not None:
+            return SurfaceFit(R, t, b, final[0], inliers, rms, final[1])
+    else:
+        inliers = torch.zeros((), dtype=dt, device=dev)
+        rms = torch.full((), float("nan"), dtype=dt, device=dev)
+    usable, misses = usable_and_misses()
+    c_rest = rest.mean(0)
+    zero = torch.zeros(14, dtype=dt, device=dev)
     if "raycast" in passes and p.shape[0] >= 10:
-        if faces is None:
-            raise ValueError("fit_surface_bend: association='raycast' needs the template's faces (F, 3)")
         from stickwarp.kernels import surface as KS
 
         wp.init()
         wdev = wp.device_from_torch(p.device)
         # the torch buffers stay referenced here: the Warp arrays share their memory
-        mesh_buf = v_start.float().contiguous()
+        mesh_buf = start_surface().float().contiguous()
         faces_buf = faces.to(dev, torch.int32).reshape(-1).contiguous()
         p_buf = p.float().contiguous()
         mesh_points = wp.from_torch(mesh_buf, dtype=wp.vec3)
@@ -1331,19 +1533,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 r = torch.where(found, dc, r)
                 ok = ok | take
             return hvc, hb, nf, r, ok
-    if p.shape[0] >= 10 and use_kernels:
-        R, t, b, inliers, rms, final = _gauss_newton_kernels(
-            rest, n_rest, arc, R, t, b, eye, p, usable, mean, inv_var, radii_m=radii_m, passes=passes,
-            iterations_per_radius=iterations_per_radius, occluder_m=occluder_m, damping=damping,
-            prior_scale_m=prior_scale_m, load_arc_m=load_arc_m, load_curvature_sd_per_m=load_curvature_sd_per_m,
-            pose_inv_var=pose_inv_var, R_start=R_start, t_start=t_start, c_rest=c_rest, length_m=length_m,
-            reference_m=reference_m, table_samples=table_samples, min_gap_m=min_gap_m,
-            mesh=(mesh, mesh_buf, p_wp, faces_wp) if "raycast" in passes else None, misses=misses,
-            final_cost=True)
-        if final is not None:
-            vb, cost = final
-            return SurfaceFit(R, t, b, vb, inliers, rms, cost)
-    elif p.shape[0] >= 10:
+    if p.shape[0] >= 10 and not use_kernels:
         for radius, pairing in zip(radii_m, passes):
             for _ in range(iterations_per_radius):
                 vb, Q = deform_template(rest, b, length_m=length_m, reference_m=reference_m,

@@ -570,3 +570,112 @@ def test_vertex_fit_plan_is_reused_and_its_results_are_copies(fused, device, mon
             next(iter(S._VERTEX_FIT_PLANS.values())).run(target, R1, t1, b1, torch.ones(rest.shape[0], dtype=torch.float64,
                                                                                         device=device),
                                                          b1, b1, 1, with_cost=True)
+
+
+def _plan_case(device):
+    """The kernel-iteration test's cloud (points, glove slab, clutter) and fit settings."""
+    rng = np.random.default_rng(5)
+    c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
+    g = c.g
+    mid = c.seen[(np.asarray(g.arc_s)[c.seen] > 0.5) & (np.asarray(g.arc_s)[c.seen] < 0.7)]
+    glove = c.eye + (c.dist[mid] - 0.03)[:, None] * c.ray[mid]
+    clutter = c.verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
+    cloud = torch.as_tensor(np.concatenate([c.points, glove, clutter]), device=device)
+    b0 = c.b_true.clone()
+    b0[:6] *= 0.8
+    R1, t1 = _offset_pose(c.R0, c.t0)
+    kw = dict(length_m=c.L, exclude_below_m=0.2, arc_m=c.arc, association=("nearest", "nearest", "raycast", "raycast"),
+              faces=c.faces, load_arc_m=c.L + 0.14, pose_rotation_sd_rad=0.05, pose_translation_sd_m=0.02,
+              second_component_scale=0.1, crop_m=None)
+    return c, cloud, b0, R1, t1, torch.as_tensor(c.eye, device=device), kw
+
+
+def _same_fit(a, b) -> None:
+    for name in ("rotation", "translation", "bend", "vertices", "inliers", "residual_rms_m", "cost"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert torch.equal(x, y), (name, x, y)
+
+
+def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypatch):
+    """The surface fit's plan with every step a kernel (the CUDA defaults, forced here): its points
+    in padded buffers with a device-side count and a call's iterations replayed as one graph (Warp's
+    CPU graphs on the CPU) give exactly what a plan sized to each call's points gives, launched: for
+    the same cloud again (the replay), a smaller one (the stale tail past the count must not pair:
+    checked to fail when the kernels ignore the count), another start, and a cloud past the capacity
+    (new buffers, captured again); and the results are copies."""
+    monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", True)
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", True)
+    monkeypatch.setattr(S, "_SURFACE_FIT_MIN_CAPACITY", 1024)
+    c, cloud, b0, R1, t1, view, kw = _plan_case(device)
+    assert 700 < cloud.shape[0] <= 1024
+    S._SURFACE_FIT_PLANS.clear()
+
+    def fit(points, R, t, graph: bool):
+        monkeypatch.setattr(S, "_SURFACE_FIT_GRAPH", graph)
+        return S.fit_surface_bend(points, c.rest, c.normals, R, t, b0, view, **kw)
+
+    plan_of = lambda: next(p for k, p in S._SURFACE_FIT_PLANS.items() if k[-1] is True)  # noqa: E731
+    first = fit(cloud, R1, t1, True)
+    plan = plan_of()
+    assert plan.padded and plan.capacity == 1024 and plan._graph is None
+    second = fit(cloud, R1, t1, True)
+    assert plan._graph is not None  # captured on the second call, then replayed
+    third = fit(cloud, R1, t1, True)
+    reference = fit(cloud, R1, t1, False)
+    assert not next(p for k, p in S._SURFACE_FIT_PLANS.items() if k[-1] is False).padded
+    for got in (first, second, third):
+        _same_fit(got, reference)
+    assert not torch.equal(first.bend, b0)  # it moved
+    # fewer points: the tail past the count holds the last call's
+    small = cloud[:600]
+    _same_fit(fit(small, R1, t1, True), fit(small, R1, t1, False))
+    assert plan._graph is not None and plan.capacity == 1024
+    # another start (and pose prior centre)
+    R2, t2 = _offset_pose(R1, t1)
+    _same_fit(fit(cloud, R2, t2, True), fit(cloud, R2, t2, False))
+    # past the capacity: new buffers, launched, then captured again
+    more = torch.cat([cloud, cloud[:400] + 0.001])
+    got = fit(more, R1, t1, True)
+    assert plan.capacity == 2048 and plan._graph is None
+    _same_fit(got, fit(more, R1, t1, False))
+    _same_fit(fit(more, R1, t1, True), got)
+    assert plan._graph is not None
+    # copies: a later call leaves an earlier result as it was
+    kept = first.bend.clone()
+    fit(cloud, R2, t2, True)
+    assert torch.equal(first.bend, kept)
+    # and the fit agrees with the all-torch reference (as test_kernel_iterations_match_the_torch_reference)
+    monkeypatch.setattr(S, "_SURFACE_FIT_GRAPH", None)
+    ref = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, use_kernels=False, **kw)
+    assert float((first.bend - ref.bend).abs().max()) < 1e-7
+    S._SURFACE_FIT_PLANS.clear()
+
+
+def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkeypatch):
+    """A graph capture that raises (forced here) makes the plan warn and launch its kernels
+    directly from then on, with the same results."""
+    monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", True)
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", True)
+    monkeypatch.setattr(S, "_SURFACE_FIT_GRAPH", True)
+    c, cloud, b0, R1, t1, view, kw = _plan_case(device)
+    S._SURFACE_FIT_PLANS.clear()
+    first = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
+
+    class Refused:
+        def __init__(self, *a, **k):
+            pass
+
+        def __enter__(self):
+            raise RuntimeError("no capture here")
+
+        def __exit__(self, *exc):
+            return False
+
+    monkeypatch.setattr(S.wp, "ScopedCapture", Refused)
+    with pytest.warns(RuntimeWarning, match="graph capture of its iterations failed"):
+        second = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
+    plan = next(iter(S._SURFACE_FIT_PLANS.values()))
+    assert not plan.use_graph and plan._graph is None
+    _same_fit(first, second)
+    _same_fit(first, S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw))
+    S._SURFACE_FIT_PLANS.clear()
