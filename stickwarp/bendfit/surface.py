@@ -519,11 +519,26 @@ def _fold(R: torch.Tensor, t: torch.Tensor, centre: torch.Tensor, delta: torch.T
 
 def _bend_prior(bend0: torch.Tensor, *, knot_sd_m: float, curvature_sd_per_m: float, slope_sd_per_m2: float
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(mean (8,), inverse variances (8,)) of the weak Gaussian prior on the bend."""
+    """(mean (8,), inverse variances (8,)) of the weak Gaussian prior on the bend. The inverse
+    variances (and the mean's zeros) are made once per settings and device: the same tensor each
+    call, not to be written."""
     dt, dev = bend0.dtype, bend0.device
-    mean = torch.cat([torch.zeros(6, dtype=dt, device=dev), bend0[_KNOTS]])
-    sd = torch.tensor([curvature_sd_per_m, slope_sd_per_m2, slope_sd_per_m2] * 2 + [knot_sd_m] * 2, dtype=dt, device=dev)
-    return mean, 1.0 / (sd * sd)
+    key = (dt, str(dev), float(curvature_sd_per_m), float(slope_sd_per_m2), float(knot_sd_m))
+    const = _BEND_PRIORS.get(key)
+    if const is None:
+        if len(_BEND_PRIORS) >= 16:
+            _BEND_PRIORS.pop(next(iter(_BEND_PRIORS)))
+        sd = torch.tensor([curvature_sd_per_m, slope_sd_per_m2, slope_sd_per_m2] * 2 + [knot_sd_m] * 2, dtype=dt,
+                          device=dev)
+        const = _BEND_PRIORS[key] = (torch.zeros(6, dtype=dt, device=dev), 1.0 / (sd * sd))
+    return torch.cat([const[0], bend0[_KNOTS]]), const[1]
+
+
+#: :func:`_bend_prior`'s constants by settings and device
+_BEND_PRIORS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+#: :func:`fit_surface_bend`'s inverse variances with the second component scaled, by the prior's
+#: (held) and the scale
+_SCALED_PRIORS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
 
 
 def _clamp_knots(bend: torch.Tensor, length_m: float, min_gap_m: float) -> torch.Tensor:
@@ -766,6 +781,17 @@ class _KernelFit:
         torch.matmul(Jw.T, r, out=self.g)
 
 
+def _input_changed(last_inputs: dict, name: str, x: torch.Tensor) -> bool:
+    """Whether a plan's input ``name`` differs from its last call's (another tensor, or written
+    since); ``last_inputs`` holds the tensor, so its identity is not reused."""
+    key = (x.data_ptr(), x._version, tuple(x.shape), x.dtype)
+    last = last_inputs.get(name)
+    if last is not None and last[0] is x and last[1] == key:
+        return False
+    last_inputs[name] = (x, key)
+    return True
+
+
 class _VertexFitPlan:
     """:func:`fit_to_vertices`' kernel state and recorded launches for one template, kept across
     calls (the pipeline makes six a frame on the same template: each built its :class:`_KernelFit`
@@ -869,15 +895,9 @@ class _VertexFitPlan:
         return fit.R.clone(), fit.t.clone(), fit.b.clone()
 
     def _changed(self, name: str, x: torch.Tensor) -> bool:
-        """Whether input ``name`` differs from the last call's (another tensor, or written since):
-        the candidates of one call share their target, weights and prior (the tensor is held, so
-        its identity is not reused)."""
-        key = (x.data_ptr(), x._version, tuple(x.shape), x.dtype)
-        last = self._last_inputs.get(name)
-        if last is not None and last[0] is x and last[1] == key:
-            return False
-        self._last_inputs[name] = (x, key)
-        return True
+        """Whether input ``name`` differs from the last call's (the candidates of one call share
+        their target, weights and prior): :func:`_input_changed`."""
+        return _input_changed(self._last_inputs, name, x)
 
     def _iterate(self, iterations: int, with_cost: bool) -> None:
         """``iterations`` fused iterations on the plan's buffers (and the result's evaluation):
@@ -1083,6 +1103,7 @@ class _SurfaceFitPlan:
         self.count = torch.zeros(1, dtype=torch.int32, device=dev)
         self._graph = None
         self._eager_runs = 0
+        self._last_inputs: dict[str, tuple[torch.Tensor, tuple]] = {}
 
     @property
     def needs_start_surface(self) -> bool:
@@ -1159,8 +1180,10 @@ class _SurfaceFitPlan:
         self.out[:22].copy_(start)
         self.start_pose.copy_(start[:12])
         self.mean.copy_(mean)
-        self.inv_var.copy_(inv_var)
-        self.eye.copy_(eye.reshape(1, 3))
+        if _input_changed(self._last_inputs, "inv_var", inv_var):  # (the prior's: one tensor a setting)
+            self.inv_var.copy_(inv_var)
+        if _input_changed(self._last_inputs, "eye", eye):
+            self.eye.copy_(eye.reshape(1, 3))
         self.p64[:n].copy_(p)
         if self.raycast:
             self.p32[:n].copy_(p)
@@ -1432,7 +1455,14 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     mean, inv_var = _bend_prior(b, knot_sd_m=knot_sd_m, curvature_sd_per_m=curvature_sd_per_m,
                                 slope_sd_per_m2=slope_sd_per_m2)
     if second_component_scale != 1.0:  # the bend out of the load's plane: held closer to zero
-        inv_var = torch.cat([inv_var[:3], inv_var[3:6] / second_component_scale ** 2, inv_var[6:]])
+        key = (id(inv_var), float(second_component_scale))
+        scaled = _SCALED_PRIORS.get(key)
+        if scaled is None or scaled[0] is not inv_var:  # (held: the identity is not reused)
+            if len(_SCALED_PRIORS) >= 16:
+                _SCALED_PRIORS.pop(next(iter(_SCALED_PRIORS)))
+            scaled = _SCALED_PRIORS[key] = (inv_var, torch.cat([inv_var[:3], inv_var[3:6] / second_component_scale ** 2,
+                                                                 inv_var[6:]]))
+        inv_var = scaled[1]
     passes = (association,) * len(radii_m) if isinstance(association, str) else tuple(association)
     if len(passes) != len(radii_m) or not set(passes) <= {"nearest", "raycast"}:
         raise ValueError(f"fit_surface_bend: association: expected 'nearest', 'raycast' or one of them per pass "

@@ -55,6 +55,19 @@ class _Tracking:
     prev_bent_template_frame: torch.Tensor | None = None
 
 
+def _read_figures(values: dict[str, torch.Tensor]) -> dict[str, float]:
+    """0-d device tensors (any dtypes) as floats through float32, in one host read: one stack per
+    dtype rather than a cast per value (on CUDA each is a launch, ~16 of them a frame)."""
+    groups: dict[torch.dtype, list[str]] = {}
+    for key, v in values.items():
+        groups.setdefault(v.dtype, []).append(key)
+    order = [key for keys in groups.values() for key in keys]
+    parts = [torch.stack([values[key].reshape(()) for key in keys]).float() for keys in groups.values()]
+    read = (parts[0] if len(parts) == 1 else torch.cat(parts)).cpu().numpy() if parts else ()
+    got = dict(zip(order, (float(v) for v in read)))
+    return {key: got[key] for key in values}
+
+
 class Pipeline:
     """The stages of one shot, in order, and the tracking state between frames.
 
@@ -553,8 +566,7 @@ class Pipeline:
             frame.data["skeleton_input"] = wp.to_torch(self.skeleton.pruner.skeleton_input)[:n]
             curve = self.curve.run(frame.data["skeleton"])
         quality = {**self.skeleton.quality(), **self.curve.quality()}
-        values = torch.stack([v.float().reshape(()) for v in quality.values()]).cpu().numpy()
-        frame.quality.update({k: float(v) for k, v in zip(quality, values)})
+        frame.quality.update(_read_figures(quality))
         if frame.quality.get("curve_ok", 1.0) < 0.5:
             frame.fail("curve_failed", "too few skeleton points along the shaft to fit the bend curve")
             return
