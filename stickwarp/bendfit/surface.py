@@ -421,7 +421,7 @@ def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m
     dt, dev = b0.dtype, b0.device
     st, sb, turn = knots_turn
     sl, L = max(float(load_arc_m), sb + 1e-3), float(length_m)
-    b = b0.clone()
+    values = []
     for comp in range(2):
         if profile == "cantilever":  # kappa = k0 (s_L - s) / (s_L - s_t) below the top knot
             unit = ((sl - st) ** 2 - (sl - L) ** 2) / (2.0 * (sl - st))
@@ -433,8 +433,8 @@ def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m
             kp = turn[comp] / unit
             slope = kp / (sb - st)
             a, c = slope * (reference_m - st), -slope - kp / (sl - sb)
-        b[3 * comp:3 * comp + 3] = torch.tensor([a, slope, c], dtype=dt, device=dev)
-    return b
+        values += [a, slope, c]
+    return torch.tensor(values + [st, sb], dtype=dt, device=dev)  # (the knots as read: b0's, exactly)
 
 
 def _overlay(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
