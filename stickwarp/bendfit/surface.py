@@ -873,7 +873,7 @@ class _VertexFitPlan:
             self.ww.copy_(w.repeat_interleave(3))
         fresh_target = self._changed("target", target)
         target = target.reshape(1, V, 3)
-        with wp.ScopedStream(fit.stream, sync_enter=False):
+        with wp.ScopedStream(_warp_target(fit.device)[1], sync_enter=False):  # torch's stream now (a plan outlives one)
             if self.fused:
                 if fresh_target:
                     self.target.copy_(target[0])
@@ -1195,7 +1195,7 @@ class _SurfaceFitPlan:
             self.run_ray.set_param_by_name("mesh", self.mesh.id)
             self._graph, self._eager_runs = None, 0
         with_final = bool(final_cost) and self.raycast and self.ne_kernel and self.passes[-1] == "raycast"
-        with wp.ScopedStream(fit.stream, sync_enter=False):
+        with wp.ScopedStream(_warp_target(fit.device)[1], sync_enter=False):  # torch's stream now (a plan outlives one)
             if self.padded:
                 self._replay(with_final)
                 figures = None

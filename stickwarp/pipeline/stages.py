@@ -659,6 +659,7 @@ class Pipeline:
                                             "profile_load_arc_m": profile_load_arc}
         fits = [S.fit_surface_bend(points, rest, self._rest_normals, Rk, tk, bk, self.viewpoint, **kwargs)
                 for Rk, tk, bk in starts]
+        frame.data["surface_fits"] = fits  # every start's result, by reference (for on_frame's analyses)
         if len(fits) > 1:
             costs = torch.stack([f.cost for f in fits])
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))

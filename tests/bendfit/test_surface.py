@@ -235,7 +235,17 @@ def test_scaled_start_keeps_the_surface_in_place_and_scales_the_curvature(device
     assert abs(float(torch.det(R2)) - 1.0) < 1e-9
 
 
-def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch):
+@pytest.fixture
+def one_stream(device):
+    """The test on one fresh CUDA stream shared by torch and Warp, as the frame loop runs
+    (:func:`stickwarp.device.shared_stream`; torch's legacy default stream cannot be captured)."""
+    from stickwarp.device import shared_stream
+
+    with shared_stream(device):
+        yield
+
+
+def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch, one_stream):
     """The fused plan's second call of an iteration count is captured (CUDA) and gives what the
     first, launched, call gave; where a capture fails (on the CPU: graphs forced on and a capture
     that raises) the plan warns and launches directly, with the same results."""
@@ -596,7 +606,7 @@ def _same_fit(a, b) -> None:
         assert torch.equal(x, y), (name, x, y)
 
 
-def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypatch):
+def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypatch, one_stream):
     """The surface fit's plan with every step a kernel (the CUDA defaults, forced here): its points
     in padded buffers with a device-side count and a call's iterations replayed as one graph (Warp's
     CPU graphs on the CPU) give exactly what a plan sized to each call's points gives, launched: for
@@ -651,7 +661,7 @@ def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypa
     S._SURFACE_FIT_PLANS.clear()
 
 
-def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkeypatch):
+def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkeypatch, one_stream):
     """A graph capture that raises (forced here) makes the plan warn and launch its kernels
     directly from then on, with the same results."""
     monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", True)
