@@ -309,9 +309,8 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
     On CUDA the curve stage is host-bound (~30 us a torch op on the H200): its op count is its time,
     and this counts it on any machine. ``cuda_paths``: the CUDA defaults' kernel paths forced on a
     CPU run (the surface fit's nearest pairs, normal equations and fused vertex plan, the refine and
-    skin kernels, the surface fit's graph plan: Warp's CPU graphs replay it), so a CPU count is the
-    CUDA path's but for the other CUDA graphs: what CUDA replays as one graph (the vertex plan's
-    iterations, the skeleton's) counts its launches here. Returns ``{"frames", "torch_per_frame",
+    skin kernels), so a CPU count is the CUDA path's but for its CUDA graphs: what CUDA replays as
+    one graph (the vertex plan's iterations, the skeleton's) counts its launches here. Returns ``{"frames", "torch_per_frame",
     "warp_calls_per_frame" (launches and recordings), "torch_top", "warp_top": ["calls a frame  where", ...]}``.
     """
     import collections
@@ -360,7 +359,7 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
         return call
 
     if cuda_paths:
-        for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED", "_SURFACE_FIT_GRAPH"):
+        for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED"):
             patch(S, flag, True)
         patch(RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True))
         try:

@@ -969,8 +969,12 @@ def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m
 
 
 #: :func:`fit_surface_bend`'s iterations replayed as one CUDA graph a call (:class:`_SurfaceFitPlan`,
-#: the points in padded buffers): ``None`` on CUDA when every step is a kernel; True / False force it
-#: (tests: the CPU replays Warp's CPU graphs)
+#: the points in padded buffers): off by default (``None``), True forces it (tests: the CPU replays
+#: Warp's CPU graphs, bit-equal to the launched path over whole shots). On the H200 (2026-12-22) the
+#: replays matched the launched fit on a test cloud, but in the frame loop the pipeline lost frames
+#: (20/24 ok against 24/24, generated slap seed 0; a test saw one element of a result zeroed after
+#: later calls): something the graph holds is written after it is freed (suspect: the ray mesh's
+#: refit inside the capture). To be found on a GPU before it is turned on.
 _SURFACE_FIT_GRAPH: bool | None = None
 #: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
 _SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
@@ -990,12 +994,14 @@ class _SurfaceFitPlan:
     The pipeline makes two fits a frame on one template: each built its buffers, its ray mesh and
     ~170 recorded launches again (~30 torch ops of set-up, ~0.2 ms of host time a recorded launch on
     the H200). A plan allocates and records once; a call copies its start, prior, viewpoint and
-    points into the plan's buffers. With every step a kernel (CUDA: the defaults) the points live
-    in buffers of a capacity (padded, a device-side count: the kernels skip the tail, so the sums
-    are those of the live points) and a call's iterations and result cost are **one CUDA graph**
-    (captured on the second call of a capacity; a failed capture warns and launches directly).
-    Otherwise (the CPU's torch pairing and normal equations) the buffers are sized to each call's
-    points and the ray mesh is built from the call's start, as a fresh fit would."""
+    points into the plan's buffers, and the ray mesh is built from the call's start, as a fresh
+    fit's (the buffers that hold the points are sized to each call's, their launches recorded again).
+
+    With :data:`_SURFACE_FIT_GRAPH` (every step a kernel; off by default: see there) the points live
+    in buffers of a capacity instead (padded, a device-side count: the kernels skip the tail, so
+    the sums are those of the live points), the mesh is built once and refitted, and a call's
+    iterations and result cost are **one graph** (captured on the second call of a capacity; a
+    failed capture warns and launches directly)."""
 
     def __init__(self, rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, usable_i: torch.Tensor,
                  faces: torch.Tensor | None, *, passes: tuple[str, ...], radii_m: tuple[float, ...],
@@ -1095,7 +1101,7 @@ class _SurfaceFitPlan:
                                          outputs=[W["centre"], W["bends15"], wp.from_torch(self.mesh_points, dtype=wp.vec3),
                                                   wp.from_torch(self.used_ray, dtype=wp.int32)])
         # every step a kernel: the iterations replay as one graph over padded point buffers
-        graph = (dev.type == "cuda") if _SURFACE_FIT_GRAPH is None else bool(_SURFACE_FIT_GRAPH)
+        graph = bool(_SURFACE_FIT_GRAPH)  # (None: off, see _SURFACE_FIT_GRAPH)
         self.padded = (graph and self.ne_kernel and (self.nearest_kernel or "nearest" not in self.passes)
                        and (self.raycast and self.passes[-1] == "raycast"))
         self.use_graph = self.padded and (dev.type != "cuda" or cuda_graphs_allowed())
