@@ -30,10 +30,16 @@ object of name -> ``fit_surface_bend`` keyword overrides; prints each variant's 
 
 ``ops`` (a command of this file): the host-side launches a frame inside one stage (torch calls that
 may launch a kernel, Warp launches), by the function that makes them; on a CPU run the CUDA defaults'
-kernel paths are forced, so a machine without a GPU counts the CUDA path (whose curve stage is
-host-bound: its time is its launch count)::
+kernel paths are forced, so a machine without a GPU counts the CUDA path (its curve stage was
+host-bound until session 11: its time was its launch count)::
 
     python perf/benchmarks/pipeline.py ops --shot slap --seed 0 --frames 7 --root /tmp/sw [--stage curve]
+
+``kernels`` (CUDA): the Warp kernels' GPU time a frame inside one stage, by kernel (CUDA graphs off).
+On the H100 (session 12) the curve stage's host waited ~55 of its 91 ms at syncs, i.e. on the GPU
+time of the kernels it had queued: this says which::
+
+    python perf/benchmarks/pipeline.py kernels --device cuda --shot slap --seed 0 --frames 20 --root /tmp/sw
 
 ``accuracy`` (a command of this file, not a timed benchmark): generates shots (slap and wrist,
 several seeds, the generator's occlusion and clutter on), runs the pipeline, and prints the
@@ -399,6 +405,63 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
             "warp_top": [f"{v / n:7.1f} {k}" for k, v in warp_counts.most_common(top)]}
 
 
+def kernels(shot: str, seed: int, frames: int, device: str, root: Path, config_file: Path | None = None,
+            load_profile: str = "cantilever", *, stage: str = "curve", from_frame: int = 8, top: int = 25) -> dict:
+    """CUDA: the GPU time of the Warp kernels (and memsets, copies) a frame inside one stage, by
+    kernel (Warp's activity timing, :func:`harness.warp_kernel_profile`'s), beside the stage's wall
+    clock. A stage whose host waits at its syncs (``torch.as_tensor`` of the pose, ``.cpu()``, an
+    argmin read) is bound by the GPU time of what it queued: this says which kernels. CUDA graphs
+    are turned off for the run (``STICKWARP_CUDA_GRAPHS=0``: a graph's nodes would be timed as one);
+    torch's own kernels are not seen. Returns ``{"frames", "gpu_ms_per_frame", "wall_ms_per_frame",
+    "by_kernel": ["ms a frame  launches a frame  kernel", ...]}`` (empty on the CPU)."""
+    import collections
+    import os
+
+    import warp as wp
+
+    from stickwarp.pipeline import run_shot
+    from stickwarp.pipeline import stages as stages_mod
+
+    os.environ["STICKWARP_CUDA_GRAPHS"] = "0"
+    per: collections.Counter = collections.Counter()
+    count: collections.Counter = collections.Counter()
+    state = {"frames": 0, "gpu": 0.0, "wall": 0.0}
+    cuda = str(device).startswith("cuda")
+    original = getattr(stages_mod.Pipeline, f"_{stage}")
+
+    def wrapped(self, frame, *a, **k):
+        if frame.index < from_frame or not cuda:
+            return original(self, frame, *a, **k)
+        import torch
+
+        torch.cuda.synchronize(device)
+        start = time.perf_counter()
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMSET | wp.TIMING_MEMCPY)
+        try:
+            return original(self, frame, *a, **k)
+        finally:
+            results = wp.timing_end(synchronize=True)
+            state["wall"] += (time.perf_counter() - start) * 1e3
+            state["frames"] += 1
+            for r in results:
+                key = r.name.replace("forward kernel ", "").rsplit("_", 1)[0]
+                per[key] += r.elapsed
+                count[key] += 1
+                state["gpu"] += r.elapsed
+
+    setattr(stages_mod.Pipeline, f"_{stage}", wrapped)
+    try:
+        name, shot_dir, _ = _generated(shot, seed, frames, device, root, load_profile)
+        run_shot(shot_dir, root / f"{name}_kernels", device=device, config=_config_file(config_file))
+    finally:
+        setattr(stages_mod.Pipeline, f"_{stage}", original)
+        os.environ.pop("STICKWARP_CUDA_GRAPHS", None)
+    n = max(state["frames"], 1)
+    return {"frames": state["frames"], "gpu_ms_per_frame": round(state["gpu"] / n, 3),
+            "wall_ms_per_frame": round(state["wall"] / n, 3),
+            "by_kernel": [f"{per[k] / n:8.3f} ms {count[k] / n:6.1f}  {k}" for k, _ in per.most_common(top)]}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -433,6 +496,10 @@ def main(argv: list[str] | None = None) -> int:
     op.add_argument("--from-frame", type=int, default=3, help="count from this frame on")
     op.add_argument("--no-cuda-paths", action="store_true", help="count the device's own paths (default on a CPU "
                     "run: the CUDA defaults' kernel paths forced)")
+    kp = sub.add_parser("kernels", parents=[one_shot], help="CUDA: the Warp kernels' GPU time a frame inside one stage")
+    kp.add_argument("--stage", default="curve", choices=list(STAGES))
+    kp.add_argument("--from-frame", type=int, default=8, help="time from this frame on")
+    kp.add_argument("--top", type=int, default=25)
     args = p.parse_args(argv)
     import warp as wp
 
@@ -458,6 +525,13 @@ def main(argv: list[str] | None = None) -> int:
         args.root.mkdir(parents=True, exist_ok=True)
         print(json.dumps(ops(args.shot, args.seed, args.frames, device, args.root, args.config, args.load_profile,
                              stage=args.stage, from_frame=args.from_frame, cuda_paths=not args.no_cuda_paths), indent=1))
+        return 0
+    if args.command == "kernels":
+        import json
+
+        args.root.mkdir(parents=True, exist_ok=True)
+        print(json.dumps(kernels(args.shot, args.seed, args.frames, device, args.root, args.config, args.load_profile,
+                                 stage=args.stage, from_frame=args.from_frame, top=args.top), indent=1))
         return 0
     if args.command == "diagnose":
         args.root.mkdir(parents=True, exist_ok=True)
