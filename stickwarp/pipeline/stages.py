@@ -55,6 +55,19 @@ class _Tracking:
     prev_bent_template_frame: torch.Tensor | None = None
 
 
+def _pose_to_device(pose: np.ndarray, dtype: torch.dtype, device: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(R (3, 3), t (3,))`` of a host (4, 4) pose on ``device`` in ``dtype``: on CUDA one copy from
+    pinned memory, not waited for (``torch.as_tensor`` from pageable memory waits until the stream
+    has run everything queued before it: ~1.8 ms a call in the H100 curve stage, 9 calls a frame)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    flat = np.concatenate([pose[:3, :3].reshape(9), pose[:3, 3]])
+    if str(device).startswith("cuda"):
+        x = torch.from_numpy(flat).to(dtype).pin_memory().to(device, non_blocking=True)
+    else:
+        x = torch.as_tensor(flat, dtype=dtype, device=device)
+    return x[:9].view(3, 3), x[9:]
+
+
 def _read_figures(values: dict[str, torch.Tensor]) -> dict[str, float]:
     """0-d device tensors (any dtypes) as floats through float32, in one host read: one stack per
     dtype rather than a cast per value (on CUDA each is a launch, ~16 of them a frame)."""
@@ -230,8 +243,7 @@ class Pipeline:
         if frame.index - tr.index > max(1, run.reacquire_window_frames):
             return None
         pose = np.asarray(tr.pose)
-        R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
-        t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
+        R, t = _pose_to_device(pose, torch.float32, self.device)
         sub = self._shaft_subsample if shaft_only else self._surface_subsample
         surface = tr.bent_template_frame[sub] @ R.T + t
         pts = frame.points
@@ -331,8 +343,7 @@ class Pipeline:
                 D = np.linalg.matrix_power(self._frame_motion(tr), gap)
                 if run.predict_twist is False:
                     D = self._without_twist(D)
-                Dr = torch.as_tensor(D[:3, :3], dtype=source.dtype, device=source.device)
-                Dt = torch.as_tensor(D[:3, 3], dtype=source.dtype, device=source.device)
+                Dr, Dt = _pose_to_device(D, source.dtype, source.device)
                 source = source @ Dr.T + Dt
             source = source.contiguous()
         seed = self.config.align.seed + frame.index
@@ -388,8 +399,7 @@ class Pipeline:
             frame.fail("tracking_lost", f"ICP fitness {fitness:.3f} under {self.config.align.lost_fitness:g} x "
                                         f"{self.reference_fitness:.3f} (the fitness after the last global alignment)")
             return
-        R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
-        t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
+        R, t = _pose_to_device(pose, torch.float32, self.device)
         src = source if source is not None else (gsrc if gsrc is not None else self.rest_surface)
         aligned = src @ R.T + t
         if D is not None and result.mode == "track":
@@ -405,7 +415,7 @@ class Pipeline:
                 # to the last frame's bend with an amplitude fitted with the pose, so a bend that grew
                 # since (5-6 deg a frame on generated slap shots at 275 fps) moves the blade back into
                 # the skeleton's gate instead of turning the rigid pose by 9-11 deg
-                Rw = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
+                Rw = _pose_to_device(pose, torch.float64, self.device)[0]
                 modes = self.bend_modes[list(run.bend_mode_axes)] @ Rw.T
                 Rc, tc, inliers, amp = refine_visible(frame.data["motion_points"], aligned, normals, self.viewpoint,
                                                       radii_m=run.refine_visible_radii_m,
@@ -468,8 +478,7 @@ class Pipeline:
         moves the blade further than the gate around the last frame's bend reaches."""
         run = self.config.run
         pose = np.asarray(frame.data["pose"])
-        R = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
-        t = torch.as_tensor(pose[:3, 3], dtype=torch.float64, device=self.device)
+        R, t = _pose_to_device(pose, torch.float64, self.device)
         bent = frame.data["aligned_vertices"].to(torch.float64)
         straight = self.rest_surface.to(torch.float64) @ R.T + t
         delta = bent - straight
@@ -537,7 +546,7 @@ class Pipeline:
         # than the skeleton's gate around the last frame's bent template reaches)
         frame.data["aligned_icp"] = frame.data["aligned_vertices"]  # the alignment's, before the passes
         for _ in range(self.config.run.bend_passes):
-            R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
+            R = _pose_to_device(frame.data["pose"], torch.float64, self.device)[0]
             bent = self.skin(curve, R)
             frame.data["aligned_vertices"] = bent
             frame.data["skeleton"] = self.skeleton.run(frame.data["skeleton_points"], bent)
@@ -551,7 +560,7 @@ class Pipeline:
             from stickwarp.pipeline.refine import refine_visible
 
             run = self.config.run
-            R = torch.as_tensor(np.asarray(frame.data["pose"])[:3, :3], dtype=torch.float64, device=self.device)
+            R = _pose_to_device(frame.data["pose"], torch.float64, self.device)[0]
             bent = self.skin(curve, R)
             Rc, tc, _ = refine_visible(frame.data["motion_points"], bent, self._normals(bent), self.viewpoint,
                                        radii_m=run.refine_bent_radii_m, occluder_m=run.refine_occluder_m)
@@ -592,8 +601,7 @@ class Pipeline:
 
         run = self.config.run
         pose = np.asarray(frame.data["pose"], dtype=np.float64)
-        R0 = torch.as_tensor(pose[:3, :3], dtype=torch.float64, device=self.device)
-        t0 = torch.as_tensor(pose[:3, 3], dtype=torch.float64, device=self.device)
+        R0, t0 = _pose_to_device(pose, torch.float64, self.device)
         skin = self.skin(curve, R0).double()
         rest = self._rest_surface64
         rest_sub = self._rest_sub64  # the skin is smooth: a few hundred vertices fix its parameters
@@ -729,8 +737,7 @@ class Pipeline:
         nodes = wp.to_torch(self.bender.solver.x)
         frame.data["surface_vertices"] = surface
         frame.data["bent_nodes"] = nodes
-        R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
-        t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
+        R, t = _pose_to_device(pose, torch.float32, self.device)
         consecutive = tr.pose is not None and tr.index == frame.index - 1
         tr.prev_pose = tr.pose if consecutive else None
         tr.prev_bent_template_frame = tr.bent_template_frame if consecutive else None
@@ -944,8 +951,7 @@ class Pipeline:
         if "pose" in arrays and "surface_vertices" in arrays:
             pose = np.asarray(arrays["pose"], dtype=np.float64)
             surface = torch.as_tensor(np.asarray(arrays["surface_vertices"]), dtype=torch.float32, device=self.device)
-            R = torch.as_tensor(pose[:3, :3], dtype=torch.float32, device=self.device)
-            t = torch.as_tensor(pose[:3, 3], dtype=torch.float32, device=self.device)
+            R, t = _pose_to_device(pose, torch.float32, self.device)
             self.tracking = _Tracking(pose=None, bent_template_frame=((surface - t) @ R).contiguous())
         self.align.lose()
 
