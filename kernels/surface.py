@@ -456,20 +456,6 @@ def surface_ray_pairs_kernel(
 
 
 @wp.func
-def surface_nearest_index(points: wp.array(dtype=wp.vec3d), v: wp.vec3d) -> int:
-    """Index of the point nearest ``v`` by a scan of all of them (ties: the lower index; -1: none)."""
-    best = wp.float64(1.0e300)
-    best_j = int(-1)
-    for j in range(points.shape[0]):
-        d = points[j] - v
-        d2 = wp.dot(d, d)
-        if d2 < best:
-            best = d2
-            best_j = j
-    return best_j
-
-
-@wp.func
 def surface_nearest_index_of(points: wp.array(dtype=wp.vec3d), n: int, v: wp.vec3d) -> int:
     """Index of the point nearest ``v`` among the first ``n`` (ties: the lower index; -1: none)."""
     best = wp.float64(1.0e300)
@@ -481,6 +467,12 @@ def surface_nearest_index_of(points: wp.array(dtype=wp.vec3d), n: int, v: wp.vec
             best = d2
             best_j = j
     return best_j
+
+
+@wp.func
+def surface_nearest_index(points: wp.array(dtype=wp.vec3d), v: wp.vec3d) -> int:
+    """Index of the point nearest ``v`` by a scan of all of them (ties: the lower index; -1: none)."""
+    return surface_nearest_index_of(points, points.shape[0], v)
 
 
 @wp.kernel

@@ -781,6 +781,23 @@ class _KernelFit:
         torch.matmul(Jw.T, r, out=self.g)
 
 
+def _capture(wdev: Any, launch: "callable", what: str) -> Any:
+    """One CUDA graph of ``launch()``'s kernels, launched once (the call's work is done), or ``None``
+    after a warning where the capture fails (the caller then launches the kernels directly)."""
+    try:
+        with wp.ScopedCapture(device=wdev, force_module_load=False) as capture:
+            launch()
+    except Exception as exc:  # noqa: BLE001 - any failure: the launched path gives the same results
+        import warnings
+
+        warnings.warn(f"surface fit: the CUDA graph capture of {what} failed ({type(exc).__name__}: {exc}); its "
+                      f"kernels are launched directly (STICKWARP_CUDA_GRAPHS=0 skips the capture)", RuntimeWarning,
+                      stacklevel=4)
+        return None
+    wp.capture_launch(capture.graph)
+    return capture.graph
+
+
 def _input_changed(last_inputs: dict, name: str, x: torch.Tensor) -> bool:
     """Whether a plan's input ``name`` differs from its last call's (another tensor, or written
     since); ``last_inputs`` holds the tensor, so its identity is not reused."""
@@ -909,20 +926,11 @@ class _VertexFitPlan:
             wp.capture_launch(graph)
             return
         if self.use_graph and key in self._eager_counts:
-            try:
-                with wp.ScopedCapture(device=self.fit.wdev, force_module_load=False) as capture:
-                    self._launch(iterations, with_cost)
-            except Exception as exc:  # launched directly from now on: slower, the same results
-                import warnings
-
-                self.use_graph = False
-                warnings.warn(f"surface fit: the vertex fit's CUDA graph capture failed ({type(exc).__name__}: {exc}); "
-                              f"its kernels are launched directly (STICKWARP_CUDA_GRAPHS=0 skips the capture)",
-                              RuntimeWarning, stacklevel=2)
-            else:
-                self._graphs[key] = capture.graph
-                wp.capture_launch(capture.graph)
+            graph = _capture(self.fit.wdev, lambda: self._launch(iterations, with_cost), "the vertex fit")
+            if graph is not None:
+                self._graphs[key] = graph
                 return
+            self.use_graph = False  # launched directly from now on: slower, the same results
         self._eager_counts.add(key)
         self._launch(iterations, with_cost)
 
@@ -1220,20 +1228,10 @@ class _SurfaceFitPlan:
             wp.capture_launch(self._graph)
             return
         if self.use_graph and self._eager_runs > 0:
-            try:
-                with wp.ScopedCapture(device=self.fit.wdev, force_module_load=False) as capture:
-                    self._iterate(with_final, None)
-            except Exception as exc:  # launched directly from now on: slower, the same results
-                import warnings
-
-                self.use_graph = False
-                warnings.warn(f"surface fit: the CUDA graph capture of its iterations failed ({type(exc).__name__}: "
-                              f"{exc}); its kernels are launched directly (STICKWARP_CUDA_GRAPHS=0 skips the capture)",
-                              RuntimeWarning, stacklevel=3)
-            else:
-                self._graph = capture.graph
-                wp.capture_launch(self._graph)
+            self._graph = _capture(self.fit.wdev, lambda: self._iterate(with_final, None), "its iterations")
+            if self._graph is not None:
                 return
+            self.use_graph = False  # launched directly from now on: slower, the same results
         self._eager_runs += 1
         self._iterate(with_final, None)
 

@@ -235,6 +235,19 @@ def test_scaled_start_keeps_the_surface_in_place_and_scales_the_curvature(device
     assert abs(float(torch.det(R2)) - 1.0) < 1e-9
 
 
+class _RefusedCapture:
+    """A ``wp.ScopedCapture`` whose capture fails (the plans' launched fallback)."""
+
+    def __init__(self, *a, **k):
+        pass
+
+    def __enter__(self):
+        raise RuntimeError("no capture here")
+
+    def __exit__(self, *exc):
+        return False
+
+
 @pytest.fixture
 def one_stream(device):
     """The test on one fresh CUDA stream shared by torch and Warp, as the frame loop runs
@@ -258,18 +271,8 @@ def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch, 
     mean, inv_var = S._bend_prior(b, knot_sd_m=0.3, curvature_sd_per_m=10.0, slope_sd_per_m2=50.0)
     w = torch.ones(rest.shape[0], dtype=torch.float64, device=device)
     if torch.device(device).type != "cuda":
-        class Refused:
-            def __init__(self, *a, **k):
-                pass
-
-            def __enter__(self):
-                raise RuntimeError("no capture here")
-
-            def __exit__(self, *exc):
-                return False
-
         plan.use_graph = True
-        monkeypatch.setattr(S.wp, "ScopedCapture", Refused)
+        monkeypatch.setattr(S.wp, "ScopedCapture", _RefusedCapture)
     first = plan.run(target, R1, t1, b, w, mean, inv_var, 3, with_cost=True)
     if torch.device(device).type == "cuda":
         second = plan.run(target, R1, t1, b, w, mean, inv_var, 3, with_cost=True)
@@ -278,7 +281,7 @@ def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch, 
         for a, c, d in zip(first, second, third):
             assert torch.equal(a, c) and torch.equal(a, d)
     else:
-        with pytest.warns(RuntimeWarning, match="graph capture failed"):
+        with pytest.warns(RuntimeWarning, match="graph capture of the vertex fit failed"):
             second = plan.run(target, R1, t1, b, w, mean, inv_var, 3, with_cost=True)
         assert not plan.use_graph and not plan._graphs
         for a, c in zip(first, second):
@@ -438,22 +441,10 @@ def test_kernel_iterations_match_the_torch_reference(association, misses, cuda_k
     and the fit's figures)."""
     monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", cuda_kernels)
     monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", cuda_kernels)
-    rng = np.random.default_rng(5)
-    c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
-    g = c.g
-    mid = c.seen[(np.asarray(g.arc_s)[c.seen] > 0.5) & (np.asarray(g.arc_s)[c.seen] < 0.7)]
-    glove = c.eye + (c.dist[mid] - 0.03)[:, None] * c.ray[mid]
-    clutter = c.verts.mean(0) + rng.uniform(-0.8, 0.8, (300, 3))
-    cloud = torch.as_tensor(np.concatenate([c.points, glove, clutter]), device=device)
-    b0 = c.b_true.clone()
-    b0[:6] *= 0.8
-    R1, t1 = _offset_pose(c.R0, c.t0)
-    kw = dict(length_m=c.L, exclude_below_m=0.2, arc_m=c.arc, association=association, faces=c.faces,
-              load_arc_m=c.L + 0.14, pose_rotation_sd_rad=0.05, pose_translation_sd_m=0.02, second_component_scale=0.1,
-              miss_from_m=c.L - 0.05 if misses else None)
+    c, cloud, b0, R1, t1, view, kw = _plan_case(device)
+    kw.update(association=association, crop_m=0.05, miss_from_m=c.L - 0.05 if misses else None)
     if misses:  # slid along the shaft: points past the blade's outline
         t1 = t1 - 0.03 * c.R0[:, 2]
-    view = torch.as_tensor(c.eye, device=device)
     fused = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
     ref = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, use_kernels=False, **kw)
     assert float((fused.bend - ref.bend).abs().max()) < 1e-7, (fused.bend, ref.bend)
@@ -583,7 +574,8 @@ def test_vertex_fit_plan_is_reused_and_its_results_are_copies(fused, device, mon
 
 
 def _plan_case(device):
-    """The kernel-iteration test's cloud (points, glove slab, clutter) and fit settings."""
+    """A one-sided cloud with a glove slab and clutter, a start 20 % short of the bend and turned
+    1 deg off, and the fit's settings (every prior on, two ``nearest`` then two ``raycast`` passes)."""
     rng = np.random.default_rng(5)
     c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
     g = c.g
@@ -670,18 +662,7 @@ def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkey
     c, cloud, b0, R1, t1, view, kw = _plan_case(device)
     S._SURFACE_FIT_PLANS.clear()
     first = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
-
-    class Refused:
-        def __init__(self, *a, **k):
-            pass
-
-        def __enter__(self):
-            raise RuntimeError("no capture here")
-
-        def __exit__(self, *exc):
-            return False
-
-    monkeypatch.setattr(S.wp, "ScopedCapture", Refused)
+    monkeypatch.setattr(S.wp, "ScopedCapture", _RefusedCapture)
     with pytest.warns(RuntimeWarning, match="graph capture of its iterations failed"):
         second = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
     plan = next(iter(S._SURFACE_FIT_PLANS.values()))
