@@ -981,8 +981,9 @@ def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m
 #: Warp's CPU graphs, bit-equal to the launched path over whole shots). On the H200 (2026-12-22) the
 #: replays matched the launched fit on a test cloud, but in the frame loop the pipeline lost frames
 #: (20/24 ok against 24/24, generated slap seed 0; a test saw one element of a result zeroed after
-#: later calls): something the graph holds is written after it is freed (suspect: the ray mesh's
-#: refit inside the capture). To be found on a GPU before it is turned on.
+#: later calls) with the refits inside one graph: something the graph held was written after it was
+#: freed (suspect: the refit's scan of the edge lengths, on temporary memory). The graphs are now cut
+#: at the refits, which run between them (CPU: bit-equal); not yet run on a GPU, so still off.
 _SURFACE_FIT_GRAPH: bool | None = None
 #: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
 _SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
@@ -1008,7 +1009,8 @@ class _SurfaceFitPlan:
     With :data:`_SURFACE_FIT_GRAPH` (every step a kernel; off by default: see there) the points live
     in buffers of a capacity instead (padded, a device-side count: the kernels skip the tail, so
     the sums are those of the live points), the mesh is built once and refitted, and a call's
-    iterations and result cost are **one graph** (captured on the second call of a capacity; a
+    iterations and result cost are **replayed graphs**, cut at the mesh's refits (which run between
+    them): ~19 host calls a fit instead of ~170 (captured on the second call of a capacity; a
     failed capture warns and launches directly)."""
 
     def __init__(self, rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, usable_i: torch.Tensor,
@@ -1108,7 +1110,7 @@ class _SurfaceFitPlan:
                                                  lanes, 0],
                                          outputs=[W["centre"], W["bends15"], wp.from_torch(self.mesh_points, dtype=wp.vec3),
                                                   wp.from_torch(self.used_ray, dtype=wp.int32)])
-        # every step a kernel: the iterations replay as one graph over padded point buffers
+        # every step a kernel: the iterations replay as graphs over padded point buffers
         graph = bool(_SURFACE_FIT_GRAPH)  # (None: off, see _SURFACE_FIT_GRAPH)
         self.padded = (graph and self.ne_kernel and (self.nearest_kernel or "nearest" not in self.passes)
                        and (self.raycast and self.passes[-1] == "raycast"))
@@ -1118,6 +1120,7 @@ class _SurfaceFitPlan:
         self._graph = None
         self._eager_runs = 0
         self._last_inputs: dict[str, tuple[torch.Tensor, tuple]] = {}
+        self._refit = None  # while segments are captured: the cut at a refit
 
     @property
     def needs_start_surface(self) -> bool:
@@ -1223,17 +1226,68 @@ class _SurfaceFitPlan:
 
     def _replay(self, with_final: bool) -> None:
         """The iterations on the padded buffers: launched on a capacity's first call (it loads the
-        modules), then captured once and replayed as one graph."""
+        modules), then captured once and replayed: graph segments with the ray mesh's refits
+        launched between them (a refit inside a capture is what the H200 is suspected to break:
+        Warp's CUDA refit scans the edge lengths with temporary memory)."""
         if self._graph is not None:
-            wp.capture_launch(self._graph)
+            self._launch_segments(self._graph)
             return
         if self.use_graph and self._eager_runs > 0:
-            self._graph = _capture(self.fit.wdev, lambda: self._iterate(with_final, None), "its iterations")
+            self._graph = self._capture_segments(with_final)
             if self._graph is not None:
+                self._launch_segments(self._graph)
                 return
             self.use_graph = False  # launched directly from now on: slower, the same results
         self._eager_runs += 1
         self._iterate(with_final, None)
+
+    def _capture_segments(self, with_final: bool) -> list | None:
+        """The iterations captured as graphs cut at the mesh's refits (``None`` marks a refit); on a
+        failed capture a warning and ``None``."""
+        wdev, segments = self.fit.wdev, []
+
+        def cut() -> None:  # a refit: the segment so far is one graph, the refit runs between
+            segments.append(wp.capture_end(device=wdev))
+            segments.append(None)
+            wp.capture_begin(device=wdev, force_module_load=False)
+
+        self._refit = cut
+        capturing = False
+        try:
+            wp.capture_begin(device=wdev, force_module_load=False)
+            capturing = True
+            self._iterate(with_final, None)
+            segments.append(wp.capture_end(device=wdev))
+            capturing = False
+        except Exception as exc:  # noqa: BLE001 - any failure: the launched path gives the same results
+            import warnings
+
+            if capturing:
+                try:
+                    wp.capture_end(device=wdev)
+                except Exception:  # noqa: BLE001 - the capture is already invalid
+                    pass
+            warnings.warn(f"surface fit: the CUDA graph capture of its iterations failed ({type(exc).__name__}: {exc}); "
+                          f"its kernels are launched directly (STICKWARP_CUDA_GRAPHS=0 skips the capture)",
+                          RuntimeWarning, stacklevel=4)
+            return None
+        finally:
+            self._refit = None
+        return segments
+
+    def _launch_segments(self, segments: list) -> None:
+        for graph in segments:
+            if graph is None:
+                self.mesh.refit()
+            else:
+                wp.capture_launch(graph)
+
+    def _refit_mesh(self) -> None:
+        """The ray mesh refitted to its points now, or (while segments are captured) a cut."""
+        if self._refit is not None:
+            self._refit()
+        else:
+            self.mesh.refit()
 
     def _iterate(self, with_final: bool, p: torch.Tensor | None) -> tuple | None:
         """The passes' iterations (and with ``with_final`` the result's surface and cost); ``p``: the
@@ -1264,7 +1318,7 @@ class _SurfaceFitPlan:
                 if pairing == "raycast":
                     if not self.ne_kernel:
                         self.mesh_points.copy_(v)
-                    self.mesh.refit()
+                    self._refit_mesh()
                     if not self.ne_kernel:
                         self.used_ray.zero_()
                     self.run_ray.launch()
@@ -1314,7 +1368,7 @@ class _SurfaceFitPlan:
             self.run_table1.launch()
             self.run_deform.launch()
             self.run_prepare.launch()
-            self.mesh.refit()
+            self._refit_mesh()
             self.run_ray.launch()
             self.run_cost.launch()
         return None if self.ne_kernel else (inliers, rms)

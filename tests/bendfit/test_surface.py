@@ -621,7 +621,9 @@ def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypa
     plan = plan_of()
     assert plan.padded and plan.capacity == 1024 and plan._graph is None
     second = fit(cloud, R1, t1, True)
-    assert plan._graph is not None  # captured on the second call, then replayed
+    # captured on the second call, then replayed: graph segments, a refit between each two
+    refits = plan.iterations * plan.passes.count("raycast") + 1  # (and one for the result's cost)
+    assert plan._graph is not None and plan._graph.count(None) == refits and len(plan._graph) == 2 * refits + 1
     third = fit(cloud, R1, t1, True)
     reference = fit(cloud, R1, t1, False)
     assert not next(p for k, p in S._SURFACE_FIT_PLANS.items() if k[-1] is False).padded
@@ -654,19 +656,28 @@ def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypa
 
 
 def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkeypatch, one_stream):
-    """A graph capture that raises (forced here) makes the plan warn and launch its kernels
-    directly from then on, with the same results."""
+    """A graph capture that raises part-way (forced here: the second segment's, after a refit)
+    makes the plan warn, close what it opened and launch its kernels directly from then on, with
+    the same results."""
     monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", True)
     monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", True)
     monkeypatch.setattr(S, "_SURFACE_FIT_GRAPH", True)
     c, cloud, b0, R1, t1, view, kw = _plan_case(device)
     S._SURFACE_FIT_PLANS.clear()
     first = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
-    monkeypatch.setattr(S.wp, "ScopedCapture", _RefusedCapture)
+    begin, calls = S.wp.capture_begin, []
+
+    def refused_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("no capture here")
+        return begin(*a, **k)
+
+    monkeypatch.setattr(S.wp, "capture_begin", refused_second)
     with pytest.warns(RuntimeWarning, match="graph capture of its iterations failed"):
         second = S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
     plan = next(iter(S._SURFACE_FIT_PLANS.values()))
-    assert not plan.use_graph and plan._graph is None
+    assert len(calls) == 2 and not plan.use_graph and plan._graph is None
     _same_fit(first, second)
     _same_fit(first, S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw))
     S._SURFACE_FIT_PLANS.clear()
