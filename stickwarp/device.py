@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+from typing import Any
 
-__all__ = ["resolve_device", "cuda_available", "cuda_graphs_allowed", "shared_stream", "warp_waits_for_torch",
+__all__ = ["resolve_device", "cuda_available", "cuda_graphs_allowed", "shared_stream", "host_to_device", "warp_waits_for_torch",
            "torch_waits_for_warp", "DeviceError"]
 
 
@@ -71,6 +72,25 @@ def shared_stream(device: str):
     finally:
         outer.wait_stream(stream)
         _WARP_STREAMS.pop(stream.cuda_stream, None)
+
+
+def host_to_device(values: "np.ndarray | list[float]", dtype: Any, device: Any) -> Any:
+    """A torch tensor of host ``values`` on ``device``: on CUDA one copy from pinned memory, not
+    waited for (``torch.as_tensor`` / ``torch.tensor`` from pageable memory wait until the stream
+    has run everything queued before them: ~1.8 ms a call in the H100 curve stage); elsewhere
+    ``torch.as_tensor``. The result is ordered after the stream's work, as any torch op on it.
+
+    Example:
+        >>> import torch
+        >>> host_to_device([1.0, 2.0], torch.float64, "cpu").tolist()
+        [1.0, 2.0]
+    """
+    import numpy as np
+    import torch
+
+    if str(device).startswith("cuda"):
+        return torch.from_numpy(np.asarray(values, dtype=np.float64)).to(dtype).pin_memory().to(device, non_blocking=True)
+    return torch.as_tensor(np.asarray(values, dtype=np.float64), dtype=dtype, device=device)
 
 
 #: torch stream handle -> its one Warp wrapper (see :func:`warp_stream`)

@@ -36,3 +36,17 @@ def test_no_module_wraps_torch_streams_itself() -> None:
                  if p.name != "device.py" and "stream_from_torch" in p.read_text()]
     offenders += [str(p) for p in (root.parent / "kernels").rglob("*.py") if "stream_from_torch" in p.read_text()]
     assert not offenders, offenders
+
+
+def test_host_to_device_copies_the_values_in_the_dtype(device) -> None:
+    """Host values reach the device exactly (float64) or rounded as torch rounds (float32); on
+    CUDA the copy is not waited for, and a kernel queued after it reads the values."""
+    import numpy as np
+    import torch
+
+    values = np.array([0.1, -2.5, 1.0 / 3.0, 7.0])
+    got = D.host_to_device(values, torch.float64, device)
+    assert got.device.type == torch.device(device).type and got.dtype == torch.float64
+    assert torch.equal((got * 2.0).cpu(), torch.as_tensor(values) * 2.0)
+    got32 = D.host_to_device(list(values), torch.float32, device)
+    assert torch.equal(got32.cpu(), torch.as_tensor(values, dtype=torch.float32))

@@ -173,25 +173,29 @@ def _tensor_key(x: torch.Tensor | None) -> tuple:
     return (None,) if x is None else (id(x), x.data_ptr(), x._version, tuple(x.shape), str(x.device))
 
 
+def _cached(cache: dict, key: tuple, make: "callable", limit: int) -> Any:
+    """``cache[key]``, made by ``make()`` on first use; past ``limit`` entries the oldest goes."""
+    value = cache.get(key)
+    if value is None:
+        while len(cache) >= limit:
+            cache.pop(next(iter(cache)))
+        value = cache[key] = make()
+    return value
+
+
 #: :func:`_deform_kernels`' per-template constants (the arc lengths, the unposed pose, an unused
 #: sections buffer), by the template's identity; each entry holds its tensors, so no identity is reused
 _DEFORM_CONSTANTS: dict[tuple, dict[str, Any]] = {}
 
 
 def _deform_constants(rest: torch.Tensor, arc_m: torch.Tensor | None, length_m: float) -> dict[str, Any]:
-    key = (_tensor_key(rest), _tensor_key(arc_m), length_m)
-    const = _DEFORM_CONSTANTS.get(key)
-    if const is None:
-        while len(_DEFORM_CONSTANTS) >= 8:
-            _DEFORM_CONSTANTS.pop(next(iter(_DEFORM_CONSTANTS)))
-        f64, dev = torch.float64, rest.device
-        const = _DEFORM_CONSTANTS[key] = {
-            "held": (rest, arc_m),
-            "arc": rest[:, 2].clamp(0.0, length_m) if arc_m is None else arc_m.to(dev, f64).contiguous(),
-            "eye": torch.eye(3, dtype=f64, device=dev), "zero": torch.zeros(3, dtype=f64, device=dev),
-            "zero_deltas": torch.zeros((1, 6), dtype=f64, device=dev),
-            "no_sections": torch.empty((1, 1, 3, 3), dtype=f64, device=dev)}
-    return const
+    f64, dev = torch.float64, rest.device
+    return _cached(_DEFORM_CONSTANTS, (_tensor_key(rest), _tensor_key(arc_m), length_m), lambda: {
+        "held": (rest, arc_m),
+        "arc": rest[:, 2].clamp(0.0, length_m) if arc_m is None else arc_m.to(dev, f64).contiguous(),
+        "eye": torch.eye(3, dtype=f64, device=dev), "zero": torch.zeros(3, dtype=f64, device=dev),
+        "zero_deltas": torch.zeros((1, 6), dtype=f64, device=dev),
+        "no_sections": torch.empty((1, 1, 3, 3), dtype=f64, device=dev)}, 8)
 
 
 def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float, reference_m: float,
@@ -434,7 +438,9 @@ def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m
             slope = kp / (sb - st)
             a, c = slope * (reference_m - st), -slope - kp / (sl - sb)
         values += [a, slope, c]
-    return torch.tensor(values + [st, sb], dtype=dt, device=dev)  # (the knots as read: b0's, exactly)
+    from stickwarp.device import host_to_device
+
+    return host_to_device(values + [st, sb], dt, dev)  # (the knots as read: b0's, exactly)
 
 
 def _overlay(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
@@ -523,15 +529,15 @@ def _bend_prior(bend0: torch.Tensor, *, knot_sd_m: float, curvature_sd_per_m: fl
     variances (and the mean's zeros) are made once per settings and device: the same tensor each
     call, not to be written."""
     dt, dev = bend0.dtype, bend0.device
-    key = (dt, str(dev), float(curvature_sd_per_m), float(slope_sd_per_m2), float(knot_sd_m))
-    const = _BEND_PRIORS.get(key)
-    if const is None:
-        if len(_BEND_PRIORS) >= 16:
-            _BEND_PRIORS.pop(next(iter(_BEND_PRIORS)))
+
+    def make() -> tuple[torch.Tensor, torch.Tensor]:
         sd = torch.tensor([curvature_sd_per_m, slope_sd_per_m2, slope_sd_per_m2] * 2 + [knot_sd_m] * 2, dtype=dt,
                           device=dev)
-        const = _BEND_PRIORS[key] = (torch.zeros(6, dtype=dt, device=dev), 1.0 / (sd * sd))
-    return torch.cat([const[0], bend0[_KNOTS]]), const[1]
+        return torch.zeros(6, dtype=dt, device=dev), 1.0 / (sd * sd)
+
+    key = (dt, str(dev), float(curvature_sd_per_m), float(slope_sd_per_m2), float(knot_sd_m))
+    zeros, inv_var = _cached(_BEND_PRIORS, key, make, 16)
+    return torch.cat([zeros, bend0[_KNOTS]]), inv_var
 
 
 #: :func:`_bend_prior`'s constants by settings and device
@@ -967,17 +973,12 @@ def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m
     """The template's :class:`_VertexFitPlan` (made on first use, kept in :data:`_VERTEX_FIT_PLANS`)."""
     key = (_tensor_key(rest), _tensor_key(arc_m), float(length_m), float(reference_m), int(table_samples), float(min_gap_m),
            _NORMAL_EQUATIONS_KERNEL, _VERTEX_FIT_FUSED)
-    plan = _VERTEX_FIT_PLANS.get(key)
-    if plan is None:
-        while len(_VERTEX_FIT_PLANS) >= _VERTEX_FIT_PLANS_MAX:
-            _VERTEX_FIT_PLANS.pop(next(iter(_VERTEX_FIT_PLANS)))
-        plan = _VERTEX_FIT_PLANS[key] = _VertexFitPlan(rest, arc_m, length_m=length_m, reference_m=reference_m,
-                                                       table_samples=table_samples, min_gap_m=min_gap_m)
-    return plan
+    return _cached(_VERTEX_FIT_PLANS, key, lambda: _VertexFitPlan(rest, arc_m, length_m=length_m, reference_m=reference_m,
+                                                                  table_samples=table_samples, min_gap_m=min_gap_m),
+                   _VERTEX_FIT_PLANS_MAX)
 
 
-#: :func:`fit_surface_bend`'s iterations replayed as one CUDA graph a call (:class:`_SurfaceFitPlan`,
-#: the points in padded buffers): off by default (``None``), True forces it (tests: the CPU replays
+#: :func:`fit_surface_bend`'s iterations replayed as CUDA graphs (:class:`_SurfaceFitPlan`): off by default (``None``), True forces it (tests: the CPU replays
 #: Warp's CPU graphs, bit-equal to the launched path over whole shots). On the H200 (2026-12-22) the
 #: replays matched the launched fit on a test cloud, but in the frame loop the pipeline lost frames
 #: (20/24 ok against 24/24, generated slap seed 0; a test saw one element of a result zeroed after
@@ -1004,14 +1005,14 @@ class _SurfaceFitPlan:
     ~170 recorded launches again (~30 torch ops of set-up, ~0.2 ms of host time a recorded launch on
     the H200). A plan allocates and records once; a call copies its start, prior, viewpoint and
     points into the plan's buffers, and the ray mesh is built from the call's start, as a fresh
-    fit's (the buffers that hold the points are sized to each call's, their launches recorded again).
+    fit's. The points live in buffers of a capacity (a power of two, grown when a call has more;
+    a device-side count: the kernels skip the tail and the torch ops read the live rows, so the
+    sums are those of the live points), so a frame allocates and records nothing.
 
-    With :data:`_SURFACE_FIT_GRAPH` (every step a kernel; off by default: see there) the points live
-    in buffers of a capacity instead (padded, a device-side count: the kernels skip the tail, so
-    the sums are those of the live points), the mesh is built once and refitted, and a call's
-    iterations and result cost are **replayed graphs**, cut at the mesh's refits (which run between
-    them): ~19 host calls a fit instead of ~170 (captured on the second call of a capacity; a
-    failed capture warns and launches directly)."""
+    With :data:`_SURFACE_FIT_GRAPH` (every step a kernel; off by default: see there) the mesh is
+    built once and refitted, and a call's iterations and result cost are **replayed graphs**, cut
+    at the mesh's refits (which run between them): ~19 host calls a fit instead of ~170 (captured
+    on the second call of a capacity; a failed capture warns and launches directly)."""
 
     def __init__(self, rest: torch.Tensor, n_rest: torch.Tensor, arc: torch.Tensor | None, usable_i: torch.Tensor,
                  faces: torch.Tensor | None, *, passes: tuple[str, ...], radii_m: tuple[float, ...],
@@ -1110,11 +1111,11 @@ class _SurfaceFitPlan:
                                                  lanes, 0],
                                          outputs=[W["centre"], W["bends15"], wp.from_torch(self.mesh_points, dtype=wp.vec3),
                                                   wp.from_torch(self.used_ray, dtype=wp.int32)])
-        # every step a kernel: the iterations replay as graphs over padded point buffers
-        graph = bool(_SURFACE_FIT_GRAPH)  # (None: off, see _SURFACE_FIT_GRAPH)
-        self.padded = (graph and self.ne_kernel and (self.nearest_kernel or "nearest" not in self.passes)
-                       and (self.raycast and self.passes[-1] == "raycast"))
-        self.use_graph = self.padded and (dev.type != "cuda" or cuda_graphs_allowed())
+        # every step a kernel: the iterations replay as graphs (None: off, see _SURFACE_FIT_GRAPH)
+        self.graphed = (bool(_SURFACE_FIT_GRAPH) and self.ne_kernel
+                        and (self.nearest_kernel or "nearest" not in self.passes)
+                        and (self.raycast and self.passes[-1] == "raycast"))
+        self.use_graph = self.graphed and (dev.type != "cuda" or cuda_graphs_allowed())
         self.capacity = 0
         self.count = torch.zeros(1, dtype=torch.int32, device=dev)
         self._graph = None
@@ -1125,19 +1126,14 @@ class _SurfaceFitPlan:
     @property
     def needs_start_surface(self) -> bool:
         """Whether the next :meth:`run` builds its ray mesh from ``v_start``."""
-        return self.raycast and (self.mesh is None or not self.padded)
+        return self.raycast and (self.mesh is None or not self.graphed)
 
     def _bind_points(self, n: int) -> None:
-        """Point buffers for ``n`` points (padded: a capacity of at least ``n``; else exactly ``n``)
-        and the launches that read them, recorded again when they change."""
-        if self.padded:
-            if n <= self.capacity:
-                return
-            cap = max(_SURFACE_FIT_MIN_CAPACITY, 1 << (n - 1).bit_length())
-        else:
-            if n == self.capacity:
-                return
-            cap = n
+        """Point buffers of a capacity of at least ``n`` points and the launches that read them,
+        made again only when a call has more points than the capacity."""
+        if n <= self.capacity:
+            return
+        cap = max(_SURFACE_FIT_MIN_CAPACITY, 1 << (n - 1).bit_length())
         fit, KS, W = self.fit, self.fit.KS, self.fit.W
         dt, dev, f64 = torch.float64, self.out.device, wp.float64
         self.capacity, self._graph, self._eager_runs = cap, None, 0
@@ -1185,8 +1181,8 @@ class _SurfaceFitPlan:
     def run(self, p: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor, eye: torch.Tensor,
             mean: torch.Tensor, inv_var: torch.Tensor, v_start: torch.Tensor | None, *, final_cost: bool) -> tuple:
         """The fit from the start ``(R, t, b)`` (also the pose prior's centre) on the points ``p``
-        (N, 3) float64; ``v_start`` (V, 3): the start's posed surface (the ray mesh of an unpadded
-        plan is built from it). Returns ``(R, t, bend, inliers, rms, final)`` (copies); ``final``:
+        (N, 3) float64; ``v_start`` (V, 3): the start's posed surface (the ray mesh is built from it,
+        once for a graphed plan). Returns ``(R, t, bend, inliers, rms, final)`` (copies); ``final``:
         with ``final_cost``, a ``raycast`` last pass and the normal equations' kernel, ``(posed
         vertices (V, 3), cost ())`` of the result, the cost at the last cut-off as
         :func:`fit_surface_bend`'s torch ray pairs give it (else ``None``)."""
@@ -1206,18 +1202,18 @@ class _SurfaceFitPlan:
             self.p32[:n].copy_(p)
         self.count.fill_(n)
         if self.needs_start_surface:  # the ray mesh built from the start's surface, as a fresh fit's
-            # (padded: once, then refitted every iteration: a graph holds the mesh's id)
+            # (graphed: once, then refitted every iteration: a graph holds the mesh's id)
             self.mesh_points.copy_(v_start)
             self.mesh = wp.Mesh(points=wp.from_torch(self.mesh_points, dtype=wp.vec3), indices=wp.from_torch(self.faces))
             self.run_ray.set_param_by_name("mesh", self.mesh.id)
             self._graph, self._eager_runs = None, 0
         with_final = bool(final_cost) and self.raycast and self.ne_kernel and self.passes[-1] == "raycast"
         with wp.ScopedStream(_warp_target(fit.device)[1], sync_enter=False):  # torch's stream now (a plan outlives one)
-            if self.padded:
+            if self.graphed:
                 self._replay(with_final)
                 figures = None
             else:
-                figures = self._iterate(with_final, self.p64)
+                figures = self._iterate(with_final, self.p64[:n])
         if figures is not None:  # the torch normal equations' figures
             self.out[20:22].copy_(torch.stack(figures))
         out = self.out.clone()
@@ -1225,7 +1221,7 @@ class _SurfaceFitPlan:
         return out[:9].view(3, 3), out[9:12], out[12:20], out[20], out[21], final
 
     def _replay(self, with_final: bool) -> None:
-        """The iterations on the padded buffers: launched on a capacity's first call (it loads the
+        """The iterations of a graphed plan: launched on a capacity's first call (it loads the
         modules), then captured once and replayed: graph segments with the ray mesh's refits
         launched between them (a refit inside a capture is what the H200 is suspected to break:
         Warp's CUDA refit scans the edge lengths with temporary memory)."""
@@ -1291,11 +1287,12 @@ class _SurfaceFitPlan:
 
     def _iterate(self, with_final: bool, p: torch.Tensor | None) -> tuple | None:
         """The passes' iterations (and with ``with_final`` the result's surface and cost); ``p``: the
-        points, for the torch pairing. Returns the torch normal equations' ``(inliers, rms)``, or
-        ``None`` where the figures kernel wrote them."""
+        live points (for the torch ops; ``None`` when every step is a kernel). Returns the torch
+        normal equations' ``(inliers, rms)``, or ``None`` where the figures kernel wrote them."""
         fit, KS, W = self.fit, self.fit.KS, self.fit.W
         dt, dev, f64 = torch.float64, self.out.device, wp.float64
         R, V, v = fit.R, self.v.shape[0], self.v
+        live = slice(None) if p is None else slice(0, p.shape[0])  # the torch ops' rows of the buffers
         inliers = torch.zeros((), dtype=dt, device=dev)
         rms = torch.full((), float("nan"), dtype=dt, device=dev)
         for radius, pairing in zip(self.radii, self.passes):
@@ -1324,7 +1321,7 @@ class _SurfaceFitPlan:
                     self.run_ray.launch()
                     self.run_posed_ray.launch()
                     self.run_residual_ray.launch()
-                    r, w, r_jac = self.r_ray, self.w_ray, self.r_jac_ray
+                    r, w, r_jac = self.r_ray[live], self.w_ray[live], self.r_jac_ray[:, live]
                 elif self.nearest_kernel:
                     self.run_near.launch()
                     self.run_posed_near.launch()
@@ -1378,14 +1375,14 @@ def _surface_fit_plan(key: tuple, held: tuple, make: "callable") -> _SurfaceFitP
     """The :class:`_SurfaceFitPlan` of ``key`` (the template's tensors' identities and the fit's
     settings; ``held``: those tensors, kept with the plan so that no identity is reused while it
     stands), made by ``make()`` on first use and kept in :data:`_SURFACE_FIT_PLANS`."""
-    key = (*key, _NEAREST_PAIRS_KERNEL, _NORMAL_EQUATIONS_KERNEL, _SURFACE_FIT_GRAPH)
-    plan = _SURFACE_FIT_PLANS.get(key)
-    if plan is None:
-        while len(_SURFACE_FIT_PLANS) >= _SURFACE_FIT_PLANS_MAX:
-            _SURFACE_FIT_PLANS.pop(next(iter(_SURFACE_FIT_PLANS)))
-        plan = _SURFACE_FIT_PLANS[key] = make()
+
+    def made() -> _SurfaceFitPlan:
+        plan = make()
         plan._held = held
-    return plan
+        return plan
+
+    return _cached(_SURFACE_FIT_PLANS, (*key, _NEAREST_PAIRS_KERNEL, _NORMAL_EQUATIONS_KERNEL, _SURFACE_FIT_GRAPH), made,
+                   _SURFACE_FIT_PLANS_MAX)
 
 
 def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, rotation: torch.Tensor,
@@ -1475,11 +1472,14 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     n_rest = rest_normals.to(dev, dt)
     R, t = rotation.to(dev, dt), translation.to(dev, dt)
     R_start, t_start = R, t
-    pose_inv_var = None
-    if pose_rotation_sd_rad is not None or pose_translation_sd_m is not None:
+
+    def pose_prior() -> torch.Tensor | None:
+        """(6,) the pose prior's inverse variances, or None (made where used: a plan holds its own)."""
+        if pose_rotation_sd_rad is None and pose_translation_sd_m is None:
+            return None
         sr = float("inf") if pose_rotation_sd_rad is None else float(pose_rotation_sd_rad)
         st = float("inf") if pose_translation_sd_m is None else float(pose_translation_sd_m)
-        pose_inv_var = torch.tensor([1.0 / sr ** 2] * 3 + [1.0 / st ** 2] * 3, dtype=dt, device=dev)
+        return torch.tensor([1.0 / sr ** 2] * 3 + [1.0 / st ** 2] * 3, dtype=dt, device=dev)
     b = bend.to(dev, dt)
     eye = viewpoint.to(dev, dt).reshape(3)
     p = points.to(dev, dt)
@@ -1513,14 +1513,9 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
     mean, inv_var = _bend_prior(b, knot_sd_m=knot_sd_m, curvature_sd_per_m=curvature_sd_per_m,
                                 slope_sd_per_m2=slope_sd_per_m2)
     if second_component_scale != 1.0:  # the bend out of the load's plane: held closer to zero
-        key = (id(inv_var), float(second_component_scale))
-        scaled = _SCALED_PRIORS.get(key)
-        if scaled is None or scaled[0] is not inv_var:  # (held: the identity is not reused)
-            if len(_SCALED_PRIORS) >= 16:
-                _SCALED_PRIORS.pop(next(iter(_SCALED_PRIORS)))
-            scaled = _SCALED_PRIORS[key] = (inv_var, torch.cat([inv_var[:3], inv_var[3:6] / second_component_scale ** 2,
-                                                                 inv_var[6:]]))
-        inv_var = scaled[1]
+        base = inv_var  # (held by the entry: its identity is not reused)
+        inv_var = _cached(_SCALED_PRIORS, (_tensor_key(base), float(second_component_scale)), lambda: (
+            base, torch.cat([base[:3], base[3:6] / second_component_scale ** 2, base[6:]])), 16)[1]
     passes = (association,) * len(radii_m) if isinstance(association, str) else tuple(association)
     if len(passes) != len(radii_m) or not set(passes) <= {"nearest", "raycast"}:
         raise ValueError(f"fit_surface_bend: association: expected 'nearest', 'raycast' or one of them per pass "
@@ -1545,7 +1540,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
             usable_i = usable.to(torch.int32)  # bit 1: pairs a ray's hit; bit 2: a miss
             if misses is not None:
                 usable_i = usable_i + 2 * misses.to(torch.int32)
-            return _SurfaceFitPlan(rest, n_rest, arc, usable_i, plan_faces, pose_inv_var=pose_inv_var, **settings)
+            return _SurfaceFitPlan(rest, n_rest, arc, usable_i, plan_faces, pose_inv_var=pose_prior(), **settings)
 
         plan = _surface_fit_plan(key, (rest_in, normals_in, arc_m, plan_faces, miss_vertices), make_plan)
         R, t, b, inliers, rms, final = plan.run(p, R, t, b, eye, mean, inv_var,
@@ -1556,6 +1551,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         inliers = torch.zeros((), dtype=dt, device=dev)
         rms = torch.full((), float("nan"), dtype=dt, device=dev)
     usable, misses = usable_and_misses()
+    pose_inv_var = pose_prior()
     c_rest = rest.mean(0)
     zero = torch.zeros(14, dtype=dt, device=dev)
     if "raycast" in passes and p.shape[0] >= 10:

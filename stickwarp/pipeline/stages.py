@@ -56,15 +56,13 @@ class _Tracking:
 
 
 def _pose_to_device(pose: np.ndarray, dtype: torch.dtype, device: Any) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(R (3, 3), t (3,))`` of a host (4, 4) pose on ``device`` in ``dtype``: on CUDA one copy from
-    pinned memory, not waited for (``torch.as_tensor`` from pageable memory waits until the stream
-    has run everything queued before it: ~1.8 ms a call in the H100 curve stage, 9 calls a frame)."""
+    """``(R (3, 3), t (3,))`` of a host (4, 4) pose on ``device`` in ``dtype``, in one copy not
+    waited for on CUDA (:func:`stickwarp.device.host_to_device`; 9 waits a frame in the H100 curve
+    stage before)."""
+    from stickwarp.device import host_to_device
+
     pose = np.asarray(pose, dtype=np.float64)
-    flat = np.concatenate([pose[:3, :3].reshape(9), pose[:3, 3]])
-    if str(device).startswith("cuda"):
-        x = torch.from_numpy(flat).to(dtype).pin_memory().to(device, non_blocking=True)
-    else:
-        x = torch.as_tensor(flat, dtype=dtype, device=device)
+    x = host_to_device(np.concatenate([pose[:3, :3].reshape(9), pose[:3, 3]]), dtype, device)
     return x[:9].view(3, 3), x[9:]
 
 

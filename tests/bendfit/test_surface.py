@@ -600,8 +600,8 @@ def _same_fit(a, b) -> None:
 
 def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypatch, one_stream):
     """The surface fit's plan with every step a kernel (the CUDA defaults, forced here): its points
-    in padded buffers with a device-side count and a call's iterations replayed as one graph (Warp's
-    CPU graphs on the CPU) give exactly what a plan sized to each call's points gives, launched: for
+    in padded buffers with a device-side count and a call's iterations replayed as graphs (Warp's
+    CPU graphs on the CPU) give exactly what the plan without graphs gives, launched: for
     the same cloud again (the replay), a smaller one (the stale tail past the count must not pair:
     checked to fail when the kernels ignore the count), another start, and a cloud past the capacity
     (new buffers, captured again); and the results are copies."""
@@ -619,14 +619,14 @@ def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypa
     plan_of = lambda: next(p for k, p in S._SURFACE_FIT_PLANS.items() if k[-1] is True)  # noqa: E731
     first = fit(cloud, R1, t1, True)
     plan = plan_of()
-    assert plan.padded and plan.capacity == 1024 and plan._graph is None
+    assert plan.graphed and plan.capacity == 1024 and plan._graph is None
     second = fit(cloud, R1, t1, True)
     # captured on the second call, then replayed: graph segments, a refit between each two
     refits = plan.iterations * plan.passes.count("raycast") + 1  # (and one for the result's cost)
     assert plan._graph is not None and plan._graph.count(None) == refits and len(plan._graph) == 2 * refits + 1
     third = fit(cloud, R1, t1, True)
     reference = fit(cloud, R1, t1, False)
-    assert not next(p for k, p in S._SURFACE_FIT_PLANS.items() if k[-1] is False).padded
+    assert not next(p for k, p in S._SURFACE_FIT_PLANS.items() if k[-1] is False).graphed
     for got in (first, second, third):
         _same_fit(got, reference)
     assert not torch.equal(first.bend, b0)  # it moved
