@@ -1293,8 +1293,13 @@ class _SurfaceFitPlan:
         dt, dev, f64 = torch.float64, self.out.device, wp.float64
         R, V, v = fit.R, self.v.shape[0], self.v
         live = slice(None) if p is None else slice(0, p.shape[0])  # the torch ops' rows of the buffers
-        inliers = torch.zeros((), dtype=dt, device=dev)
-        rms = torch.full((), float("nan"), dtype=dt, device=dev)
+        # only where the torch normal equations run: a torch op inside a Warp capture on torch's
+        # stream is captured too, and its replay writes into memory torch has since handed out (the
+        # graphed plan's CUDA frame losses: one result element zeroed)
+        inliers = rms = None
+        if not self.ne_kernel:
+            inliers = torch.zeros((), dtype=dt, device=dev)
+            rms = torch.full((), float("nan"), dtype=dt, device=dev)
         for radius, pairing in zip(self.radii, self.passes):
             if self.ne_kernel:
                 self.run_prepare.set_param_by_name("refit_mesh", int(pairing == "raycast"))

@@ -655,6 +655,46 @@ def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypa
     S._SURFACE_FIT_PLANS.clear()
 
 
+def test_surface_fit_plan_runs_no_torch_op_inside_its_capture(device, monkeypatch, one_stream):
+    """Nothing but Warp launches inside the graphed surface plan's capture: a torch
+    op there, on torch's stream, is captured with the launches, and every replay then writes into
+    memory torch has freed and handed out since (on CUDA one result element came back zeroed).
+    Torch's dispatcher sees every op, so this fails on the CPU too, where Warp's graphs leave
+    torch's ops out."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    class Recorder(TorchDispatchMode):
+        def __init__(self):
+            super().__init__()
+            self.ops: list[str] = []
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if not func.is_view:  # (a view launches nothing)
+                self.ops.append(str(func))
+            return func(*args, **(kwargs or {}))
+
+    monkeypatch.setattr(S, "_NEAREST_PAIRS_KERNEL", True)
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", True)
+    monkeypatch.setattr(S, "_SURFACE_FIT_GRAPH", True)
+    c, cloud, b0, R1, t1, view, kw = _plan_case(device)
+    S._SURFACE_FIT_PLANS.clear()
+    seen: list[list[str]] = []
+    capture = S._SurfaceFitPlan._capture_segments
+
+    def recorded(self, *a, **k):
+        with Recorder() as rec:
+            segments = capture(self, *a, **k)
+        seen.append(rec.ops)
+        return segments
+
+    monkeypatch.setattr(S._SurfaceFitPlan, "_capture_segments", recorded)
+    for _ in range(3):
+        S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw)
+    assert len(seen) == 1 and next(iter(S._SURFACE_FIT_PLANS.values()))._graph is not None
+    assert seen[0] == [], f"torch ops inside the surface plan's capture: {sorted(set(seen[0]))}"
+    S._SURFACE_FIT_PLANS.clear()
+
+
 def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkeypatch, one_stream):
     """A graph capture that raises part-way (forced here: the second segment's, after a refit)
     makes the plan warn, close what it opened and launch its kernels directly from then on, with
