@@ -118,26 +118,40 @@ def surface_section(bends: wp.array2d(dtype=wp.float64), k: int, s: wp.float64, 
 
 
 @wp.kernel
-def surface_centreline_table_kernel(
+def surface_centreline_tangents_kernel(
     bends: wp.array2d(dtype=wp.float64),
     length: wp.float64,
     reference: wp.float64,
+    tangents: wp.array2d(dtype=wp.vec3d),
+):
+    """Per bend ``k`` and sample ``j`` of ``T`` uniform ones from 0 to ``length`` (as ``torch.linspace``
+    places them): the centreline's tangent ``Q(s_j) e_z``, for :func:`surface_centreline_table_kernel`
+    (the sections in parallel; before, one thread a bend evaluated all ``T``: 80 us a launch on an H100)."""
+    k, j = wp.tid()
+    n = tangents.shape[1]
+    step = length / wp.float64(n - 1)
+    s = step * wp.float64(j)
+    if j >= n / 2:
+        s = length - step * wp.float64(n - 1 - j)
+    tangents[k, j] = surface_section(bends, k, s, reference) * wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+
+
+@wp.kernel
+def surface_centreline_table_kernel(
+    tangents: wp.array2d(dtype=wp.vec3d),
+    length: wp.float64,
     table: wp.array2d(dtype=wp.vec3d),
 ):
-    """Per bend: the centreline ``c(s) = integral_0^s Q(u) e_z du`` on ``T`` uniform samples from 0
-    to ``length`` by the trapezoid rule (the samples as ``torch.linspace`` places them)."""
+    """Per bend: the centreline ``c(s) = integral_0^s Q(u) e_z du`` on the ``T`` samples of
+    :func:`surface_centreline_tangents_kernel` by the trapezoid rule, summed in order."""
     k = wp.tid()
     n = table.shape[1]
     step = length / wp.float64(n - 1)
-    halfway = n / 2
     c = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
     table[k, 0] = c
-    prev = surface_section(bends, k, wp.float64(0.0), reference) * wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+    prev = tangents[k, 0]
     for j in range(1, n):
-        s = step * wp.float64(j)
-        if j >= halfway:
-            s = length - step * wp.float64(n - 1 - j)
-        tangent = surface_section(bends, k, s, reference) * wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+        tangent = tangents[k, j]
         c = c + (wp.float64(0.5) * step) * (tangent + prev)
         table[k, j] = c
         prev = tangent
@@ -544,21 +558,21 @@ def surface_normal_equations_kernel(
     weights: wp.array(dtype=wp.float64),
     steps: wp.array(dtype=wp.float64),
     lanes: int,
-    normal: wp.array2d(dtype=wp.float64),
-    gradient: wp.array(dtype=wp.float64),
-    weight_sum: wp.array(dtype=wp.float64),
-    stats: wp.array(dtype=wp.float64),
+    partial: wp.array2d(dtype=wp.float64),
 ):
-    """One block of ``lanes`` threads (CUDA: 32; CPU: 1, the pairs in order): ``A = J^T W J`` and
-    ``g = J^T W r`` from the 15 evaluations' residuals (row 0 at the state, row ``k + 1`` after
-    forward step ``steps[k]``: ``J[m, k] = (r_{k+1} - r_0) / h_k``; ``r``: ``values``), ``weight_sum = [sum w]``
-    and ``stats = [pairs with w > 0, sum w r^2]`` (lane ``l`` sums pairs ``l, l + lanes, ...``, then a tile
-    sum). Replaces ~12 torch ops an iteration (``_KernelFit.normal_equations`` and the fit's
-    inlier and RMS figures)."""
-    lane = wp.tid()
+    """Blocks of ``lanes`` threads (CUDA: 32; CPU: one block of 1, the pairs in order), block ``k``'s
+    partial sums in ``partial[k]`` (122): ``J^T W J`` (its upper triangle, row by row), ``J^T W r``,
+    ``sum w``, the pairs with ``w > 0`` and ``sum w r^2``, from the 15 evaluations' residuals (row 0
+    at the state, row ``k + 1`` after forward step ``steps[k]``: ``J[m, k] = (r_{k+1} - r_0) / h_k``;
+    ``r``: ``values``). Thread ``i`` of all ``T`` sums pairs ``i, i + T, ...``, then a tile sum per
+    block; :func:`surface_normal_equations_sum_kernel` adds the blocks in order (no atomics: the
+    same sums every run). Replaces ~12 torch ops an iteration."""
+    tid = wp.tid()
+    block = tid / lanes
+    lane = tid - block * lanes
     acc = surface_vec122d()
     zero = wp.float64(0.0)
-    for m in range(lane, weights.shape[0], lanes):
+    for m in range(tid, weights.shape[0], lanes * partial.shape[0]):
         wm = weights[m]
         if wm != zero:
             r0 = residuals[0, m]
@@ -578,18 +592,40 @@ def surface_normal_equations_kernel(
             acc[121] = acc[121] + wm * values[m] * values[m]
     if lanes > 1:
         acc = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
-    if lane != 0:
-        return
-    idx = int(0)
-    for a in range(14):
-        for b in range(a, 14):
-            normal[a, b] = acc[idx]
-            normal[b, a] = acc[idx]
-            idx += 1
-        gradient[a] = acc[105 + a]
-    weight_sum[0] = acc[119]
-    stats[0] = acc[120]
-    stats[1] = acc[121]
+    if lane == 0:
+        for e in range(122):
+            partial[block, e] = acc[e]
+
+
+@wp.kernel
+def surface_normal_equations_sum_kernel(
+    partial: wp.array2d(dtype=wp.float64),
+    normal: wp.array2d(dtype=wp.float64),
+    gradient: wp.array(dtype=wp.float64),
+    weight_sum: wp.array(dtype=wp.float64),
+    stats: wp.array(dtype=wp.float64),
+):
+    """One thread per entry ``e`` (122) of :func:`surface_normal_equations_kernel`'s partial sums:
+    the blocks added in order, then ``A`` (both triangles), ``g``, ``[sum w]`` and ``stats = [pairs
+    with w > 0, sum w r^2]``."""
+    e = wp.tid()
+    total = partial[0, e]
+    for k in range(1, partial.shape[0]):
+        total = total + partial[k, e]
+    if e < 105:
+        # row a of the upper triangle starts at 14 a - a (a - 1) / 2
+        a = int(0)
+        while (a + 1) * 14 - (a + 1) * a / 2 <= e:
+            a += 1
+        b = e - (a * 14 - a * (a - 1) / 2) + a
+        normal[a, b] = total
+        normal[b, a] = total
+    elif e < 119:
+        gradient[e - 105] = total
+    elif e == 119:
+        weight_sum[0] = total
+    else:
+        stats[e - 120] = total
 
 
 @wp.kernel

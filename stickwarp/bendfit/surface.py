@@ -220,8 +220,11 @@ def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float,
     Q = torch.empty((B, V, 3, 3), dtype=f64, device=dev) if sections else const["no_sections"]
     bends_w = wp.from_torch(bends_c, dtype=wp.float64)
     table_w = wp.from_torch(table, dtype=wp.vec3d)
+    tangents_w = wp.from_torch(torch.empty((B, table_samples, 3), dtype=f64, device=dev), dtype=wp.vec3d)
+    wp.launch(KS.surface_centreline_tangents_kernel, dim=(B, table_samples), device=wdev, stream=stream,
+              inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[tangents_w])
     wp.launch(KS.surface_centreline_table_kernel, dim=B, device=wdev, stream=stream,
-              inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[table_w])
+              inputs=[tangents_w, wp.float64(length_m)], outputs=[table_w])
     if pose is None:
         R, t, c, deltas = const["eye"], const["zero"], const["zero"], const["zero_deltas"]
         posed = 0
@@ -723,12 +726,21 @@ class _KernelFit:
             ("A", self.A, wp.float64), ("g", self.g, wp.float64), ("wsum", self.wsum, wp.float64),
             ("b", self.b, wp.float64), ("bends15", self.bends15, wp.float64), ("work", self._keep[2], wp.float64),
             ("rhs", self._keep[3], wp.float64), ("pose_deltas_full", self.deltas, wp.float64))}
-        self._table15 = self.record(KS.surface_centreline_table_kernel, 15,
-                                    [self.W["bends15"], wp.float64(self.length_m), wp.float64(self.reference_m)],
-                                    [self.W["table"]])
+        self._table15 = self.record_table(self.W["bends15"], self.W["table"])
 
     def record(self, kernel, dim, inputs: list, outputs: list):
         return wp.launch(kernel, dim=dim, device=self.wdev, inputs=inputs, outputs=outputs, record_cmd=True)
+
+    def record_table(self, bends: Any, table: Any) -> "_Launches":
+        """The recorded centreline table (K, T) of the bends (K, 8): the tangents, then their sums."""
+        K, T = table.shape
+        tangents = torch.empty((K, T, 3), dtype=torch.float64, device=self.device)
+        tangents_w = wp.from_torch(tangents, dtype=wp.vec3d)
+        return _Launches(self.record(self.KS.surface_centreline_tangents_kernel, (K, T),
+                                     [bends, wp.float64(self.length_m), wp.float64(self.reference_m)], [tangents_w]),
+                         self.record(self.KS.surface_centreline_table_kernel, K, [tangents_w, wp.float64(self.length_m)],
+                                     [table]),
+                         keep=tangents)
 
     def posed_inputs(self, used) -> list:
         """The inputs of ``surface_posed_used_kernel`` for the vertices flagged in ``used`` (Warp int32)."""
@@ -768,16 +780,26 @@ class _KernelFit:
         self._table15.launch()
 
     def record_normal_equations(self, r_jac: torch.Tensor, w: torch.Tensor, r: torch.Tensor, stats: torch.Tensor,
-                                weight_sum: torch.Tensor | None = None):
-        """The recorded ``surface_normal_equations_kernel`` of fixed buffers: ``A``, ``g`` and the
-        weight sum in the fit's state (or in ``weight_sum``, (1,)), ``stats`` (2,) = [pairs, sum w r^2]."""
-        lanes = 32 if self.device.type == "cuda" else 1
+                                weight_sum: torch.Tensor | None = None) -> "_Launches":
+        """The recorded ``surface_normal_equations_kernel`` (block partial sums) and its in-order sum
+        of fixed buffers: ``A``, ``g`` and the weight sum in the fit's state (or in ``weight_sum``,
+        (1,)), ``stats`` (2,) = [pairs, sum w r^2]. CUDA: blocks of 32 lanes, about
+        :data:`_NE_PAIRS_PER_THREAD` pairs a thread (one block of 32 over all pairs took 0.37 ms a
+        launch on an H100, a third of the curve stage's GPU time); CPU: one lane, the pairs in order."""
+        cuda = self.device.type == "cuda"
+        lanes = 32 if cuda else 1
+        blocks = max(1, min(_NE_MAX_BLOCKS, -(-int(w.shape[0]) // (lanes * _NE_PAIRS_PER_THREAD)))) if cuda else 1
+        partial = torch.empty((blocks, 122), dtype=torch.float64, device=self.device)
+        partial_w = wp.from_torch(partial, dtype=wp.float64)
         ws = self.W["wsum"] if weight_sum is None else wp.from_torch(weight_sum, dtype=wp.float64)
-        return wp.launch(self.KS.surface_normal_equations_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None,
+        sums = wp.launch(self.KS.surface_normal_equations_kernel, dim=blocks * lanes, block_dim=lanes if cuda else None,
                          device=self.wdev, record_cmd=True,
                          inputs=[wp.from_torch(r_jac, dtype=wp.float64), wp.from_torch(r, dtype=wp.float64),
                                  wp.from_torch(w, dtype=wp.float64), wp.from_torch(self.h, dtype=wp.float64), lanes],
-                         outputs=[self.W["A"], self.W["g"], ws, wp.from_torch(stats, dtype=wp.float64)])
+                         outputs=[partial_w])
+        total = wp.launch(self.KS.surface_normal_equations_sum_kernel, dim=122, device=self.wdev, record_cmd=True,
+                          inputs=[partial_w], outputs=[self.W["A"], self.W["g"], ws, wp.from_torch(stats, dtype=wp.float64)])
+        return _Launches(sums, total, keep=partial)
 
     def normal_equations(self, r_jac: torch.Tensor, w: torch.Tensor, r: torch.Tensor) -> None:
         """``A = J^T W J`` and ``g = J^T W r`` from the 15 evaluations' residuals ``r_jac`` (15, M)."""
@@ -785,6 +807,17 @@ class _KernelFit:
         Jw = J * w[:, None]
         torch.matmul(Jw.T, J, out=self.A)
         torch.matmul(Jw.T, r, out=self.g)
+
+
+class _Launches:
+    """Recorded launches run in order as one (``launch()``), with the buffers they use kept alive."""
+
+    def __init__(self, *launches: Any, keep: Any = None) -> None:
+        self.launches, self._keep = launches, keep
+
+    def launch(self) -> None:
+        for launch in self.launches:
+            launch.launch()
 
 
 def _capture(wdev: Any, launch: "callable", what: str) -> Any:
@@ -989,6 +1022,10 @@ _SURFACE_FIT_GRAPH: bool | None = None
 #: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
 _SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
 _SURFACE_FIT_PLANS_MAX = 4
+#: the normal equations' kernel on CUDA: pairs a thread (blocks of 32 lanes, at most
+#: _NE_MAX_BLOCKS blocks; their partial sums added in order by a second launch)
+_NE_PAIRS_PER_THREAD = 4
+_NE_MAX_BLOCKS = 256
 #: the graph plan's smallest point capacity; it doubles past it (a new capacity is captured again)
 _SURFACE_FIT_MIN_CAPACITY = 1024
 
@@ -1051,8 +1088,7 @@ class _SurfaceFitPlan:
         self._consts = (table1, torch.zeros((1, 3), dtype=dt, device=dev), torch.zeros((1, 6), dtype=dt, device=dev))
         self.v = self.v_buf[0]
         b_w, table1_w = wp.from_torch(fit.b.view(1, N_BEND), dtype=wp.float64), wp.from_torch(table1, dtype=wp.vec3d)
-        self.run_table1 = fit.record(KS.surface_centreline_table_kernel, 1, [b_w, f64(length_m), f64(reference_m)],
-                                     [table1_w])
+        self.run_table1 = fit.record_table(b_w, table1_w)
         self.run_deform = fit.record(KS.surface_deform_kernel, (1, V),
                                      [W["rest"], W["arc"], b_w, table1_w, f64(reference_m), f64(fit.step_m), 1, W["R"],
                                       W["t"], wp.from_torch(self._consts[1], dtype=wp.vec3d),

@@ -429,6 +429,49 @@ def test_deform_kernels_match_the_torch_ops(device):
     assert b.grad is not None and bool(torch.isfinite(b.grad).all())
 
 
+@pytest.mark.parametrize("blocks", [1, 7])
+def test_normal_equations_kernel_blocks_sum_to_the_reference(blocks, device):
+    """``surface_normal_equations_kernel``'s block partial sums (CPU: blocks of one lane; CUDA: of
+    32) added in order by ``surface_normal_equations_sum_kernel``: ``A = J^T W J``, ``g = J^T W r``,
+    ``sum w``, the pairs with ``w > 0`` and ``sum w r^2`` against float64 numpy, zero weights and a
+    negative one (counted in ``sum w``, not as a pair) among them; and the same figures every run."""
+    import warp as wp
+
+    from stickwarp.kernels import surface as KS
+
+    g = np.random.default_rng(3)
+    M_pairs = 1000
+    r_jac = g.normal(size=(15, M_pairs))
+    w = g.uniform(0.0, 1.0, M_pairs)
+    w[::5] = 0.0
+    w[7] = -0.25
+    h = g.uniform(1e-4, 1e-3, 14)
+    J = (r_jac[1:] - r_jac[0]) / h[:, None]
+    A_ref, g_ref = (J * w) @ J.T, (J * w) @ r_jac[0]
+    lanes = 32 if device.startswith("cuda") else 1
+    dev = torch.device(device)
+    T = lambda x: torch.as_tensor(x, dtype=torch.float64, device=dev).contiguous()  # noqa: E731
+    f = lambda x: wp.from_torch(x, dtype=wp.float64)  # noqa: E731
+    r_t, w_t, h_t = T(r_jac), T(w), T(h)
+    partial = torch.empty((blocks, 122), dtype=torch.float64, device=dev)
+    A, gv, ws, stats = (torch.empty(s, dtype=torch.float64, device=dev) for s in ((14, 14), 14, 1, 2))
+    runs = []
+    for _ in range(2):
+        wp.launch(KS.surface_normal_equations_kernel, dim=blocks * lanes, block_dim=lanes if lanes > 1 else None,
+                  device=str(dev), inputs=[f(r_t), f(r_t[0]), f(w_t), f(h_t), lanes], outputs=[f(partial)])
+        wp.launch(KS.surface_normal_equations_sum_kernel, dim=122, device=str(dev), inputs=[f(partial)],
+                  outputs=[f(A), f(gv), f(ws), f(stats)])
+        wp.synchronize_device(str(dev))
+        runs.append(torch.cat([A.reshape(-1), gv, ws, stats]).cpu().numpy())
+    assert np.array_equal(runs[0], runs[1])
+    scale = np.abs(A_ref).max()
+    assert np.abs(A.cpu().numpy() - A_ref).max() < 1e-12 * scale
+    assert np.abs(gv.cpu().numpy() - g_ref).max() < 1e-12 * np.abs(g_ref).max()
+    assert float(ws[0]) == pytest.approx(w.sum(), rel=1e-13)
+    assert float(stats[0]) == (w > 0).sum()
+    assert float(stats[1]) == pytest.approx((w * r_jac[0] ** 2).sum(), rel=1e-13)
+
+
 @pytest.mark.parametrize("association, misses", [("nearest", False), ("raycast", False), ("raycast", True),
                                                   (("nearest", "nearest", "raycast", "raycast"), False),
                                                   (("nearest", "nearest", "raycast", "raycast"), True)])
