@@ -1,5 +1,5 @@
 """CUDA check of the surface fit's graph plan against its launched path on a generated shot: the
-pipeline runs the same frames with ``_SURFACE_FIT_GRAPH`` on (the default) and off, and the first
+pipeline runs the same frames with ``_SURFACE_FIT_GRAPH`` on (forced) and off (the default), and the first
 frame whose status or bend row differs is printed with the surface fit's figures of both runs.
 
     python3 perf/device/surface_graph_check.py [--frames 24] [--shot slap] [--seed 0]
@@ -30,7 +30,7 @@ def main() -> int:
         shot = Path(tmp) / "shot"
         generate_shot(shot, shot=args.shot, seed=args.seed, frames=args.frames, device=args.device)
         rows = {}
-        for name, graph, vertex in (("graph", None, None), ("launched", False, None), ("no graphs", False, False)):
+        for name, graph, vertex in (("graph", True, None), ("launched", False, None), ("no graphs", False, False)):
             S._SURFACE_FIT_GRAPH, S._VERTEX_FIT_FUSED = graph, vertex
             S._SURFACE_FIT_PLANS.clear()
             S._VERTEX_FIT_PLANS.clear()
