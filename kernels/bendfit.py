@@ -340,6 +340,18 @@ def bendfit_tangents(
             tangents[k, q, i] = Bq * local_tangent(theta, k, q, fd_h, cs, wr, s_table[i], r)
 
 
+@wp.func
+def prefix_store(points: wp.array3d(dtype=wp.vec3d), k: int, q: int, i: int, last: int, acc: wp.vec3d,
+                 increment: wp.vec3d, p0: wp.vec3d) -> wp.vec3d:
+    """``acc + increment`` (stored plus ``p0`` at sample ``i``) returned; past the ``last`` sample
+    ``acc`` unchanged."""
+    if i > last:
+        return acc
+    acc = acc + increment
+    points[k, q, i] = acc + p0
+    return acc
+
+
 @wp.kernel
 def bendfit_prefix(
     theta: wp.array2d(dtype=wp.float64),
@@ -370,11 +382,28 @@ def bendfit_prefix(
     acc = wp.vec3d(F64_0, F64_0, F64_0)
     points[k, q, 0] = acc + p0
     prev = tangents[k, q, 0]
-    for i in range(1, n_samples):
-        t = tangents[k, q, i]
-        acc = acc + h2 * (t + prev)
-        points[k, q, i] = acc + p0
-        prev = t
+    # eight loads before their eight stores: a load after a store to ``points`` (which may alias
+    # ``tangents``, for all the compiler knows) waits for it, one memory latency a sample (54 us a
+    # launch of 193 samples on an H100); the sums are the same, in the same order
+    last = n_samples - 1
+    for i in range(1, n_samples, 8):
+        t0 = tangents[k, q, i]
+        t1 = tangents[k, q, wp.min(i + 1, last)]
+        t2 = tangents[k, q, wp.min(i + 2, last)]
+        t3 = tangents[k, q, wp.min(i + 3, last)]
+        t4 = tangents[k, q, wp.min(i + 4, last)]
+        t5 = tangents[k, q, wp.min(i + 5, last)]
+        t6 = tangents[k, q, wp.min(i + 6, last)]
+        t7 = tangents[k, q, wp.min(i + 7, last)]
+        acc = prefix_store(points, k, q, i, last, acc, h2 * (t0 + prev), p0)
+        acc = prefix_store(points, k, q, i + 1, last, acc, h2 * (t1 + t0), p0)
+        acc = prefix_store(points, k, q, i + 2, last, acc, h2 * (t2 + t1), p0)
+        acc = prefix_store(points, k, q, i + 3, last, acc, h2 * (t3 + t2), p0)
+        acc = prefix_store(points, k, q, i + 4, last, acc, h2 * (t4 + t3), p0)
+        acc = prefix_store(points, k, q, i + 5, last, acc, h2 * (t5 + t4), p0)
+        acc = prefix_store(points, k, q, i + 6, last, acc, h2 * (t6 + t5), p0)
+        acc = prefix_store(points, k, q, i + 7, last, acc, h2 * (t7 + t6), p0)
+        prev = t7
     butt = anchors[0]
     extra[k, q, 0] = gauge_w * wp.dot(points[k, q, 0] - butt, tangents[k, q, 0])
     r = reference_m
