@@ -63,7 +63,7 @@ import warp as wp
 
 from stickwarp.bendfit import model as M
 
-__all__ = ["N_BEND", "SurfaceFit", "deform_template", "fit_to_vertices", "fit_surface_bend", "centreline",
+__all__ = ["N_BEND", "SurfaceFit", "deform_template", "fit_to_vertices", "fit_surface_bend", "slide_search", "centreline",
            "surface_normals", "hand_zones", "scaled_start", "profile_start", "profile_starts"]
 
 #: bend parameters: ``kappa_1 (a, b, c)``, ``kappa_2 (a, b, c)``, ``(s_t, s_b)``; units 1/m, 1/m^2, m
@@ -1744,3 +1744,50 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         u2 = (r / radii_m[-1]).square().clamp(max=1.0)
         cost = torch.where(ok, 1.0 - (1.0 - u2) ** 3, torch.ones_like(u2)).sum()
     return SurfaceFit(R, t, b, vb, inliers, rms, cost)
+
+
+def slide_search(points: torch.Tensor, rest: torch.Tensor, rest_normals: torch.Tensor, fit: SurfaceFit,
+                 viewpoint: torch.Tensor, *, slides_m: tuple[float, ...] = (-0.06, -0.04, 0.04, 0.06),
+                 probe_iterations: int = 1, max_turn_deg: float = 3.0, **fit_kwargs: Any
+                 ) -> tuple[SurfaceFit, float]:
+    """A surface fit slid along its butt's axis and refitted, kept where its robust cost is lower.
+
+    The shaft is a prism: sliding the template along it changes no shaft pair, only the blade's and
+    the butt's, and where a start lies a few centimetres along the shaft from the truth those lie past
+    the fit's cut-offs (1-2 cm), so the Gauss-Newton fit stays where it started. Here the fit is slid
+    by each of ``slides_m`` along ``fit.rotation[:, 2]`` (the template's z, its shaft axis at the
+    butt) and refitted with ``probe_iterations`` iterations a radius; from the probe of lowest cost
+    a full fit (``fit_kwargs``) runs, and it replaces ``fit`` where its cost is lower and it turned
+    the stick by at most ``max_turn_deg`` from ``fit`` (a slide moves the stick, it does not turn it:
+    on a generated slap three-point frame a refit of lower cost rolled the stick 23 deg about the
+    shaft, and the tracking was lost for 11 frames).
+
+    Args:
+        points, rest, rest_normals, viewpoint: as :func:`fit_surface_bend` ((N, 3), (V, 3), (V, 3),
+            (3,)), metres.
+        fit: the fit to improve (its cost from the same points and ``fit_kwargs``: a ``raycast``
+            last pass).
+        slides_m: the slides tried, metres (signed, along the shaft from the butt).
+        probe_iterations: Gauss-Newton iterations a radius of each probe.
+        max_turn_deg: the largest rotation from ``fit`` to the refit that is kept, degrees.
+        **fit_kwargs: :func:`fit_surface_bend`'s keyword arguments (those of ``fit``).
+
+    Returns:
+        ``(the better fit, its slide in metres)``: ``(fit, 0.0)`` where no refit is lower. Two host
+        reads (the probes' lowest cost, the refit's comparison).
+    """
+    if not slides_m:
+        return fit, 0.0
+    axis = fit.rotation[:, 2]
+    probe_kw = dict(fit_kwargs, iterations_per_radius=int(probe_iterations))
+    probes = [fit_surface_bend(points, rest, rest_normals, fit.rotation, fit.translation + float(d) * axis, fit.bend,
+                               viewpoint, **probe_kw) for d in slides_m]
+    costs = torch.stack([p.cost for p in probes])
+    k = int(torch.argmin(torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))))
+    p = probes[k]
+    refit = fit_surface_bend(points, rest, rest_normals, p.rotation, p.translation, p.bend, viewpoint, **fit_kwargs)
+    cos_turn = ((torch.trace(refit.rotation.T @ fit.rotation) - 1.0) / 2.0).clamp(-1.0, 1.0)
+    if bool(torch.isfinite(refit.cost) & (~torch.isfinite(fit.cost) | (refit.cost < fit.cost))
+            & (cos_turn >= math.cos(math.radians(max_turn_deg)))):
+        return refit, float(slides_m[k])
+    return fit, 0.0

@@ -229,6 +229,24 @@ class RunConfig:
             cantilever on the three-point shot (1.07/1.10): per frame is the default. The curve's own
             start (``surface_fit_start_scales=(1.0,)``) beside the two adds nothing (0.88/0.85 against
             0.87/0.88, 0.76/0.86 against 0.76/0.86, 1.74/1.52 against 1.71/1.50) and costs one more fit.
+        surface_fit_slides_m: after the starts, the winning fit is slid along its butt's axis by each
+            of these (metres) and refitted briefly (``surface_fit_slide_iterations`` iterations a
+            radius); from the probe of lowest robust cost it is refitted in full, and that fit replaces
+            the winner where its cost is lower. The shaft is a prism: sliding along it changes no
+            shaft pair, only the blade's and the butt's, and those lie past the fit's cut-offs
+            (2-1 cm) when the tracking slid 4-6 cm (generated shots: a fifth of the frames over 10 mm
+            of vertex error, axial slides of 15 mm median among them). ``()`` (the default): off.
+            Measured on the 40 generated shots (CPU, session 13): with (-0.06, -0.04, -0.02, 0.02, 0.04,
+            0.06) and a 3 deg turn limit the means over the four sets went vertex RMS 13.4 -> 11.0 mm,
+            angle RMS 1.35 / 1.57 -> 1.28 / 1.45 deg, peak error 1.00 / 0.95 -> 0.99 / 0.96 deg, but
+            single shots got much worse (wrist seed 5: RMS 0.79 -> 3.81 deg, 6.6 -> 22.6 mm; slap
+            three-point seeds 3 and 4: peak 1.1 -> 3.4 deg): a lower robust cost also buys a wrong bend
+            with the slide. It costs 6 probes and a refit a frame (~+230 ms on the 2-core CPU, ~+18 ms
+            on an H200): off until the cost tells the slides apart more surely
+            (perf/results/2026-12-22-cpu-pipeline-accuracy-slide.md).
+        surface_fit_slide_iterations: Gauss-Newton iterations a radius of each slid probe.
+        surface_fit_slide_max_turn_deg: a slid refit that turned the stick further than this from the
+            fit it would replace (degrees) is not kept.
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -328,6 +346,9 @@ class RunConfig:
     surface_fit_exclude_below_m: float | None = 0.20
     surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
+    surface_fit_slides_m: tuple[float, ...] = ()
+    surface_fit_slide_iterations: int = 1
+    surface_fit_slide_max_turn_deg: float = 3.0
     surface_fit_load_beyond_heel_m: float | None = 0.14
     surface_fit_load_curvature_sd_per_m: float = 0.05
     surface_fit_hand_zones: bool = False

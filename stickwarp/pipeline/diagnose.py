@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["diagnose_shot", "format_diagnosis", "point_polyline_distance", "tangent_at", "replay_surface_fit"]
+__all__ = ["diagnose_shot", "format_diagnosis", "point_polyline_distance", "tangent_at", "replay_surface_fit",
+           "vertex_error_parts", "run_vertex_error_parts"]
 
 
 def point_polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,6 +56,66 @@ def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     r = (a - ca) @ R.T + cb - b
     angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))))
     return float(np.sqrt((r * r).sum(1).mean())), angle
+
+
+def vertex_error_parts(measured: np.ndarray, true: np.ndarray, true_pose: np.ndarray) -> dict[str, float]:
+    """A frame's vertex error split into the shape's and the pose's, the pose's in the stick's frame.
+
+    The best rigid motion of ``measured`` onto ``true`` (Kabsch) leaves the shape's residual; the
+    motion is given as a rotation vector in the true stick frame (its z: the shaft's axis at the butt,
+    so ``roll_deg`` is the turn about the shaft) and as the move of the vertices' centroid in that
+    frame (``axial_m`` along the shaft). Signs: from the measured vertices to the true ones.
+
+    Args:
+        measured, true: (V, 3) the same vertices, metres.
+        true_pose: (4, 4) the truth's pose of the stick (its rotation gives the frame).
+
+    Returns:
+        ``{"rms_m", "shape_m", "rot_x_deg", "rot_y_deg", "roll_deg", "shift_x_m", "shift_y_m", "axial_m"}``.
+
+    Example:
+        >>> import numpy as np
+        >>> v = np.random.default_rng(0).normal(size=(50, 3))
+        >>> round(vertex_error_parts(v + [0.0, 0.0, 0.01], v, np.eye(4))["axial_m"], 6)
+        -0.01
+    """
+    a = np.asarray(measured, np.float64)
+    b = np.asarray(true, np.float64)
+    if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"vertex_error_parts: expected two (V, 3) arrays of one shape, got {a.shape} and {b.shape}")
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    shape = (a - ca) @ R.T + cb - b
+    # the rotation vector of R (axis times angle), in the stick frame
+    angle = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    rotvec = w * (0.5 * angle / math.sin(angle)) if angle > 1e-12 else 0.5 * w
+    Rs = np.asarray(true_pose, np.float64)[:3, :3]
+    rot = np.degrees(Rs.T @ rotvec)
+    shift = Rs.T @ (cb - ca)
+    return {"rms_m": float(np.sqrt(((a - b) ** 2).sum(1).mean())), "shape_m": float(np.sqrt((shape ** 2).sum(1).mean())),
+            "rot_x_deg": float(rot[0]), "rot_y_deg": float(rot[1]), "roll_deg": float(rot[2]),
+            "shift_x_m": float(shift[0]), "shift_y_m": float(shift[1]), "axial_m": float(shift[2])}
+
+
+def run_vertex_error_parts(out_dir: str | Path, truth_dir: str | Path) -> dict[int, dict[str, float]]:
+    """:func:`vertex_error_parts` of every ok frame of a run (``frames/NNNNNN.npz``'s surface against the
+    truth folder's ``vertices.npy`` and ``poses.npy``): ``{frame: parts}``."""
+    from stickwarp.io import read_bend_csv
+
+    out, truth = Path(out_dir), Path(truth_dir)
+    true_v = np.load(truth / "vertices.npy", mmap_mode="r")
+    poses = np.load(truth / "poses.npy")
+    parts: dict[int, dict[str, float]] = {}
+    for row in read_bend_csv(out / "bend.csv"):
+        f = out / "frames" / f"{row['frame']:06d}.npz"
+        if row["status"] != "ok" or not f.is_file() or row["frame"] >= true_v.shape[0]:
+            continue
+        with np.load(f) as z:
+            parts[row["frame"]] = vertex_error_parts(z["surface_vertices"], true_v[row["frame"]], poses[row["frame"]])
+    return parts
 
 
 def tangent_at(line: np.ndarray, s_m: float) -> np.ndarray:

@@ -674,6 +674,16 @@ class Pipeline:
         else:
             best = 0
         fit = fits[best]
+        if run.surface_fit_slides_m and points.shape[0]:
+            # the tracking slid the stick along its shaft past the fit's reach on some frames
+            slid, slide = S.slide_search(points, rest, self._rest_normals, fit, self.viewpoint,
+                                         slides_m=tuple(run.surface_fit_slides_m),
+                                         probe_iterations=run.surface_fit_slide_iterations,
+                                         max_turn_deg=run.surface_fit_slide_max_turn_deg, **kwargs)
+            frame.quality["surface_slide_m"] = slide
+            if slid is not fit:
+                fits.append(slid)
+                fit = slid
         # the turn from the fit's own start: a loading's start is posed over the curve's surface, and
         # its butt section is already turned from the curve's by the bend it moved (measured against
         # the curve's, 8-22 deg on loaded generated frames, and the curve's result stood: 13 deg off)

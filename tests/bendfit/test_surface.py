@@ -534,6 +534,31 @@ def test_points_past_the_blade_outline_hold_the_slide_along_the_shaft(device):
                            view, miss_vertices=mask[:-1], **kw)
 
 
+def test_slide_search_takes_a_fit_slid_along_the_shaft_back(device):
+    """A start slid 4 cm along the shaft, raycast passes only (the pipeline's last passes): the fit
+    keeps most of the slide (the blade's points lie past its cut-offs); :func:`slide_search` probes
+    slides along the butt's axis and its refit from the best probe, at a lower cost, lands within
+    5 mm of the true surface. A fit at the truth stays there (a refit kept only at a lower cost)."""
+    rng = np.random.default_rng(7)
+    c = _one_sided(device, rng, arc=True, sample=400, sigma_m=0.003)
+    axis = c.R0[:, 2]
+    view = torch.as_tensor(c.eye, device=device)
+    truth = torch.as_tensor(c.verts, device=device)
+    pts = torch.as_tensor(c.points, device=device)
+    kw = dict(length_m=c.L, exclude_below_m=0.2, arc_m=c.arc, association="raycast", faces=c.faces,
+              radii_m=(0.02, 0.015, 0.012, 0.01))
+    rms = lambda f: float(((f.vertices - truth) ** 2).sum(1).mean().sqrt())  # noqa: E731
+    stuck = S.fit_surface_bend(pts, c.rest, c.normals, c.R0, c.t0 - 0.04 * axis, c.b_true, view, **kw)
+    assert rms(stuck) > 0.02, rms(stuck)
+    found, slide = S.slide_search(pts, c.rest, c.normals, stuck, view, **kw)
+    assert slide > 0.0 and float(found.cost) < float(stuck.cost) and rms(found) < 0.005, (slide, rms(found))
+    at_truth = S.fit_surface_bend(pts, c.rest, c.normals, c.R0, c.t0, c.b_true, view, **kw)
+    kept, slide = S.slide_search(pts, c.rest, c.normals, at_truth, view, **kw)
+    assert float(kept.cost) <= float(at_truth.cost) and rms(kept) < 0.002, (slide, rms(kept))
+    assert (kept is at_truth) == (slide == 0.0)
+    assert S.slide_search(pts, c.rest, c.normals, stuck, view, slides_m=(), **kw) == (stuck, 0.0)
+
+
 def _vertex_fit_case(device):
     """The generator's three-point bend at its peak for ``fit_to_vertices``: ``(stick geometry, rest
     (V, 3), its bent vertices (V, 3), arc lengths (V,), the true pose (4, 4), a start pose 1 deg /

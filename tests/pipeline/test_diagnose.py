@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from stickwarp.pipeline.diagnose import _angle_deg, point_polyline_distance, tangent_at
 
@@ -45,3 +46,31 @@ def test_replay_refits_the_pipelines_own_frames(generated_shot, tmp_path, device
     assert got["same"]["errors_deg"] == got["again"]["errors_deg"]
     assert got["start"]["errors_deg"] != got["same"]["errors_deg"]
     assert all(0.0 <= v < 3.0 for v in got["same"]["angle_rms_deg"].values()), got["same"]["angle_rms_deg"]
+
+
+def test_vertex_error_parts_recover_a_known_slide_roll_and_bend():
+    """A stick's vertices moved by a known slide along its shaft and roll about it (in its own frame,
+    posed in the world) and bent a little: the parts give the slide, the roll and the shape's residual
+    back; the shape's part alone when there is no motion."""
+    from scipy.spatial.transform import Rotation
+
+    from stickwarp.pipeline.diagnose import vertex_error_parts
+
+    rng = np.random.default_rng(2)
+    local = rng.uniform([-0.01, -0.15, 0.0], [0.01, 0.0, 1.5], size=(400, 3))  # a shaft along z, a blade
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_rotvec([0.4, -0.7, 1.1]).as_matrix()
+    pose[:3, 3] = [0.2, 0.5, 1.0]
+    world = lambda x: x @ pose[:3, :3].T + pose[:3, 3]  # noqa: E731
+    true = world(local)
+    c = local.mean(0)
+    roll = Rotation.from_rotvec([0.0, 0.0, math.radians(-2.0)]).as_matrix()
+    moved = world((local - c) @ roll.T + c + [0.0, 0.0, 0.03])  # measured: 3 cm along, -2 deg about the shaft
+    p = vertex_error_parts(moved, true, pose)
+    assert abs(p["axial_m"] + 0.03) < 1e-9 and abs(p["roll_deg"] - 2.0) < 1e-9, p
+    assert abs(p["rot_x_deg"]) < 1e-9 and abs(p["shift_x_m"]) < 1e-9 and p["shape_m"] < 1e-12
+    bent = true + np.outer(local[:, 2] ** 2, [0.0, 0.0, 0.0]) + np.outer((local[:, 2] - 0.75) ** 2, pose[:3, 0]) * 0.004
+    q = vertex_error_parts(bent, true, pose)
+    assert q["shape_m"] > 0.0005 and q["shape_m"] <= q["rms_m"]
+    with pytest.raises(ValueError, match="vertex_error_parts"):
+        vertex_error_parts(moved[:-1], true, pose)

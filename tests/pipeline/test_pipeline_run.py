@@ -243,6 +243,51 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
             assert "surface_start" not in q and "surface_hand_bins" not in q
 
 
+def test_slide_search_runs_after_the_starts_when_asked(generated_shot, tmp_path: Path, device: str,
+                                                      monkeypatch) -> None:
+    """``run.surface_fit_slides_m``: after the starts' fits, one probe per slide (its iterations
+    ``surface_fit_slide_iterations``) and a full refit from the best, on the starts' points; the slide
+    kept (0 where none) in ``surface_slide_m``, and a kept refit is the frame's fit (its cost below
+    the winning start's). Off by default: the starts' fits only."""
+    from stickwarp.bendfit import surface as S
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    calls: list = []
+    real = S.fit_surface_bend
+
+    def recording(points, *args, **kwargs):
+        fit = real(points, *args, **kwargs)
+        calls.append((points.shape[0], kwargs.get("iterations_per_radius"), float(fit.cost)))
+        return fit
+
+    monkeypatch.setattr(S, "fit_surface_bend", recording)
+    seen = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                          surface_fit_slides_m=(-0.04, 0.04), surface_fit_slide_iterations=1))
+    run_shot(shot_dir, tmp_path / "slide", device=device, frames=(0, 3), config=config,
+             on_frame=lambda f: (seen.append((f.status, dict(f.quality), list(calls), f.data.get("surface_fits"))),
+                                 calls.clear()))
+    ok = [(q, c, fits) for s, q, c, fits in seen if s == "ok" and q.get("surface_fit_used") == 1.0]
+    assert ok
+    starts = len(RunConfig().surface_fit_start_profiles)
+    for q, c, fits in ok:
+        assert len(c) == starts + 3 and len({x[0] for x in c}) == 1  # the same points for all
+        assert [x[1] for x in c[starts:starts + 2]] == [1, 1] and c[-1][1] == RunConfig().surface_fit_iterations
+        best = min(x[2] for x in c[:starts])
+        if q["surface_slide_m"] != 0.0:
+            assert c[-1][2] < best and len(fits) == starts + 1
+        else:
+            assert len(fits) == starts
+    default = []
+    run_shot(shot_dir, tmp_path / "default", device=device, frames=(0, 2),
+             config=PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False)),
+             on_frame=lambda f: (default.append((f.status, dict(f.quality), list(calls))), calls.clear()))
+    for s, q, c in default:
+        if s == "ok":
+            assert len(c) == starts and "surface_slide_m" not in q
+
+
 @pytest.mark.parametrize("window", [3, 0])
 def test_a_lost_frame_is_reacquired_by_tracking(generated_shot, tmp_path: Path, device: str, window: int) -> None:
     """A frame whose cloud holds no stick fails; the next one tracks again from the last measured
