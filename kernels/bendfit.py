@@ -774,6 +774,11 @@ def bendfit_normal(
                          fd_h, fused, theta, prior_w, prior_mean, lam, k, p, q, A, g)
 
 
+bendfit_vec14i = wp.types.vector(length=N_PARAMS, dtype=wp.int32)
+bendfit_vec14d = wp.types.vector(length=N_PARAMS, dtype=wp.float64)
+bendfit_mat14d = wp.types.matrix(shape=(N_PARAMS, N_PARAMS), dtype=wp.float64)
+
+
 @wp.func
 def solve_free(
     A: wp.array3d(dtype=wp.float64),
@@ -786,44 +791,50 @@ def solve_free(
     delta: wp.array2d(dtype=wp.float64),
 ):
     """``delta = -A^-1 g`` over the free unknowns (held ones: 0), by Cholesky of the free block
-    only (``L[k]``, ``free_idx[k]``, ``y[k]``: scratch). The held rows and columns of the
-    reference's system are diagonal-only with a zero right-hand side: they decouple exactly."""
+    only. The held rows and columns of the reference's system are diagonal-only with a zero
+    right-hand side: they decouple exactly. The factor and the solve live in local memory (``L``,
+    ``free_idx``, ``y``: unused scratch, kept for the launch's signature): in those arrays every
+    load after a store to them waited for it (42 us a launch on an H100); the same operations in
+    the same order."""
     n = int(0)
+    fi = bendfit_vec14i()
+    Lm = bendfit_mat14d()
+    yv = bendfit_vec14d()
     for i in range(N_PARAMS):
         delta[k, i] = F64_0
         if ((held >> i) & 1) == 0:
-            free_idx[k, n] = i
+            fi[n] = i
             n += 1
     for r in range(n):
-        ir = free_idx[k, r]
+        ir = fi[r]
         for c in range(r + 1):
-            L[k, r, c] = A[k, ir, free_idx[k, c]]
+            Lm[r, c] = A[k, ir, fi[c]]
     for j in range(n):
-        d = L[k, j, j]
+        d = Lm[j, j]
         for m in range(j):
-            d = d - L[k, j, m] * L[k, j, m]
+            d = d - Lm[j, m] * Lm[j, m]
         d = wp.sqrt(d)
-        L[k, j, j] = d
+        Lm[j, j] = d
         for i in range(j + 1, n):
-            v = L[k, i, j]
+            v = Lm[i, j]
             for m in range(j):
-                v = v - L[k, i, m] * L[k, j, m]
-            L[k, i, j] = v / d
+                v = v - Lm[i, m] * Lm[j, m]
+            Lm[i, j] = v / d
     # forward: L y = -g
     for i in range(n):
-        v = -g[k, free_idx[k, i]]
+        v = -g[k, fi[i]]
         for m in range(i):
-            v = v - L[k, i, m] * y[k, m]
-        y[k, i] = v / L[k, i, i]
+            v = v - Lm[i, m] * yv[m]
+        yv[i] = v / Lm[i, i]
     # backward: L^T x = y
     for ii in range(n):
         i = n - 1 - ii
-        v = y[k, i]
+        v = yv[i]
         for m in range(i + 1, n):
-            v = v - L[k, m, i] * y[k, m]
-        y[k, i] = v / L[k, i, i]
+            v = v - Lm[m, i] * yv[m]
+        yv[i] = v / Lm[i, i]
     for i in range(n):
-        delta[k, free_idx[k, i]] = y[k, i]
+        delta[k, fi[i]] = yv[i]
 
 
 @wp.kernel

@@ -259,6 +259,10 @@ def surface_log_rotation(R: wp.mat33d) -> wp.vec3d:
     return w
 
 
+surface_vec14d = wp.types.vector(length=14, dtype=wp.float64)
+surface_mat14d = wp.types.matrix(shape=(14, 14), dtype=wp.float64)
+
+
 @wp.kernel
 def surface_gn_step_kernel(
     normal: wp.array2d(dtype=wp.float64),
@@ -296,14 +300,18 @@ def surface_gn_step_kernel(
     matrix is symmetric positive definite (damping > 0): a Cholesky solve; a failed one (NaN input)
     leaves the state unchanged."""
     n = 14
+    # the system in registers / local memory: in the scratch arrays every load after a store to them
+    # waited for it (54 us a launch on an H100); the same operations in the same order
+    W = surface_mat14d()
+    x = surface_vec14d()
     zero = wp.float64(0.0)
     k = weight_sum[0] * prior_scale_sq
     for i in range(n):
-        rhs[i] = gradient[i]
+        x[i] = gradient[i]
         for j in range(n):
-            work[i, j] = normal[i, j]
+            W[i, j] = normal[i, j]
     for i in range(8):
-        rhs[6 + i] = rhs[6 + i] + k * inv_var[i] * (bend[i] - mean[i])
+        x[6 + i] = x[6 + i] + k * inv_var[i] * (bend[i] - mean[i])
     if use_load != 0:
         hinge = wp.max(load_arc - bend[7], zero)
         jk1 = load_arc - reference
@@ -322,8 +330,8 @@ def surface_gn_step_kernel(
             vals = wp.vec4d(wp.float64(1.0), jk1, hinge, j13)
             for a in range(4):
                 for b in range(4):
-                    work[cols[a], cols[b]] = work[cols[a], cols[b]] + kl * vals[a] * vals[b]
-                rhs[cols[a]] = rhs[cols[a]] + kl * e_l * vals[a]
+                    W[cols[a], cols[b]] = W[cols[a], cols[b]] + kl * vals[a] * vals[b]
+                x[cols[a]] = x[cols[a]] + kl * e_l * vals[a]
     R = rotation[0]
     t = translation[0]
     if use_pose != 0:
@@ -331,15 +339,15 @@ def surface_gn_step_kernel(
         e_r = surface_log_rotation(R * wp.transpose(R0))
         e_t = (R - R0) * rest_centroid[0] + t - translation_start[0]
         for i in range(3):
-            rhs[i] = rhs[i] + k * pose_inv_var[i] * e_r[i]
-            rhs[3 + i] = rhs[3 + i] + k * pose_inv_var[3 + i] * e_t[i]
+            x[i] = x[i] + k * pose_inv_var[i] * e_r[i]
+            x[3 + i] = x[3 + i] + k * pose_inv_var[3 + i] * e_t[i]
     # damping from the diagonal after the load prior, as the torch step
     trace6 = zero
     for i in range(6):
-        trace6 = trace6 + work[i, i]
+        trace6 = trace6 + W[i, i]
     lam = damping * wp.max(trace6, wp.float64(1.0e-12)) / wp.float64(6.0) + wp.float64(1.0e-12)
     for i in range(n):
-        d = work[i, i]
+        d = W[i, i]
         p = zero
         if relative_damping != 0:  # fit_to_vertices: damping times each diagonal entry
             if i >= 6:
@@ -351,43 +359,43 @@ def surface_gn_step_kernel(
                 p = p + k * pose_inv_var[i]
         else:
             p = k * inv_var[i - 6] + damping * d + wp.float64(1.0e-12)
-        work[i, i] = d + p
+        W[i, i] = d + p
     # Cholesky, lower triangle in place
     ok = int(1)
     for j in range(n):
-        s = work[j, j]
+        s = W[j, j]
         for m in range(j):
-            s = s - work[j, m] * work[j, m]
+            s = s - W[j, m] * W[j, m]
         if not (s > zero):
             ok = 0
         else:
             s = wp.sqrt(s)
-            work[j, j] = s
+            W[j, j] = s
             for i in range(j + 1, n):
-                v = work[i, j]
+                v = W[i, j]
                 for m in range(j):
-                    v = v - work[i, m] * work[j, m]
-                work[i, j] = v / s
+                    v = v - W[i, m] * W[j, m]
+                W[i, j] = v / s
     if ok == 0:
         return
     for i in range(n):  # L y = g
-        v = rhs[i]
+        v = x[i]
         for m in range(i):
-            v = v - work[i, m] * rhs[m]
-        rhs[i] = v / work[i, i]
+            v = v - W[i, m] * x[m]
+        x[i] = v / W[i, i]
     for ii in range(n):  # L^T x = y
         i = n - 1 - ii
-        v = rhs[i]
+        v = x[i]
         for m in range(i + 1, n):
-            v = v - work[m, i] * rhs[m]
-        rhs[i] = v / work[i, i]
+            v = v - W[m, i] * x[m]
+        x[i] = v / W[i, i]
     # delta = -x: fold the pose, then the bend and its knots
-    dR = surface_rotation_vector(wp.vec3d(-rhs[0], -rhs[1], -rhs[2]))
+    dR = surface_rotation_vector(wp.vec3d(-x[0], -x[1], -x[2]))
     c = centre[0]
     rotation[0] = dR * R
-    translation[0] = dR * (t - c) + c + wp.vec3d(-rhs[3], -rhs[4], -rhs[5])
+    translation[0] = dR * (t - c) + c + wp.vec3d(-x[3], -x[4], -x[5])
     for i in range(8):
-        bend[i] = bend[i] - rhs[6 + i]
+        bend[i] = bend[i] - x[6 + i]
     st = wp.clamp(bend[6], zero, length - wp.float64(2.0) * min_gap)
     sb = wp.min(wp.max(bend[7], st + min_gap), length)
     bend[6] = st
@@ -576,7 +584,6 @@ def surface_nearest_pairs_kernel(
 #: the normal equations' terms a lane accumulates: J^T W J's upper triangle (105), J^T W r (14),
 #: sum w, pairs of positive weight, sum w r^2
 surface_vec122d = wp.types.vector(length=122, dtype=wp.float64)
-surface_vec14d = wp.types.vector(length=14, dtype=wp.float64)
 
 
 @wp.kernel
