@@ -189,6 +189,16 @@ class RunConfig:
             warm start, the next frame's tracking start); off (the default): the alignment's stays, the
             FEM follows the fit's centreline only. On, the fitted poses jitter from frame to frame and
             tracking slips: on the 20 shots 88 % of frames ok against 96 % (tag sf3).
+        surface_fit_roll: (with ``surface_fit_pose`` off) the frame's pose is turned about its shaft
+            axis by the fit's twist from it: the fit's roll, the alignment's swing and position. The
+            FEM follows the fit's centreline, which fixes no roll, so the output's roll is the pose's;
+            the fit's scatters half as much (generated slap seed 0, sd about the truth 0.67 against
+            1.51 deg; wrist seed 1 0.65 against 1.57). Off by default: on the 40 generated shots (CPU,
+            session 13) the output's roll sd fell (slap seed 0: 1.50 -> 0.89 deg) but the tracking
+            from the turned pose went elsewhere; means over the four sets peak error 1.00 / 0.95 ->
+            1.04 / 0.99 deg, angle RMS 1.35 / 1.57 -> 1.36 / 1.51, vertex RMS 13.4 -> 12.3 mm, with
+            wrist worse (RMS 1.13 -> 1.85 deg, 12.1 -> 14.1 mm) and wrist three-point better (1.92 ->
+            1.31 deg, 18.0 -> 13.2 mm).
         surface_fit_pose_prior_deg, surface_fit_pose_prior_m: standard deviations of a prior holding
             the fitted pose near the curve's (degrees, metres); ``None``: free. Measured on the 20
             generated shots at 2 deg / 10 mm: worse than free on every mean (slap peak error 4.21 / 5.93
@@ -341,6 +351,7 @@ class RunConfig:
     surface_fit_max_turn_deg: float = 25.0
     surface_fit_max_shift_m: float | None = 0.10
     surface_fit_pose: bool = False
+    surface_fit_roll: bool = False
     surface_fit_pose_prior_deg: float | None = None
     surface_fit_pose_prior_m: float | None = None
     surface_fit_exclude_below_m: float | None = 0.20

@@ -711,6 +711,12 @@ class Pipeline:
         frame.data["curve_points"] = line
         if run.surface_fit_pose:
             frame.data["pose"] = fitted
+        elif run.surface_fit_roll:
+            # the fit's turn about the shaft only: its roll scatters half as much as the alignment's
+            # (generated slap seed 0: sd 0.67 against 1.51 deg), and the FEM, which follows the
+            # centreline, takes its roll from the pose
+            frame.data["pose"] = pose_with_roll_of(pose, fitted)
+            frame.quality["surface_roll_deg"] = math.degrees(_roll_between(pose, fitted))
         frame.data["aligned_vertices"] = fit.vertices.float()
         frame.quality["surface_fit_used"] = 1.0
 
@@ -982,6 +988,36 @@ class Pipeline:
                     arrays[f"mask_{side}_packed"] = np.packbits(mask.bool().cpu().numpy(), axis=-1)
                     arrays["mask_shape"] = np.asarray(mask.shape, dtype=np.int32)
         return arrays
+
+
+def _roll_between(pose: np.ndarray, other: np.ndarray) -> float:
+    """The twist about ``pose``'s shaft axis (its rotation's z, world) of the rotation from ``pose``
+    to ``other`` (swing-twist decomposition), radians."""
+    D = np.asarray(other, np.float64)[:3, :3] @ np.asarray(pose, np.float64)[:3, :3].T
+    axis = np.asarray(pose, np.float64)[:3, 2]
+    w = math.sqrt(max(1.0 + D[0, 0] + D[1, 1] + D[2, 2], 0.0)) / 2.0  # the quaternion's scalar part
+    v = np.array([D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1]]) / 4.0  # its vector part x w
+    return 2.0 * math.atan2(float(v @ axis), w * w) if w > 1e-9 else 0.0
+
+
+def pose_with_roll_of(pose: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """``pose`` (4, 4) turned about its shaft axis (the line through its origin along its rotation's
+    z) by the twist of ``other`` about that axis: ``other``'s roll, ``pose``'s swing and origin.
+
+    Example:
+        >>> import numpy as np
+        >>> c, s = np.cos(0.1), np.sin(0.1)
+        >>> other = np.eye(4); other[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+        >>> bool(np.allclose(pose_with_roll_of(np.eye(4), other), other))
+        True
+    """
+    out = np.array(pose, dtype=np.float64, copy=True)
+    a = out[:3, 2] / max(np.linalg.norm(out[:3, 2]), 1e-12)
+    theta = _roll_between(pose, other)
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    Rt = np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
+    out[:3, :3] = Rt @ out[:3, :3]
+    return out
 
 
 def _retry(frame: Frame, quality: dict) -> None:
