@@ -1011,13 +1011,14 @@ def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m
                    _VERTEX_FIT_PLANS_MAX)
 
 
-#: :func:`fit_surface_bend`'s iterations replayed as CUDA graphs (:class:`_SurfaceFitPlan`): off by default (``None``), True forces it (tests: the CPU replays
-#: Warp's CPU graphs, bit-equal to the launched path over whole shots). On the H200 (2026-12-22) the
-#: replays matched the launched fit on a test cloud, but in the frame loop the pipeline lost frames
-#: (20/24 ok against 24/24, generated slap seed 0; a test saw one element of a result zeroed after
-#: later calls) with the refits inside one graph: something the graph held was written after it was
-#: freed (suspect: the refit's scan of the edge lengths, on temporary memory). The graphs are now cut
-#: at the refits, which run between them (CPU: bit-equal); not yet run on a GPU, so still off.
+#: :func:`fit_surface_bend`'s iterations replayed as CUDA graphs (:class:`_SurfaceFitPlan`): off by
+#: default (``None``), True forces it (tests: the CPU replays Warp's CPU graphs, bit-equal to the
+#: launched path over whole shots). Its CUDA frame losses (2026-12-22) came from two torch temporaries
+#: made inside the capture (captured with the launches: every replay wrote into memory torch had
+#: handed out since); fixed in session 13, and the graphs are cut at the ray mesh's refits. On an H100
+#: it then kept 24/24 frames ok at 89.8 ms a frame against 90.9 launched, but its rows differ from the
+#: launched path's (it refits one ray mesh, the launched path builds one a call: CUDA's BVHs differ and
+#: so do near-tie ray hits): still off, for 1 %.
 _SURFACE_FIT_GRAPH: bool | None = None
 #: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
 _SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
