@@ -198,7 +198,12 @@ class RunConfig:
             from the turned pose went elsewhere; means over the four sets peak error 1.00 / 0.95 ->
             1.04 / 0.99 deg, angle RMS 1.35 / 1.57 -> 1.36 / 1.51, vertex RMS 13.4 -> 12.3 mm, with
             wrist worse (RMS 1.13 -> 1.85 deg, 12.1 -> 14.1 mm) and wrist three-point better (1.92 ->
-            1.31 deg, 18.0 -> 13.2 mm).
+            1.31 deg, 18.0 -> 13.2 mm). Caveat: the twist is taken between the alignment's pose (the
+            rigid frame of the bent template) and the fit's (its butt section's frame), which differ
+            on a bent stick by more than the roll's error: the same twist applied to the output only
+            (the tracking untouched) made slap seed 0 worse, vertex RMS 5.2 -> 7.3 mm. The twist
+            should come from the fit's vertices against the output's (a rigid fit of the one onto
+            the other); not measured yet.
         surface_fit_pose_prior_deg, surface_fit_pose_prior_m: standard deviations of a prior holding
             the fitted pose near the curve's (degrees, metres); ``None``: free. Measured on the 20
             generated shots at 2 deg / 10 mm: worse than free on every mean (slap peak error 4.21 / 5.93
