@@ -785,17 +785,13 @@ def solve_free(
     g: wp.array2d(dtype=wp.float64),
     k: int,
     held: int,
-    L: wp.array3d(dtype=wp.float64),
-    free_idx: wp.array2d(dtype=wp.int32),
-    y: wp.array2d(dtype=wp.float64),
     delta: wp.array2d(dtype=wp.float64),
 ):
     """``delta = -A^-1 g`` over the free unknowns (held ones: 0), by Cholesky of the free block
     only. The held rows and columns of the reference's system are diagonal-only with a zero
-    right-hand side: they decouple exactly. The factor and the solve live in local memory (``L``,
-    ``free_idx``, ``y``: unused scratch, kept for the launch's signature): in those arrays every
-    load after a store to them waited for it (42 us a launch on an H100); the same operations in
-    the same order."""
+    right-hand side: they decouple exactly. The factor and the solve live in local memory: in
+    global scratch arrays every load after a store to them waited for it (42 us a launch on an
+    H100); the same operations in the same order."""
     n = int(0)
     fi = bendfit_vec14i()
     Lm = bendfit_mat14d()
@@ -848,9 +844,6 @@ def bendfit_solve(
     frame: wp.array(dtype=wp.mat33d),
     fd_h: wp.array(dtype=wp.float64),
     fused: int,
-    L: wp.array3d(dtype=wp.float64),
-    free_idx: wp.array2d(dtype=wp.int32),
-    y: wp.array2d(dtype=wp.float64),
     delta: wp.array2d(dtype=wp.float64),
     cand: wp.array2d(dtype=wp.float64),
     cand_base: wp.array2d(dtype=wp.mat33d),
@@ -861,7 +854,7 @@ def bendfit_solve(
     kept from the current parameters) and its section base."""
     k = wp.tid()
     held = held_bits
-    solve_free(A, g, k, held, L, free_idx, y, delta)
+    solve_free(A, g, k, held, delta)
     more = held
     for c in range(2):
         kn = theta[k, 11 + c]
@@ -869,7 +862,7 @@ def bendfit_solve(
         if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
             more = more | (1 << (11 + c))
     if more != held:  # the same hold gives the same step: solve again only when it changed
-        solve_free(A, g, k, more, L, free_idx, y, delta)
+        solve_free(A, g, k, more, delta)
     for j in range(14):
         t = theta[k, j]
         v = t + delta[k, j]

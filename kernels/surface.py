@@ -288,8 +288,6 @@ def surface_gn_step_kernel(
     rotation: wp.array(dtype=wp.mat33d),
     translation: wp.array(dtype=wp.vec3d),
     bend: wp.array(dtype=wp.float64),
-    work: wp.array2d(dtype=wp.float64),
-    rhs: wp.array(dtype=wp.float64),
 ):
     """The step ``delta = -(A + diag(prior + lm))^-1 g`` of ``stickwarp.bendfit.surface.fit_surface_bend``
     (unknowns: rotation vector 3, translation 3, bend 8), then ``R, t`` folded and the knots clamped,
@@ -300,8 +298,8 @@ def surface_gn_step_kernel(
     matrix is symmetric positive definite (damping > 0): a Cholesky solve; a failed one (NaN input)
     leaves the state unchanged."""
     n = 14
-    # the system in registers / local memory: in the scratch arrays every load after a store to them
-    # waited for it (54 us a launch on an H100); the same operations in the same order
+    # the system in registers / local memory: in global scratch arrays every load after a store to
+    # them waited for it (54 us a launch on an H100); the same operations in the same order
     W = surface_mat14d()
     x = surface_vec14d()
     zero = wp.float64(0.0)

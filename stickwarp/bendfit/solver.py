@@ -134,10 +134,7 @@ class BendFitSolver:
         self._Jg = z((Kc, P, R), wp.float64)
         self._A = z((Kc, P, P), wp.float64)
         self._g = z((Kc, P), wp.float64)
-        self._L = z((Kc, P, P), wp.float64)
         self._delta = z((Kc, P), wp.float64)
-        self._y = z((Kc, P), wp.float64)
-        self._free_idx = z((Kc, P), wp.int32)
         self._cost = z(Kc, wp.float64)
         # the trial's tables and residuals
         self._cbase = z((Kc, 1), wp.mat33d)
@@ -233,7 +230,7 @@ class BendFitSolver:
         lo = wp.vec2d(cfg.top_knot_m[1], cfg.bottom_knot_m[1])
         hi = wp.vec2d(cfg.top_knot_m[2], cfg.bottom_knot_m[2])
         cmds.append(self._record(K.bendfit_solve, n, [
-            self._A, self._g, theta, held, lo, hi, self._frame, self._fd_h, self._fused, self._L, self._free_idx, self._y, self._delta, self._cand,
+            self._A, self._g, theta, held, lo, hi, self._frame, self._fd_h, self._fused, self._delta, self._cand,
             self._cbase,
             self._cplane]))
         self._tables(cmds, self._cand, n, 1, self._cbase, self._cplane, self._cT, self._cC, self._cE, False)

@@ -717,15 +717,14 @@ class _KernelFit:
         self.g = torch.empty(14, dtype=dt, device=dev)
         self.wsum = torch.empty(1, dtype=dt, device=dev)
         table = torch.empty((15, table_samples, 3), dtype=dt, device=dev)
-        self._keep = [table, self.deltas[:, :6].contiguous(), torch.empty((14, 14), dtype=dt, device=dev),
-                      torch.empty(14, dtype=dt, device=dev)]  # the Warp views below share their memory
+        self._keep = [table, self.deltas[:, :6].contiguous()]  # the Warp views below share their memory
         self.W = {name: wp.from_torch(x, dtype=dtype) for name, x, dtype in (
             ("rest", self.rest, wp.vec3d), ("arc", self.arc, wp.float64), ("table", table, wp.vec3d),
             ("posed", self.posed, wp.vec3d), ("R", self.R3, wp.mat33d), ("t", self.t3, wp.vec3d),
             ("centre", self.centre, wp.vec3d), ("pose_deltas", self._keep[1], wp.float64),
             ("A", self.A, wp.float64), ("g", self.g, wp.float64), ("wsum", self.wsum, wp.float64),
-            ("b", self.b, wp.float64), ("bends15", self.bends15, wp.float64), ("work", self._keep[2], wp.float64),
-            ("rhs", self._keep[3], wp.float64), ("pose_deltas_full", self.deltas, wp.float64))}
+            ("b", self.b, wp.float64), ("bends15", self.bends15, wp.float64),
+            ("pose_deltas_full", self.deltas, wp.float64))}
         self._table15 = self.record_table(self.W["bends15"], self.W["table"])
 
     def record(self, kernel, dim, inputs: list, outputs: list):
@@ -772,7 +771,7 @@ class _KernelFit:
              wp.from_torch(pose[0], dtype=wp.float64), wp.from_torch(pose[1], dtype=wp.mat33d),
              wp.from_torch(pose[2], dtype=wp.vec3d), wp.from_torch(pose[3], dtype=wp.vec3d), f64(damping),
              int(relative_damping), f64(self.length_m), f64(min_gap_m), W["centre"]],
-            [W["R"], W["t"], W["b"], W["work"], W["rhs"]])
+            [W["R"], W["t"], W["b"]])
 
     def tables(self) -> None:
         """The 15 evaluations' bends (the state's plus each forward-difference step) and their tables."""
@@ -1260,8 +1259,7 @@ class _SurfaceFitPlan:
     def _replay(self, with_final: bool) -> None:
         """The iterations of a graphed plan: launched on a capacity's first call (it loads the
         modules), then captured once and replayed: graph segments with the ray mesh's refits
-        launched between them (a refit inside a capture is what the H200 is suspected to break:
-        Warp's CUDA refit scans the edge lengths with temporary memory)."""
+        launched between them (Warp's CUDA refit scans the edge lengths with temporary memory)."""
         if self._graph is not None:
             self._launch_segments(self._graph)
             return

@@ -46,13 +46,17 @@ def point_polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.nd
     return d[np.arange(len(j)), j], s
 
 
+def _kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The best rotation ``R`` (3, 3) of ``a`` onto ``b`` about their centroids, and the centroids."""
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T, ca, cb
+
+
 def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """RMS of ``a - b`` after the best rigid motion of ``a`` onto ``b`` (m), and its rotation (deg)."""
-    ca, cb = a.mean(0), b.mean(0)
-    H = (a - ca).T @ (b - cb)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    R, ca, cb = _kabsch(a, b)
     r = (a - ca) @ R.T + cb - b
     angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))))
     return float(np.sqrt((r * r).sum(1).mean())), angle
@@ -83,10 +87,7 @@ def vertex_error_parts(measured: np.ndarray, true: np.ndarray, true_pose: np.nda
     b = np.asarray(true, np.float64)
     if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
         raise ValueError(f"vertex_error_parts: expected two (V, 3) arrays of one shape, got {a.shape} and {b.shape}")
-    ca, cb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    R, ca, cb = _kabsch(a, b)
     shape = (a - ca) @ R.T + cb - b
     # the rotation vector of R (axis times angle), in the stick frame
     angle = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))

@@ -715,8 +715,9 @@ class Pipeline:
             # the fit's turn about the shaft only: its roll scatters half as much as the alignment's
             # (generated slap seed 0: sd 0.67 against 1.51 deg), and the FEM, which follows the
             # centreline, takes its roll from the pose
-            frame.data["pose"] = pose_with_roll_of(pose, fitted)
-            frame.quality["surface_roll_deg"] = math.degrees(_roll_between(pose, fitted))
+            twist = _roll_between(pose, fitted)
+            frame.data["pose"] = _turned_about_shaft(pose, twist)
+            frame.quality["surface_roll_deg"] = math.degrees(twist)
         frame.data["aligned_vertices"] = fit.vertices.float()
         frame.quality["surface_fit_used"] = 1.0
 
@@ -1011,12 +1012,16 @@ def pose_with_roll_of(pose: np.ndarray, other: np.ndarray) -> np.ndarray:
         >>> bool(np.allclose(pose_with_roll_of(np.eye(4), other), other))
         True
     """
+    return _turned_about_shaft(pose, _roll_between(pose, other))
+
+
+def _turned_about_shaft(pose: np.ndarray, theta: float) -> np.ndarray:
+    """``pose`` (4, 4) turned by ``theta`` (radians) about its shaft axis (its rotation's z, through
+    its origin): the origin stays."""
     out = np.array(pose, dtype=np.float64, copy=True)
     a = out[:3, 2] / max(np.linalg.norm(out[:3, 2]), 1e-12)
-    theta = _roll_between(pose, other)
     K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    Rt = np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
-    out[:3, :3] = Rt @ out[:3, :3]
+    out[:3, :3] = (np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)) @ out[:3, :3]
     return out
 
 

@@ -69,7 +69,7 @@ def test_vertex_error_parts_recover_a_known_slide_roll_and_bend():
     p = vertex_error_parts(moved, true, pose)
     assert abs(p["axial_m"] + 0.03) < 1e-9 and abs(p["roll_deg"] - 2.0) < 1e-9, p
     assert abs(p["rot_x_deg"]) < 1e-9 and abs(p["shift_x_m"]) < 1e-9 and p["shape_m"] < 1e-12
-    bent = true + np.outer(local[:, 2] ** 2, [0.0, 0.0, 0.0]) + np.outer((local[:, 2] - 0.75) ** 2, pose[:3, 0]) * 0.004
+    bent = true + np.outer((local[:, 2] - 0.75) ** 2, pose[:3, 0]) * 0.004  # a bow across the shaft
     q = vertex_error_parts(bent, true, pose)
     assert q["shape_m"] > 0.0005 and q["shape_m"] <= q["rms_m"]
     with pytest.raises(ValueError, match="vertex_error_parts"):

@@ -31,10 +31,9 @@ def test_the_roll_of_another_pose_about_this_ones_shaft():
         other = np.eye(4)
         other[:3, :3] = swing @ turn @ pose[:3, :3]
         other[:3, 3] = pose[:3, 3] + [0.01, 0.02, -0.03]
-        # the swing about an axis across the shaft adds no twist about it to first order; exactly:
-        expected = twist
+        # a swing about an axis across the shaft after the twist: the swing-twist split gives the twist
         got = pose_with_roll_of(pose, other)
-        assert abs(_roll_between(pose, other) - expected) < 2e-3, (_roll_between(pose, other), expected)
+        assert abs(_roll_between(pose, other) - twist) < 2e-3, (_roll_between(pose, other), twist)
         assert np.allclose(got[:3, 3], pose[:3, 3]) and np.allclose(got[:3, 2], axis)  # shaft and origin kept
         assert abs(_roll_between(pose, got) - _roll_between(pose, other)) < 1e-12
         assert np.allclose(got[:3, :3] @ got[:3, :3].T, np.eye(3), atol=1e-12)
