@@ -827,3 +827,27 @@ def surface_pair_residual_kernel(
     if hb[2] != zero:
         x = x + hb[2] * posed[k, hv[2]]
     residuals[k, m] = wp.dot(x - targets[m], normals[m])
+
+
+@wp.kernel
+def surface_seen_through_kernel(
+    mesh: wp.uint64,
+    eye: wp.array(dtype=wp.vec3d),
+    points: wp.array(dtype=wp.vec3),
+    margin: float,
+    slot: int,
+    count: wp.array(dtype=wp.int32),
+):
+    """Per cloud point, whether the posed surface ``mesh`` lies on its camera ray in front of it by
+    more than ``margin`` metres: the camera saw the point through the surface, so the surface is
+    not there. ``count[slot]`` gains one per such point (integer atomics: deterministic)."""
+    tid = wp.tid()
+    e = eye[0]
+    ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
+    rp = points[tid] - ef
+    dist = wp.length(rp)
+    if dist <= margin:
+        return
+    q = wp.mesh_query_ray(mesh, ef, rp / dist, dist - margin)
+    if q.result:
+        wp.atomic_add(count, slot, 1)

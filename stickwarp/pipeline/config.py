@@ -262,6 +262,27 @@ class RunConfig:
         surface_fit_slide_iterations: Gauss-Newton iterations a radius of each slid probe.
         surface_fit_slide_max_turn_deg: a slid refit that turned the stick further than this from the
             fit it would replace (degrees) is not kept.
+        surface_fit_seen_through_weight: the starts' fits are compared by their robust cost plus this
+            many cost units per cloud point seen *through* the fit's surface (its camera ray crosses
+            the surface more than ``surface_fit_seen_through_margin_m`` in front of the point:
+            :class:`stickwarp.bendfit.visibility.SeenThrough` on the frame's whole cloud). The robust
+            cost counts the points on a surface only, and a wrong bend that lays the shaft onto the
+            gloves and arms scores as well as the true one; the floor, the body and the wall seen
+            through it tell them apart (generated frames 6-15 deg off: 100-230 points seen through the
+            chosen fit, 15-40 through the true surface). ``0``: the robust cost alone.
+        surface_fit_seen_through_margin_m: how far in front of a point the surface must cross its ray
+            to count, metres (above the cloud's depth noise).
+        surface_fit_straight_start: one more start, unbent, posed by a rigid fit of the straight
+            template to the cloud (the tracking carries a tilted pose and the bend that made up for it
+            together). Off: measured with the weight at 1 on four generated shots, worse on three.
+        surface_fit_seen_slide_m: after the starts, the winning fit is slid along its butt's axis in
+            steps of ``surface_fit_seen_slide_step_m`` up to this far each way (metres), and moved to
+            the slide with the fewest points seen through it where that is at least
+            ``surface_fit_seen_slide_min_drop`` fewer than unslid (the shaft is a prism and the blade a
+            plate along it: the cloud's points on them do not see a slide, the free space around the
+            blade does). ``surface_fit_seen_slide_refit``: refit from the slid pose and keep it where
+            its cost plus the weighted count is lower (off: the fit moved as it is, its bend and angles
+            unchanged). ``0``: off.
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -363,6 +384,13 @@ class RunConfig:
     surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
     surface_fit_slides_m: tuple[float, ...] = ()
+    surface_fit_seen_through_weight: float = 0.0
+    surface_fit_seen_through_margin_m: float = 0.02
+    surface_fit_straight_start: bool = False
+    surface_fit_seen_slide_m: float = 0.0
+    surface_fit_seen_slide_step_m: float = 0.005
+    surface_fit_seen_slide_min_drop: int = 10
+    surface_fit_seen_slide_refit: bool = False
     surface_fit_slide_iterations: int = 1
     surface_fit_slide_max_turn_deg: float = 3.0
     surface_fit_load_beyond_heel_m: float | None = 0.14

@@ -151,6 +151,7 @@ class Pipeline:
         self._rest_normals = torch.as_tensor(rest_normals, device=device)
         self._rest_surface64 = self.rest_surface.double()  # the surface fit's, allocated once
         self._miss_mask: torch.Tensor | None = None  # :meth:`_miss_vertices`, built on first use
+        self._seen = None  # :meth:`_seen_through`, built on first use
         self._surface_subsample = torch.arange(0, surface.shape[0], 8, device=device)
         self._rest_sub64 = self._rest_surface64[self._surface_subsample]  # its starts' (a smooth skin)
         # the shaft's part of that subsample (rest z up to the heel): the support's crop without the blade
@@ -632,6 +633,9 @@ class Pipeline:
                                                length_m=self.shaft_length, load_arc_m=profile_load_arc):
             starts.append((Rk, tk, bk))
             surfaces.append(vk)
+        if run.surface_fit_straight_start and points.shape[0]:
+            starts.append(self._straight_start(points, R, t, b))
+            surfaces.append(None)
         crop_m = 0.05
         if len(starts) > 1 and points.shape[0]:
             # one crop for every start, so that their costs count the same points
@@ -668,12 +672,24 @@ class Pipeline:
         frame.data["surface_fits"] = fits  # every start's result, by reference (for on_frame's analyses)
         if len(fits) > 1:
             costs = torch.stack([f.cost for f in fits])
+            weight = run.surface_fit_seen_through_weight
+            if weight and frame.points is not None and frame.points.shape[0]:
+                # the points seen through each fit's surface: free space it claims (the robust cost
+                # counts the points on a surface only, and a wrong bend onto the gloves scores as well)
+                surfaces = [f.vertices for f in fits]
+                counter = self._seen_through()
+                seen = counter.count(counter.near(frame.points, surfaces, self.viewpoint), surfaces, self.viewpoint,
+                                     margin_m=run.surface_fit_seen_through_margin_m)
+                costs = costs + weight * seen.to(costs.dtype)
+                frame.data["surface_seen_through"] = seen
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
             best = int(torch.argmin(costs))  # one small host sync per frame
             frame.quality["surface_start"] = float(best)  # index into scales, then profiles
         else:
             best = 0
         fit = fits[best]
+        if run.surface_fit_seen_slide_m and points.shape[0] and frame.points is not None:
+            fit = self._seen_slide(frame, fit, points, kwargs)
         if run.surface_fit_slides_m and points.shape[0]:
             # the tracking slid the stick along its shaft past the fit's reach on some frames
             slid, slide = S.slide_search(points, rest, self._rest_normals, fit, self.viewpoint,
@@ -720,6 +736,75 @@ class Pipeline:
             frame.quality["surface_roll_deg"] = math.degrees(twist)
         frame.data["aligned_vertices"] = fit.vertices.float()
         frame.quality["surface_fit_used"] = 1.0
+
+    def _seen_through(self):
+        """The surface fit's :class:`~stickwarp.bendfit.visibility.SeenThrough`, built on first use."""
+        if self._seen is None:
+            from stickwarp.bendfit.visibility import SeenThrough
+
+            self._seen = SeenThrough(self._faces_t, self.rest_surface.shape[0], self.rest_surface.device)
+        return self._seen
+
+    def _seen_slide(self, frame: Frame, fit: Any, points: torch.Tensor, kwargs: dict) -> Any:
+        """The fit slid along its butt's axis to where the fewest of the frame's points are seen
+        through it (``run.surface_fit_seen_slide_m``), refitted from there, and kept where its robust
+        cost plus ``surface_fit_seen_through_weight`` times its seen-through count is lower.
+
+        The shaft is a prism and the blade a plate along it: a slide changes none of their pairs, and
+        the tracking slides the stick by 15 mm (median) on a fifth of the generated frames. Slid onto
+        the floor or the body behind it, the surface covers points the camera saw; on generated slap
+        seed 1 the count's minimum over 5 mm steps lay within 5 mm of the true slide on 26 of 30
+        frames (slides of -43 to +10 mm)."""
+        from stickwarp.bendfit import surface as S
+
+        run = self.config.run
+        axis = fit.rotation[:, 2]
+        counter = self._seen_through()
+        margin = run.surface_fit_seen_through_margin_m
+        slide, slides, seen = counter.best_slide(frame.points, fit.vertices, axis, self.viewpoint,
+                                                 reach_m=run.surface_fit_seen_slide_m,
+                                                 step_m=run.surface_fit_seen_slide_step_m, margin_m=margin,
+                                                 min_drop=run.surface_fit_seen_slide_min_drop)
+        frame.quality["surface_seen_through"] = float(seen[0])
+        if slide == 0.0:
+            return fit
+        if not run.surface_fit_seen_slide_refit:
+            # the fit moved as it is: its bend, and so the angles, unchanged
+            moved = dataclasses.replace(fit, translation=fit.translation + slide * axis, vertices=fit.vertices + slide * axis)
+            frame.quality["surface_seen_slide_m"] = slide
+            frame.quality["surface_seen_through"] = float(seen.min())
+            frame.data["surface_fits"].append(moved)
+            return moved
+        refit = S.fit_surface_bend(points, self._rest_surface64, self._rest_normals, fit.rotation,
+                                   fit.translation + slide * axis, fit.bend, self.viewpoint, **kwargs)
+        after = counter.count(counter.near(frame.points, [refit.vertices], self.viewpoint), [refit.vertices],
+                              self.viewpoint, margin_m=margin)[0]
+        weight = float(run.surface_fit_seen_through_weight or 1.0)
+        cos_turn = ((torch.trace(refit.rotation.T @ fit.rotation) - 1.0) / 2.0).clamp(-1.0, 1.0)
+        better = bool(torch.isfinite(refit.cost) & (refit.cost + weight * after < fit.cost + weight * seen[0])
+                      & (cos_turn >= math.cos(math.radians(run.surface_fit_slide_max_turn_deg))))
+        frame.quality["surface_seen_slide_m"] = slide if better else 0.0
+        if not better:
+            return fit
+        frame.quality["surface_seen_through"] = float(after)
+        frame.data["surface_fits"].append(refit)
+        return refit
+
+    def _straight_start(self, points: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor):
+        """A start for the surface fit with no bend and a pose of its own: the straight template
+        overlaid on the given start (Kabsch), then fitted rigidly to the cloud (:func:`refine_visible`).
+        The tracking carries a frame's pose and bend into the next one together, and where the pose
+        tilted and the bend made up for it, every start posed over that bend inherits the tilt."""
+        from stickwarp.bendfit import surface as S
+        from stickwarp.pipeline.refine import refine_visible
+
+        run = self.config.run
+        Rs, ts, bs = S.scaled_start(self._rest_sub64, R, t, b, 0.0, length_m=self.shaft_length)
+        straight = self._rest_surface64 @ Rs.T + ts
+        Rc, tc, _ = refine_visible(points, straight.float(), self._rest_normals.double() @ Rs.T, self.viewpoint,
+                                   radii_m=run.refine_visible_radii_m, occluder_m=run.refine_occluder_m)
+        Rc, tc = Rc.to(Rs.dtype), tc.to(ts.dtype)
+        return Rc @ Rs, Rc @ ts + tc, bs
 
     def _miss_vertices(self) -> torch.Tensor | None:
         """(V,) bool: the blade's vertices whose faces pair the points past the outline in the surface

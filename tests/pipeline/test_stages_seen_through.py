@@ -1,0 +1,44 @@
+"""The surface fit's starts compared with the points seen through them (``run.surface_fit_seen_through_weight``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def test_the_start_of_lowest_cost_plus_seen_through_points_wins(generated_shot, tmp_path, device):
+    """With the weight on, each frame's surface fit is the start whose robust cost plus weight times
+    its seen-through count is lowest, and the counts are those of :class:`SeenThrough` on the
+    frame's whole cloud; with it off (weight 0) no count is made."""
+    import torch
+
+    from stickwarp.bendfit.visibility import SeenThrough
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    weight = 3.0
+    checked = []
+
+    def on_frame(f):
+        fits = f.data.get("surface_fits")
+        if f.status != "ok" or not fits or len(fits) < 2:
+            return
+        seen = f.data["surface_seen_through"].cpu().numpy()
+        ref = SeenThrough(torch.as_tensor(f.data["surface_fit_inputs"]["kwargs"]["faces"]), fits[0].vertices.shape[0],
+                          f.points.device).count(f.points, [x.vertices for x in fits],
+                                                 f.data["surface_fit_inputs"]["viewpoint"], margin_m=0.02)
+        assert seen.tolist() == ref.cpu().tolist()
+        total = np.array([float(x.cost) for x in fits]) + weight * seen
+        assert f.quality["surface_start"] == float(np.argmin(total))
+        checked.append(f.index)
+
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                          surface_fit_seen_through_weight=weight))
+    run_shot(shot_dir, tmp_path / "on", device=device, frames=(0, 3), config=config, on_frame=on_frame)
+    assert checked
+
+    counted = []
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                          surface_fit_seen_through_weight=0.0))
+    run_shot(shot_dir, tmp_path / "off", device=device, frames=(0, 2), config=config,
+             on_frame=lambda f: counted.append("surface_seen_through" in f.data))
+    assert counted and not any(counted)
