@@ -91,24 +91,32 @@ class SeenThrough:
         ex = ex / ex.norm()
         ey = torch.linalg.cross(ez, ex)
         cell = 1.5 * edge / dist.min().clamp_min(1e-6)
-        span = 1 << 20  # cell indices offset into [0, span): one int64 key per cell
 
         def cells(d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             z = d @ ez
-            front = z > 1e-6
             zc = z.clamp_min(1e-6)
-            iu = torch.floor((d @ ex) / zc / cell).long().clamp(-span // 2 + 2, span // 2 - 2)
-            iv = torch.floor((d @ ey) / zc / cell).long().clamp(-span // 2 + 2, span // 2 - 2)
-            return iu, iv, front
+            limit = 1 << 30  # rays nearly across the view: out of every grid
+            iu = torch.floor(((d @ ex) / zc / cell).clamp(-limit, limit)).long()
+            iv = torch.floor(((d @ ey) / zc / cell).clamp(-limit, limit)).long()
+            return iu, iv, z > 1e-6
 
         iu, iv, front = cells(v)
         iu, iv = iu[front], iv[front]
-        off = torch.tensor([-1, 0, 1], device=self.device)
-        ku = (iu[:, None, None] + off[None, :, None]).expand(-1, 3, 3)
-        kv = (iv[:, None, None] + off[None, None, :]).expand(-1, 3, 3)
-        keys = torch.unique(((ku + span // 2) * span + (kv + span // 2)).reshape(-1))
+        if iu.numel() == 0:
+            return p[:0].clone()
+        # an occupancy grid over the surfaces' cells, one cell of margin (the neighbours) around
+        u0, v0 = iu.min() - 1, iv.min() - 1
+        if int(iu.max() - u0) * int(iv.max() - v0) > 1 << 24:  # surfaces across most of the view: no cull
+            return p.contiguous().clone()
+        grid = torch.zeros((int(iu.max() - u0) + 2, int(iv.max() - v0) + 2), dtype=torch.bool, device=self.device)
+        for du in (0, 1, 2):
+            for dv in (0, 1, 2):
+                grid[iu - u0 - 1 + du, iv - v0 - 1 + dv] = True
         pu, pv, pfront = cells(p - o)
-        keep = pfront & torch.isin((pu + span // 2) * span + (pv + span // 2), keys)
+        pu, pv = pu - u0, pv - v0
+        inside = pfront & (pu >= 0) & (pu < grid.shape[0]) & (pv >= 0) & (pv < grid.shape[1])
+        keep = torch.zeros_like(inside)
+        keep[inside] = grid[pu[inside], pv[inside]]
         return p[keep].contiguous()
 
     def count(self, points: torch.Tensor, surfaces: list[torch.Tensor], viewpoint: torch.Tensor, *,
