@@ -269,7 +269,13 @@ class RunConfig:
             cost counts the points on a surface only, and a wrong bend that lays the shaft onto the
             gloves and arms scores as well as the true one; the floor, the body and the wall seen
             through it tell them apart (generated frames 6-15 deg off: 100-230 points seen through the
-            chosen fit, 15-40 through the true surface). ``0``: the robust cost alone.
+            chosen fit, 15-40 through the true surface). ``0``: the robust cost alone. Measured on the
+            40 generated shots (CPU, session 14; mean peak error A-B/A-C, angle RMS, vertex RMS), 0 -> 1:
+            slap 0.69/0.83 -> 0.53/0.73 deg, 1.03/1.06 -> 1.02/1.05 deg, 11.7 -> 10.5 mm; wrist
+            0.82/0.99 -> 0.50/0.72, 1.13/1.21 -> 1.11/1.11, 12.1 -> 12.2; slap three-point 1.49/1.03 ->
+            1.01/0.84, 1.33/1.55 -> 1.17/1.44, 11.8 -> 11.6; wrist three-point 1.01/0.94 -> 0.85/0.78,
+            1.92/2.46 -> 1.33/1.67, 18.0 -> 14.9 (perf/results/2026-12-23-cpu-pipeline-accuracy-seen.md).
+            About 10 ms a frame on the 2-core CPU (two surfaces, the culled cloud).
         surface_fit_seen_through_margin_m: how far in front of a point the surface must cross its ray
             to count, metres (above the cloud's depth noise).
         surface_fit_straight_start: one more start, unbent, posed by a rigid fit of the straight
@@ -282,7 +288,12 @@ class RunConfig:
             plate along it: the cloud's points on them do not see a slide, the free space around the
             blade does). ``surface_fit_seen_slide_refit``: refit from the slid pose and keep it where
             its cost plus the weighted count is lower (off: the fit moved as it is, its bend and angles
-            unchanged). ``0``: off.
+            unchanged). ``0``: off. Measured with 0.06 m, 5 mm steps, a drop of 10, the weight at 1
+            (session 14): vertex RMS slap 10.5 -> 7.3 mm, wrist 12.2 -> 8.5, slap three-point 11.6 ->
+            6.6, wrist three-point 14.9 -> 15.8; angle RMS 1.02/1.05 -> 0.94/0.98, 1.11/1.11 ->
+            1.08/1.07, 1.17/1.44 -> 1.05/1.04, but 1.33/1.67 -> 1.80/2.35 deg on wrist three-point, peak
+            errors 0.1-0.4 deg worse on every set, and slap seed 5 lost 7 frames (the next frames track
+            from the slid surface): off until it helps the angles as it helps the vertices.
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -384,7 +395,7 @@ class RunConfig:
     surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
     surface_fit_slides_m: tuple[float, ...] = ()
-    surface_fit_seen_through_weight: float = 0.0
+    surface_fit_seen_through_weight: float = 1.0
     surface_fit_seen_through_margin_m: float = 0.02
     surface_fit_straight_start: bool = False
     surface_fit_seen_slide_m: float = 0.0

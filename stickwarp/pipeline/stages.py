@@ -753,8 +753,8 @@ class Pipeline:
         The shaft is a prism and the blade a plate along it: a slide changes none of their pairs, and
         the tracking slides the stick by 15 mm (median) on a fifth of the generated frames. Slid onto
         the floor or the body behind it, the surface covers points the camera saw; on generated slap
-        seed 1 the count's minimum over 5 mm steps lay within 5 mm of the true slide on 26 of 30
-        frames (slides of -43 to +10 mm)."""
+        seed 1 the count's minimum over 5 mm steps lay within 10 mm of the true slide on 27 of 30
+        frames (slides of -43 to +10 mm), and found every large one."""
         from stickwarp.bendfit import surface as S
 
         run = self.config.run

@@ -193,7 +193,7 @@ def test_surface_fit_option_replaces_the_curve(generated_shot, tmp_path: Path, d
 
 def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Path, device: str, monkeypatch) -> None:
     """``run.surface_fit_start_scales`` and ``surface_fit_start_profiles``: one fit per start on one
-    common crop, the lowest robust cost kept; ``run.surface_fit_hand_zones``: the points along held
+    common crop, the lowest robust cost kept (the seen-through count's weight at 0); ``run.surface_fit_hand_zones``: the points along held
     stretches are gone before the fit."""
     from stickwarp.bendfit import surface as S
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
@@ -217,7 +217,8 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
 
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
                                           surface_fit_start_scales=(1.0, 1.5), surface_fit_hand_zones=True,
-                                          surface_fit_start_profiles=("cantilever",)))
+                                          surface_fit_start_profiles=("cantilever",),
+                                          surface_fit_seen_through_weight=0.0))  # the cost alone (see test_stages_seen_through)
     run_shot(shot_dir, tmp_path / "ms", device=device, frames=(0, 3), config=config, on_frame=on_frame)
     ok = [(q, c, m) for s, q, c, m in seen if s == "ok"]
     assert len(ok) >= 2
