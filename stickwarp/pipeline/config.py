@@ -294,6 +294,12 @@ class RunConfig:
             1.08/1.07, 1.17/1.44 -> 1.05/1.04, but 1.33/1.67 -> 1.80/2.35 deg on wrist three-point, peak
             errors 0.1-0.4 deg worse on every set, and slap seed 5 lost 7 frames (the next frames track
             from the slid surface): off until it helps the angles as it helps the vertices.
+        align_seen_slide_m: the same slide search on the aligned template right after the alignment's
+            refinement (before the skeleton, the curve and the surface fit), its pose moved with it;
+            metres each way, ``0``: off. On four generated shots (wrist three-point 6, slap three-point
+            9, slap 1, wrist 5; the weight at 1): angle RMS 1.14/0.96 -> 1.79/2.76, 3.14/5.62 ->
+            2.74/4.69, 0.69/0.76 -> 1.06/1.01, 0.87/0.83 -> 0.53/0.51 deg, and slap three-point 9 lost 3
+            frames: off.
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -402,6 +408,7 @@ class RunConfig:
     surface_fit_seen_slide_step_m: float = 0.005
     surface_fit_seen_slide_min_drop: int = 10
     surface_fit_seen_slide_refit: bool = False
+    align_seen_slide_m: float = 0.0
     surface_fit_slide_iterations: int = 1
     surface_fit_slide_max_turn_deg: float = 3.0
     surface_fit_load_beyond_heel_m: float | None = 0.14

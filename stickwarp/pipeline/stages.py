@@ -448,6 +448,19 @@ class Pipeline:
             pose = correction @ pose
             aligned = (aligned.double() @ Rc.T + tc).float()
             frame.quality["refine_inliers"] = float(inliers)
+        if run.align_seen_slide_m and frame.points is not None and frame.points.shape[0]:
+            # the shaft is a prism and the blade a plate along it: ICP and the refinement leave a slide
+            # along it loose; the free space around the blade fixes it (``run.align_seen_slide_m``)
+            axis = torch.as_tensor(pose[:3, 2], dtype=torch.float64, device=aligned.device)
+            slide, _, seen = self._seen_through().best_slide(
+                frame.points, aligned.double(), axis, self.viewpoint, reach_m=run.align_seen_slide_m,
+                step_m=run.surface_fit_seen_slide_step_m, margin_m=run.surface_fit_seen_through_margin_m,
+                min_drop=run.surface_fit_seen_slide_min_drop)
+            frame.quality["align_seen_slide_m"] = slide
+            if slide:
+                aligned = (aligned.double() + slide * axis).float().contiguous()
+                pose = pose.copy()
+                pose[:3, 3] += slide * pose[:3, 2]
         if result.mode == "track" and tr.pose is not None:
             # a tracked pose that turned further than the stick can in a frame is a slip (the twist
             # about the shaft is the weakly seen direction: on generated slap shots tracking flipped

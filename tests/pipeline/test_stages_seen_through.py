@@ -42,3 +42,39 @@ def test_the_start_of_lowest_cost_plus_seen_through_points_wins(generated_shot, 
     run_shot(shot_dir, tmp_path / "off", device=device, frames=(0, 2), config=config,
              on_frame=lambda f: counted.append("surface_seen_through" in f.data))
     assert counted and not any(counted)
+
+
+def test_the_seen_slides_move_the_surface_along_its_shaft(generated_shot, tmp_path, device):
+    """``run.surface_fit_seen_slide_m`` and ``run.align_seen_slide_m``: each frame reports the count
+    and the slide; a slid surface fit is the chosen fit moved along its butt's axis (bend unchanged),
+    and each slide is a multiple of the step within the reach."""
+    import torch
+
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    rows = []
+
+    def on_frame(f):
+        if f.status != "ok":
+            return
+        fits = f.data.get("surface_fits") or []
+        rows.append((dict(f.quality), fits[-1] if fits else None, fits[int(f.quality.get("surface_start", 0))]
+                     if fits else None))
+
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                          surface_fit_seen_slide_m=0.04, align_seen_slide_m=0.04,
+                                          surface_fit_seen_slide_min_drop=1))
+    run_shot(shot_dir, tmp_path / "slides", device=device, frames=(0, 3), config=config, on_frame=on_frame)
+    assert rows
+    for q, last, chosen in rows:
+        for key in ("align_seen_slide_m", "surface_seen_slide_m"):
+            if key in q:
+                steps = q[key] / 0.005
+                assert abs(q[key]) <= 0.04 + 1e-12 and abs(steps - round(steps)) < 1e-6
+        assert "align_seen_slide_m" in q and "surface_seen_through" in q
+        slide = q.get("surface_seen_slide_m", 0.0)
+        if slide and last is not chosen:
+            axis = chosen.rotation[:, 2]
+            assert torch.allclose(last.vertices, chosen.vertices + slide * axis)
+            assert torch.equal(last.bend, chosen.bend)
