@@ -17,6 +17,7 @@ on all.
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -148,17 +149,20 @@ class SeenThrough:
         for k, v in enumerate(surfaces):
             if v.shape != (self.n_vertices, 3):
                 raise ValueError(f"SeenThrough.count: surface {k} must be ({self.n_vertices}, 3), got {tuple(v.shape)}")
-            self._points.copy_(v)
-            if self._mesh is None:  # built once; later surfaces refit its hierarchy in place
-                self._mesh = wp.Mesh(points=wp.from_torch(self._points, dtype=wp.vec3),
-                                     indices=wp.from_torch(self._faces))
-            else:
-                self._mesh.refit()
-            if p.shape[0]:
-                wp.launch(KS.surface_seen_through_kernel, dim=p.shape[0], device=wdev, stream=stream,
-                          inputs=[self._mesh.id, wp.from_torch(self._eye, dtype=wp.vec3d),
-                                  wp.from_torch(p, dtype=wp.vec3), float(margin_m), k],
-                          outputs=[wp.from_torch(self._count)])
+        # on CUDA the hierarchy's build and refits on torch's stream, after its copies
+        with wp.ScopedStream(stream, sync_enter=False) if stream is not None else contextlib.nullcontext():
+            for k, v in enumerate(surfaces):
+                self._points.copy_(v)
+                if self._mesh is None:  # built once; later surfaces refit its hierarchy in place
+                    self._mesh = wp.Mesh(points=wp.from_torch(self._points, dtype=wp.vec3),
+                                         indices=wp.from_torch(self._faces))
+                else:
+                    self._mesh.refit()
+                if p.shape[0]:
+                    wp.launch(KS.surface_seen_through_kernel, dim=p.shape[0], device=wdev, stream=stream,
+                              inputs=[self._mesh.id, wp.from_torch(self._eye, dtype=wp.vec3d),
+                                      wp.from_torch(p, dtype=wp.vec3), float(margin_m), k],
+                              outputs=[wp.from_torch(self._count)])
         return self._count[: len(surfaces)].clone()
 
     def best_slide(self, points: torch.Tensor, surface: torch.Tensor, axis: torch.Tensor, viewpoint: torch.Tensor, *,
