@@ -120,6 +120,15 @@ class SeenThrough:
         keep[inside] = grid[pu[inside], pv[inside]]
         return p[keep].contiguous()
 
+    def count_cloud(self, points: torch.Tensor, surfaces: list[torch.Tensor], viewpoint: torch.Tensor, *,
+                    margin_m: float = 0.02) -> torch.Tensor:
+        """:meth:`count` of a whole cloud: culled by :meth:`near` first on the CPU (~10 ms less per
+        frame's cloud and surface there), not on CUDA, where the ray queries of ~100k points cost less
+        than the cull's host reads. Same arguments and result as :meth:`count`."""
+        if self.device.type != "cuda":
+            points = self.near(points, surfaces, viewpoint)
+        return self.count(points, surfaces, viewpoint, margin_m=margin_m)
+
     def count(self, points: torch.Tensor, surfaces: list[torch.Tensor], viewpoint: torch.Tensor, *,
               margin_m: float = 0.02) -> torch.Tensor:
         """Points seen through each surface.
@@ -205,7 +214,7 @@ class SeenThrough:
         slides = [0.0] + [sign * k * float(step_m) for k in range(1, n + 1) for sign in (-1.0, 1.0)]
         axis = axis.to(device=self.device, dtype=surface.dtype).reshape(3)
         surfaces = [surface + d * axis for d in slides]
-        cloud = self.near(points, surfaces, viewpoint)
+        cloud = points if self.device.type == "cuda" else self.near(points, surfaces, viewpoint)  # see count_cloud
         counts = torch.cat([self.count(cloud, surfaces[i:i + self.slots], viewpoint, margin_m=margin_m)
                             for i in range(0, len(surfaces), self.slots)])
         k = int(torch.argmin(counts))

@@ -691,8 +691,8 @@ class Pipeline:
                 # counts the points on a surface only, and a wrong bend onto the gloves scores as well)
                 surfaces = [f.vertices for f in fits]
                 counter = self._seen_through()
-                seen = counter.count(counter.near(frame.points, surfaces, self.viewpoint), surfaces, self.viewpoint,
-                                     margin_m=run.surface_fit_seen_through_margin_m)
+                seen = counter.count_cloud(frame.points, surfaces, self.viewpoint,
+                                           margin_m=run.surface_fit_seen_through_margin_m)
                 costs = costs + weight * seen.to(costs.dtype)
                 frame.data["surface_seen_through"] = seen
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
@@ -790,8 +790,7 @@ class Pipeline:
             return moved
         refit = S.fit_surface_bend(points, self._rest_surface64, self._rest_normals, fit.rotation,
                                    fit.translation + slide * axis, fit.bend, self.viewpoint, **kwargs)
-        after = counter.count(counter.near(frame.points, [refit.vertices], self.viewpoint), [refit.vertices],
-                              self.viewpoint, margin_m=margin)[0]
+        after = counter.count_cloud(frame.points, [refit.vertices], self.viewpoint, margin_m=margin)[0]
         weight = float(run.surface_fit_seen_through_weight or 1.0)
         cos_turn = ((torch.trace(refit.rotation.T @ fit.rotation) - 1.0) / 2.0).clamp(-1.0, 1.0)
         better = bool(torch.isfinite(refit.cost) & (refit.cost + weight * after < fit.cost + weight * seen[0])

@@ -136,3 +136,15 @@ def test_best_slide_takes_a_surface_moved_along_its_axis_back(moved_m, device):
         never, _, _ = st.best_slide(wall, v + moved_m * axis, axis, eye, reach_m=0.05, step_m=0.005,
                                     min_drop=int(counts[0]) + 1)
         assert never == 0.0
+
+
+def test_count_cloud_is_count_of_the_whole_cloud(device):
+    """:meth:`SeenThrough.count_cloud` (culled on the CPU, not on CUDA) gives :meth:`count`'s figures."""
+    rng = np.random.default_rng(5)
+    v, f = _box([0.0, 0.0, 0.0], [0.03, 0.02, 1.2])
+    dev = torch.device(device)
+    st = SeenThrough(torch.as_tensor(f), v.shape[0], dev)
+    pts = torch.as_tensor(rng.uniform([-0.3, -0.2, -0.8], [0.3, 0.6, 0.8], (20000, 3)), dtype=torch.float32, device=dev)
+    surfaces = [torch.as_tensor(v, device=dev), torch.as_tensor(v + [0.02, 0.0, 0.05], device=dev)]
+    eye = torch.tensor([0.0, -2.0, 0.3], dtype=torch.float64, device=dev)
+    assert st.count_cloud(pts, surfaces, eye).tolist() == st.count(pts, surfaces, eye).tolist()
