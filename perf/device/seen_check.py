@@ -21,6 +21,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--count-only", action="store_true", help="only the count's own time")
     args = ap.parse_args()
     import numpy as np
     import torch
@@ -33,7 +34,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="stickwarp-seen-") as tmp:
         shot = Path(tmp) / "slap-seed0"
         generate_shot(shot, shot="slap", seed=0, frames=args.frames, device=args.device)
-        for weight in (0.0, 1.0, 0.0, 1.0):  # twice each, interleaved: the machine's drift shows
+        for weight in () if args.count_only else (0.0, 1.0, 0.0, 1.0):  # twice each, interleaved
             base = _quiet_config()
             config = dataclasses.replace(base, run=dataclasses.replace(base.run, surface_fit_seen_through_weight=weight))
             r = timed_run(shot, Path(tmp) / f"out{weight}", args.device, config=config)
