@@ -300,6 +300,11 @@ class RunConfig:
             9, slap 1, wrist 5; the weight at 1): angle RMS 1.14/0.96 -> 1.79/2.76, 3.14/5.62 ->
             2.74/4.69, 0.69/0.76 -> 1.06/1.01, 0.87/0.83 -> 0.53/0.51 deg, and slap three-point 9 lost 3
             frames: off.
+        output_seen_slide_m: the frame's results (bent surface, markers, pose, curve) moved along the
+            pose's shaft axis to the slide with the fewest points seen through the surface (the search
+            of ``surface_fit_seen_slide_m``: this far each way, metres), after the tracking took its
+            state from them: the next frames track as without it, and no angle changes (a rigid move).
+            ``0``: off.
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -409,6 +414,7 @@ class RunConfig:
     surface_fit_seen_slide_min_drop: int = 10
     surface_fit_seen_slide_refit: bool = False
     align_seen_slide_m: float = 0.0
+    output_seen_slide_m: float = 0.0
     surface_fit_slide_iterations: int = 1
     surface_fit_slide_max_turn_deg: float = 3.0
     surface_fit_load_beyond_heel_m: float | None = 0.14

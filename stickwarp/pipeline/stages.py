@@ -874,6 +874,36 @@ class Pipeline:
         self.last_ok = (frame.index, np.asarray(frame.data["pose"], dtype=np.float64))
         self.last_good_bent = (frame.index, self.tracking.bent_template_frame)
         self._last_track = dataclasses.replace(self.tracking)  # what a re-acquisition tracks from
+        if self.config.run.output_seen_slide_m and frame.points is not None and frame.points.shape[0]:
+            self._output_slide(frame)
+
+    def _output_slide(self, frame: Frame) -> None:
+        """The frame's results (surface, pose, markers, curve) moved along the shaft to where the
+        fewest cloud points are seen through the surface (``run.output_seen_slide_m``), after the
+        tracking state was taken from them: the next frames track as without it, and a rigid move
+        changes no angle. The tracking's slides along the shaft are a fifth of the generated frames'
+        vertex error; moving the tracking itself with them moved the angles of the frames after
+        (perf/results/2026-12-23-cpu-pipeline-accuracy-seen.md)."""
+        run = self.config.run
+        pose = np.asarray(frame.data["pose"], dtype=np.float64)
+        surface = frame.data["surface_vertices"]
+        axis = torch.as_tensor(pose[:3, 2], dtype=torch.float64, device=surface.device)
+        slide, _, _ = self._seen_through().best_slide(
+            frame.points, surface.double(), axis, self.viewpoint, reach_m=run.output_seen_slide_m,
+            step_m=run.surface_fit_seen_slide_step_m, margin_m=run.surface_fit_seen_through_margin_m,
+            min_drop=run.surface_fit_seen_slide_min_drop)
+        frame.quality["output_seen_slide_m"] = slide
+        if not slide:
+            return
+        shift = slide * axis
+        # new tensors: the originals are views of the stages' buffers (the FEM's, the tracking's)
+        frame.data["surface_vertices"] = (surface.double() + shift).to(surface.dtype)
+        frame.data["markers"] = frame.data["markers"] + shift.to(frame.data["markers"].dtype)
+        curve = frame.data["curve_points"]
+        frame.data["curve_points"] = (curve.double() + shift).to(curve.dtype)
+        moved = pose.copy()
+        moved[:3, 3] += slide * pose[:3, 2]
+        frame.data["pose"] = moved
 
     def _confirm_global(self, frame: Frame, result: Any, fitness: float) -> Any:
         """Accepts a global alignment only if it matches well (``run.global_min_fitness``) and

@@ -78,3 +78,38 @@ def test_the_seen_slides_move_the_surface_along_its_shaft(generated_shot, tmp_pa
             axis = chosen.rotation[:, 2]
             assert torch.allclose(last.vertices, chosen.vertices + slide * axis)
             assert torch.equal(last.bend, chosen.bend)
+
+
+def test_the_output_slide_moves_the_results_and_nothing_else(generated_shot, tmp_path, device):
+    """``run.output_seen_slide_m``: the same frames, angles and tracking as without it; each frame's
+    written surface, markers and pose moved along the pose's shaft axis by its reported slide."""
+    from stickwarp.io import read_bend_csv
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    runs = {}
+    for reach in (0.0, 0.04):
+        quality = {}
+        config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
+                                              output_seen_slide_m=reach, surface_fit_seen_slide_min_drop=1))
+        out = tmp_path / f"reach{reach}"
+        run_shot(shot_dir, out, device=device, frames=(0, 3), config=config,
+                 on_frame=lambda f, q=quality: q.__setitem__(f.index, dict(f.quality)))
+        runs[reach] = (out, quality)
+    (off, q0), (on, q1) = runs[0.0], runs[0.04]
+    rows0, rows1 = read_bend_csv(off / "bend.csv"), read_bend_csv(on / "bend.csv")
+    assert [(r["status"], r["angle_A_C_deg"]) for r in rows0] == [(r["status"], r["angle_A_C_deg"]) for r in rows1]
+    moved = 0
+    for r in rows1:
+        if r["status"] != "ok":
+            continue
+        f = r["frame"]
+        slide = q1[f]["output_seen_slide_m"]
+        assert "output_seen_slide_m" not in q0[f]
+        with np.load(off / "frames" / f"{f:06d}.npz") as a, np.load(on / "frames" / f"{f:06d}.npz") as b:
+            shift = slide * a["pose"][:3, 2]
+            assert np.allclose(b["surface_vertices"], a["surface_vertices"] + shift, atol=2e-6)
+            assert np.allclose(b["markers"], a["markers"] + shift, atol=2e-6)
+            assert np.allclose(b["pose"][:3, 3], a["pose"][:3, 3] + shift) and np.array_equal(b["pose"][:3, :3], a["pose"][:3, :3])
+        moved += slide != 0.0
+    assert moved  # the generated frames' tracking slides by millimetres: some frame moves
