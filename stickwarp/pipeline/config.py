@@ -304,7 +304,10 @@ class RunConfig:
             pose's shaft axis to the slide with the fewest points seen through the surface (the search
             of ``surface_fit_seen_slide_m``: this far each way, metres), after the tracking took its
             state from them: the next frames track as without it, and no angle changes (a rigid move).
-            ``0``: off.
+            ``0``: off. On the 40 generated shots (session 14, the weight at 1), 0 -> 0.06: the same
+            angles and frames; vertex RMS slap 10.5 -> 8.3 mm, wrist 12.2 -> 11.7, slap three-point
+            11.6 -> 10.1, wrist three-point 14.9 -> 15.1; frames over 10 mm 56 -> 41, 53 -> 43,
+            49 -> 37, 57 -> 45. ~30 ms a frame on the 2-core CPU (25 slid surfaces on the culled cloud).
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -414,7 +417,7 @@ class RunConfig:
     surface_fit_seen_slide_min_drop: int = 10
     surface_fit_seen_slide_refit: bool = False
     align_seen_slide_m: float = 0.0
-    output_seen_slide_m: float = 0.0
+    output_seen_slide_m: float = 0.06
     surface_fit_slide_iterations: int = 1
     surface_fit_slide_max_turn_deg: float = 3.0
     surface_fit_load_beyond_heel_m: float | None = 0.14
