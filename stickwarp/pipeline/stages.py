@@ -451,11 +451,7 @@ class Pipeline:
         if run.align_seen_slide_m and frame.points is not None and frame.points.shape[0]:
             # the shaft is a prism and the blade a plate along it: ICP and the refinement leave a slide
             # along it loose; the free space around the blade fixes it (``run.align_seen_slide_m``)
-            axis = torch.as_tensor(pose[:3, 2], dtype=torch.float64, device=aligned.device)
-            slide, _, seen = self._seen_through().best_slide(
-                frame.points, aligned.double(), axis, self.viewpoint, reach_m=run.align_seen_slide_m,
-                step_m=run.surface_fit_seen_slide_step_m, margin_m=run.surface_fit_seen_through_margin_m,
-                min_drop=run.surface_fit_seen_slide_min_drop)
+            slide, axis = self._pose_slide(frame, aligned, pose, run.align_seen_slide_m)
             frame.quality["align_seen_slide_m"] = slide
             if slide:
                 aligned = (aligned.double() + slide * axis).float().contiguous()
@@ -877,6 +873,19 @@ class Pipeline:
         if self.config.run.output_seen_slide_m and frame.points is not None and frame.points.shape[0]:
             self._output_slide(frame)
 
+    def _pose_slide(self, frame: Frame, surface: torch.Tensor, pose: np.ndarray, reach_m: float
+                    ) -> tuple[float, torch.Tensor]:
+        """``(slide, axis)``: :meth:`SeenThrough.best_slide` of a posed surface along ``pose``'s shaft
+        axis (its rotation's z) on the frame's whole cloud, up to ``reach_m`` each way, with the run's
+        step, margin and least drop (metres; the axis a float64 tensor on the surface's device)."""
+        run = self.config.run
+        axis = torch.as_tensor(pose[:3, 2], dtype=torch.float64, device=surface.device)
+        slide, _, _ = self._seen_through().best_slide(
+            frame.points, surface.double(), axis, self.viewpoint, reach_m=reach_m,
+            step_m=run.surface_fit_seen_slide_step_m, margin_m=run.surface_fit_seen_through_margin_m,
+            min_drop=run.surface_fit_seen_slide_min_drop)
+        return slide, axis
+
     def _output_slide(self, frame: Frame) -> None:
         """The frame's results (surface, pose, markers, curve) moved along the shaft to where the
         fewest cloud points are seen through the surface (``run.output_seen_slide_m``), after the
@@ -884,14 +893,9 @@ class Pipeline:
         changes no angle. The tracking's slides along the shaft are a fifth of the generated frames'
         vertex error; moving the tracking itself with them moved the angles of the frames after
         (perf/results/2026-12-23-cpu-pipeline-accuracy-seen.md)."""
-        run = self.config.run
         pose = np.asarray(frame.data["pose"], dtype=np.float64)
         surface = frame.data["surface_vertices"]
-        axis = torch.as_tensor(pose[:3, 2], dtype=torch.float64, device=surface.device)
-        slide, _, _ = self._seen_through().best_slide(
-            frame.points, surface.double(), axis, self.viewpoint, reach_m=run.output_seen_slide_m,
-            step_m=run.surface_fit_seen_slide_step_m, margin_m=run.surface_fit_seen_through_margin_m,
-            min_drop=run.surface_fit_seen_slide_min_drop)
+        slide, axis = self._pose_slide(frame, surface, pose, self.config.run.output_seen_slide_m)
         frame.quality["output_seen_slide_m"] = slide
         if not slide:
             return
