@@ -851,3 +851,28 @@ def surface_seen_through_kernel(
     q = wp.mesh_query_ray(mesh, ef, rp / dist, dist - margin)
     if q.result:
         wp.atomic_add(count, slot, 1)
+
+
+@wp.kernel
+def surface_seen_through_slides_kernel(
+    mesh: wp.uint64,
+    eye: wp.array(dtype=wp.vec3d),
+    points: wp.array(dtype=wp.vec3),
+    offsets: wp.array(dtype=wp.vec3d),
+    margin: float,
+    count: wp.array(dtype=wp.int32),
+):
+    """``surface_seen_through_kernel`` for the surface moved by each of ``offsets`` (metres), one
+    mesh: moving the surface by ``o`` is moving the camera by ``-o`` (a point's ray keeps its
+    direction and length). Thread ``(s, i)``: slide ``s``, point ``i``; ``count[s]`` per slide."""
+    s, tid = wp.tid()
+    e = eye[0] - offsets[s]
+    ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
+    e0 = eye[0]
+    rp = points[tid] - wp.vec3(float(e0[0]), float(e0[1]), float(e0[2]))
+    dist = wp.length(rp)
+    if dist <= margin:
+        return
+    q = wp.mesh_query_ray(mesh, ef, rp / dist, dist - margin)
+    if q.result:
+        wp.atomic_add(count, s, 1)

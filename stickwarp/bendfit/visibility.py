@@ -58,6 +58,18 @@ class SeenThrough:
         self._eye = torch.zeros((1, 3), dtype=torch.float64, device=self.device)
         self._count = torch.zeros(self.slots, dtype=torch.int32, device=self.device)
         self._mesh = None
+        self._slide_count: torch.Tensor | None = None  # best_slide's counts, sized on first use
+
+    def _set_surface(self, v: torch.Tensor) -> None:
+        """The mesh takes surface ``v`` (V, 3): built on the first call, its hierarchy refitted in
+        place after (on the caller's stream)."""
+        if v.shape != (self.n_vertices, 3):
+            raise ValueError(f"SeenThrough: a surface must be ({self.n_vertices}, 3), got {tuple(v.shape)}")
+        self._points.copy_(v)
+        if self._mesh is None:
+            self._mesh = wp.Mesh(points=wp.from_torch(self._points, dtype=wp.vec3), indices=wp.from_torch(self._faces))
+        else:
+            self._mesh.refit()
 
     def near(self, points: torch.Tensor, surfaces: list[torch.Tensor], viewpoint: torch.Tensor) -> torch.Tensor:
         """The points whose camera ray may cross one of ``surfaces``: a cull before :meth:`count`
@@ -161,12 +173,7 @@ class SeenThrough:
         # on CUDA the hierarchy's build and refits on torch's stream, after its copies
         with wp.ScopedStream(stream, sync_enter=False) if stream is not None else contextlib.nullcontext():
             for k, v in enumerate(surfaces):
-                self._points.copy_(v)
-                if self._mesh is None:  # built once; later surfaces refit its hierarchy in place
-                    self._mesh = wp.Mesh(points=wp.from_torch(self._points, dtype=wp.vec3),
-                                         indices=wp.from_torch(self._faces))
-                else:
-                    self._mesh.refit()
+                self._set_surface(v)
                 if p.shape[0]:
                     wp.launch(KS.surface_seen_through_kernel, dim=p.shape[0], device=wdev, stream=stream,
                               inputs=[self._mesh.id, wp.from_torch(self._eye, dtype=wp.vec3d),
@@ -210,14 +217,35 @@ class SeenThrough:
             >>> round(slide, 3)
             -0.03
         """
+        from stickwarp.bendfit.surface import _warp_target
+        from stickwarp.kernels import surface as KS
+
         n = int(math.floor(float(reach_m) / float(step_m) + 1e-9))
         slides = [0.0] + [sign * k * float(step_m) for k in range(1, n + 1) for sign in (-1.0, 1.0)]
-        axis = axis.to(device=self.device, dtype=surface.dtype).reshape(3)
-        surfaces = [surface + d * axis for d in slides]
-        cloud = points if self.device.type == "cuda" else self.near(points, surfaces, viewpoint)  # see count_cloud
-        counts = torch.cat([self.count(cloud, surfaces[i:i + self.slots], viewpoint, margin_m=margin_m)
-                            for i in range(0, len(surfaces), self.slots)])
-        k = int(torch.argmin(counts))
-        taken = k != 0 and int(counts[0] - counts[k]) >= int(min_drop)
+        axis = axis.to(device=self.device, dtype=torch.float64).reshape(3)
+        offsets = torch.tensor(slides, dtype=torch.float64, device=self.device)[:, None] * axis
+        if self.device.type == "cuda":  # see count_cloud
+            cloud = points.to(device=self.device, dtype=torch.float32).contiguous()
+        else:
+            cloud = self.near(points, [surface + o for o in offsets], viewpoint)
+        if self._slide_count is None or self._slide_count.shape[0] != len(slides):  # once per shot
+            self._slide_count = torch.zeros(len(slides), dtype=torch.int32, device=self.device)
+        counts = self._slide_count
+        counts.zero_()
+        wdev, stream = _warp_target(self.device)
+        self._eye[0].copy_(viewpoint.reshape(3))
+        # one mesh of the unmoved surface, every slide in one launch
+        with wp.ScopedStream(stream, sync_enter=False) if stream is not None else contextlib.nullcontext():
+            self._set_surface(surface)
+            if cloud.shape[0]:
+                wp.launch(KS.surface_seen_through_slides_kernel, dim=(len(slides), cloud.shape[0]), device=wdev,
+                          stream=stream, inputs=[self._mesh.id, wp.from_torch(self._eye, dtype=wp.vec3d),
+                                                 wp.from_torch(cloud, dtype=wp.vec3),
+                                                 wp.from_torch(offsets.contiguous(), dtype=wp.vec3d), float(margin_m)],
+                          outputs=[wp.from_torch(counts)])
+        host = counts.tolist()  # one host read
+        k = min(range(len(host)), key=host.__getitem__)  # the first of equal counts: the smallest slide
+        taken = k != 0 and host[0] - host[k] >= int(min_drop)
+        counts = counts.clone()
         return (slides[k] if taken else 0.0), torch.tensor(slides, dtype=surface.dtype), counts
 

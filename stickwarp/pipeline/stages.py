@@ -770,10 +770,7 @@ class Pipeline:
         axis = fit.rotation[:, 2]
         counter = self._seen_through()
         margin = run.surface_fit_seen_through_margin_m
-        slide, slides, seen = counter.best_slide(frame.points, fit.vertices, axis, self.viewpoint,
-                                                 reach_m=run.surface_fit_seen_slide_m,
-                                                 step_m=run.surface_fit_seen_slide_step_m, margin_m=margin,
-                                                 min_drop=run.surface_fit_seen_slide_min_drop)
+        slide, _, seen = self._best_slide(frame, fit.vertices, axis, run.surface_fit_seen_slide_m)
         frame.quality["surface_seen_through"] = float(seen[0])
         if slide == 0.0:
             return fit
@@ -875,16 +872,19 @@ class Pipeline:
 
     def _pose_slide(self, frame: Frame, surface: torch.Tensor, pose: np.ndarray, reach_m: float
                     ) -> tuple[float, torch.Tensor]:
-        """``(slide, axis)``: :meth:`SeenThrough.best_slide` of a posed surface along ``pose``'s shaft
-        axis (its rotation's z) on the frame's whole cloud, up to ``reach_m`` each way, with the run's
-        step, margin and least drop (metres; the axis a float64 tensor on the surface's device)."""
-        run = self.config.run
+        """``(slide, axis)``: :meth:`_best_slide` along ``pose``'s shaft axis (its rotation's z; a
+        float64 tensor on the surface's device)."""
         axis = torch.as_tensor(pose[:3, 2], dtype=torch.float64, device=surface.device)
-        slide, _, _ = self._seen_through().best_slide(
+        return self._best_slide(frame, surface, axis, reach_m)[0], axis
+
+    def _best_slide(self, frame: Frame, surface: torch.Tensor, axis: torch.Tensor, reach_m: float):
+        """:meth:`SeenThrough.best_slide` of a posed surface along ``axis`` on the frame's whole cloud,
+        up to ``reach_m`` each way (metres), with the run's step, margin and least drop."""
+        run = self.config.run
+        return self._seen_through().best_slide(
             frame.points, surface.double(), axis, self.viewpoint, reach_m=reach_m,
             step_m=run.surface_fit_seen_slide_step_m, margin_m=run.surface_fit_seen_through_margin_m,
             min_drop=run.surface_fit_seen_slide_min_drop)
-        return slide, axis
 
     def _output_slide(self, frame: Frame) -> None:
         """The frame's results (surface, pose, markers, curve) moved along the shaft to where the
