@@ -829,6 +829,23 @@ def surface_pair_residual_kernel(
     residuals[k, m] = wp.dot(x - targets[m], normals[m])
 
 
+@wp.func
+def seen_through(mesh: wp.uint64, origin: wp.vec3d, eye: wp.vec3d, point: wp.vec3, margin: float) -> int:
+    """1 where the ray from ``origin`` along the direction from ``eye`` to ``point`` meets ``mesh``
+    nearer than the point's distance from ``eye`` less ``margin`` metres (the camera saw the point
+    through the surface), else 0."""
+    ef = wp.vec3(float(eye[0]), float(eye[1]), float(eye[2]))
+    of = wp.vec3(float(origin[0]), float(origin[1]), float(origin[2]))
+    rp = point - ef
+    dist = wp.length(rp)
+    if dist <= margin:
+        return 0
+    q = wp.mesh_query_ray(mesh, of, rp / dist, dist - margin)
+    if q.result:
+        return 1
+    return 0
+
+
 @wp.kernel
 def surface_seen_through_kernel(
     mesh: wp.uint64,
@@ -842,14 +859,7 @@ def surface_seen_through_kernel(
     more than ``margin`` metres: the camera saw the point through the surface, so the surface is
     not there. ``count[slot]`` gains one per such point (integer atomics: deterministic)."""
     tid = wp.tid()
-    e = eye[0]
-    ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
-    rp = points[tid] - ef
-    dist = wp.length(rp)
-    if dist <= margin:
-        return
-    q = wp.mesh_query_ray(mesh, ef, rp / dist, dist - margin)
-    if q.result:
+    if seen_through(mesh, eye[0], eye[0], points[tid], margin) != 0:
         wp.atomic_add(count, slot, 1)
 
 
@@ -866,13 +876,5 @@ def surface_seen_through_slides_kernel(
     mesh: moving the surface by ``o`` is moving the camera by ``-o`` (a point's ray keeps its
     direction and length). Thread ``(s, i)``: slide ``s``, point ``i``; ``count[s]`` per slide."""
     s, tid = wp.tid()
-    e = eye[0] - offsets[s]
-    ef = wp.vec3(float(e[0]), float(e[1]), float(e[2]))
-    e0 = eye[0]
-    rp = points[tid] - wp.vec3(float(e0[0]), float(e0[1]), float(e0[2]))
-    dist = wp.length(rp)
-    if dist <= margin:
-        return
-    q = wp.mesh_query_ray(mesh, ef, rp / dist, dist - margin)
-    if q.result:
+    if seen_through(mesh, eye[0] - offsets[s], eye[0], points[tid], margin) != 0:
         wp.atomic_add(count, s, 1)
