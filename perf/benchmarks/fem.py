@@ -421,6 +421,73 @@ def bench_step(ctx: Context) -> list[tuple[str, Case]]:
     return cases
 
 
+#: the CG's absolute tolerances of ``fem.step.tolerance`` (N), and the converged reference's
+TOLERANCES_N = (100.0, 200.0, 500.0, 1000.0)
+REFERENCE = dict(cg_absolute_tolerance_n=1.0, outer_iterations=2)
+
+
+def _sequence_results(tpl, device: str, config: dict, calls: int) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    """``calls`` steps of :func:`_template_problem` with ``config`` from its start: the surface
+    (Vs, 3) and the A-B / A-C marker angles (deg) after each, and the CG iterations per step."""
+    import torch
+    import warp as wp
+
+    from stickwarp.measure import bend_angles_deg
+
+    bender, step = _template_problem(tpl, device, config)
+    emb = tpl.embed_markers()
+    nodes_of = torch.as_tensor(np.asarray(tpl.tets, dtype=np.int64)[np.asarray(emb.tet, dtype=np.int64)])
+    bary = torch.as_tensor(np.asarray(emb.bary), dtype=torch.float64)
+    names, rest_pts = tpl.marker_points()
+    rest = {n: torch.as_tensor(rest_pts[3 * i:3 * i + 3]) for i, n in enumerate(names)}
+    surfaces, angles, iterations = [], [], 0
+    for _ in range(calls):
+        step()
+        iterations += sum(bender.solver.last_cg_iterations())
+        x = torch.as_tensor(bender.solver.x.numpy(), dtype=torch.float64)
+        pts = (bary[..., None] * x[nodes_of]).sum(1).reshape(-1, 3, 3)
+        a = bend_angles_deg({n: pts[i] for i, n in enumerate(names)}, rest, [("A", "B"), ("A", "C")])
+        surfaces.append(bender.surface.numpy().astype(np.float64))
+        angles.append(np.array([float(v) for v in a.values()]))
+    return surfaces, angles, iterations / calls
+
+
+@benchmark("fem.step.tolerance")
+def bench_step_tolerance(ctx: Context) -> list[tuple[str, Case]]:
+    """The CG's absolute tolerance (``FemConfig.cg_absolute_tolerance_n``) against the step's time
+    and its distance from the converged solve, on the pipeline's template along the slap shot's
+    frames 3-14 and back (as ``fem.step``). Each row times a step at one tolerance and, from a fresh
+    start, runs the sequence twice beside a reference (``REFERENCE``: 1 N, 2 outer iterations) from
+    the same start: the surface vertices' RMS and largest distance from the reference's (mm) and
+    the largest A-B / A-C angle difference (deg) over those calls. The issue's fit check allows
+    2 mm and 0.3 deg against the truth; the template's own discretisation error is 0.27 mm."""
+    try:
+        tpl = _templates()[0][1]
+    except ImportError:
+        return []
+    calls = 2 * len(SEQUENCE)
+    ref_surfaces, ref_angles, _ = _sequence_results(tpl, ctx.device, REFERENCE, calls)
+    cases = []
+    for tol in TOLERANCES_N:
+        bender, step = _template_problem(tpl, ctx.device, dict(cg_absolute_tolerance_n=tol))
+
+        def accuracy(tol=tol, bender=bender):
+            surfaces, angles, its = _sequence_results(tpl, ctx.device, dict(cg_absolute_tolerance_n=tol), calls)
+            d = np.stack([np.linalg.norm(a - b, axis=1) for a, b in zip(surfaces, ref_surfaces)])
+            da = np.abs(np.stack(angles) - np.stack(ref_angles))
+            return {"cg_iterations_per_step": round(its, 1),
+                    "vertex_rms_from_converged_mm": round(float(np.sqrt((d ** 2).mean())) * 1e3, 4),
+                    "vertex_max_from_converged_mm": round(float(d.max()) * 1e3, 4),
+                    "angle_max_from_converged_deg": round(float(da.max()), 5),
+                    "reference": REFERENCE}
+
+        cases.append(("fem.step.tolerance", Case(
+            fn=step, size=f"pipeline template, {len(tpl.tets)} tets, slap shot frames 3-14, CG to {tol:g} N",
+            extra={"tets": len(tpl.tets), "cg_absolute_tolerance_n": tol, "thesis_ms": THESIS_MS},
+            extra_fn=accuracy)))
+    return cases
+
+
 @benchmark("fem.precond")
 def bench_precond(ctx: Context) -> list[tuple[str, Case]]:
     import warp as wp

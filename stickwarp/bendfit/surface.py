@@ -161,6 +161,8 @@ def _warp_target(dev: torch.device) -> tuple:
     so the kernels read what torch wrote and the reverse (``None`` on the CPU)."""
     wp.init()
     stream = None
+    if dev.type == "cuda" and dev.index is None:  # Warp's device_from_torch indexes its devices by it
+        dev = torch.device("cuda", torch.cuda.current_device())
     if dev.type == "cuda":
         from stickwarp.device import warp_stream
 

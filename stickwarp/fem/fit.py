@@ -186,6 +186,19 @@ class TemplateBender:
         self._pose_np = np.asarray(R, dtype=np.float64)
         self._pose.assign(np.asarray([self._pose_np], dtype=np.float32))
 
+    def set_pose_rotation(self, rotation: np.ndarray) -> None:
+        """Sets the pose rotation (3, 3) from which the twist constraints and the kinematic predictor
+        take the sections' roll, without moving anything (a re-based pose of the same shape)."""
+        R = np.asarray(rotation, dtype=np.float64)
+        if R.shape != (3, 3) or not np.isfinite(R).all():
+            raise ValueError(f"set_pose_rotation: expected a finite (3, 3) rotation, got shape {R.shape}")
+        self._set_pose(R)
+        if self._have_prev:  # the last kinematic bend under the new rotation (the next one's change is from it)
+            sol = self.solver
+            wp.launch(K.fem_curve_predictor_kernel, dim=sol.num_nodes, device=self.device,
+                      inputs=[self._node_arc, self._node_offset, self._curve_targets, self._curve_s0, self._curve_ds,
+                              self.num_curve_constraints, self._pose], outputs=[self._pred_prev])
+
     def move_rigidly(self, rotation: np.ndarray, translation: np.ndarray) -> None:
         """Moves the warm start rigidly, ``x <- R x + t`` (R (3, 3), t (3,) m): the frame-to-frame
         pose change found by ICP, which also fixes the twist about the shaft that the centreline

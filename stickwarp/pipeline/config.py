@@ -308,6 +308,25 @@ class RunConfig:
             angles and frames; vertex RMS slap 10.5 -> 8.3 mm, wrist 12.2 -> 11.7, slap three-point
             11.6 -> 10.1, wrist three-point 14.9 -> 15.1; frames over 10 mm 56 -> 41, 53 -> 43,
             49 -> 37, 57 -> 45. ~30 ms a frame on the 2-core CPU (25 slid surfaces on the culled cloud).
+        output_slide_axis: the direction the output slide moves along: ``"pose"``, the tracked pose's
+            z (which drifts from the butt's axis with the rigid part of the bend, see
+            ``pose_butt_section_m``), or ``"shaft"``, the principal direction of the frame's fitted
+            centreline's tangents (the direction that moves a bent shaft least across itself). On the
+            40 generated shots (session 15), vertex RMS slap / wrist / slap three-point / wrist
+            three-point: pose 8.3 / 11.7 / 10.1 / 15.1 mm, shaft 11.5 / 10.3 / 14.7 / 12.1, the
+            butt's axis 10.0 / 10.9 / 13.0 / 12.7 (angles unchanged): the tracked pose's axis is best
+            on average and on the slap shots.
+        pose_butt_section_m: the written pose is the butt's frame of the written surface: the rest
+            surface's vertices with rest z under this (metres) fitted rigidly onto the bent ones
+            (template frame), the fit moved into the pose. The tracking's own pose splits the world
+            surface into a rigid motion and a bend freely: it drifted 25-48 deg from the butt's frame
+            over generated shots, so as written it said little about where the stick points. The
+            surface, markers and angles are the same either way. ``None``/``0``: the tracked pose.
+        track_butt_based: the tracking itself re-based the same way every frame (pose and bent
+            surface, the FEM's twist constraints with them). Off: on the 40 generated shots (session
+            15) vertex RMS wrist 11.7 -> 8.7, wrist three-point 15.1 -> 8.8 mm but slap 8.3 -> 16.8,
+            slap three-point 10.1 -> 17.5, frames ok on slap 99.7 -> 96.3 %, angle RMS 0.0-0.16 deg
+            worse on three sets.
         surface_fit_load_beyond_heel_m: where the blade's load acts, past the heel along the shaft,
             metres: a prior holds the curvature near zero there (``load_arc_m`` of
             :func:`stickwarp.bendfit.surface.fit_surface_bend`; past the bottom hand the blade's load is
@@ -418,6 +437,9 @@ class RunConfig:
     surface_fit_seen_slide_refit: bool = False
     align_seen_slide_m: float = 0.0
     output_seen_slide_m: float = 0.06
+    output_slide_axis: Literal["pose", "shaft"] = "pose"
+    pose_butt_section_m: float | None = 0.3
+    track_butt_based: bool = False
     surface_fit_slide_iterations: int = 1
     surface_fit_slide_max_turn_deg: float = 3.0
     surface_fit_load_beyond_heel_m: float | None = 0.14

@@ -144,6 +144,7 @@ class Pipeline:
         self.bend_modes = torch.as_tensor(self._bend_modes(surface, config.run.bend_mode_top_m, config.run.bend_mode_load_m),
                                           device=device)
         self._butt_region = torch.as_tensor(surface[:, 2] < (config.run.skeleton_butt_exclude_m or 0.0), device=device)
+        self._butt_section = torch.as_tensor(surface[:, 2] < (config.run.pose_butt_section_m or 0.0), device=device)
         self._skin_samples = 257
         self._skin = None  # :class:`stickwarp.pipeline.skin.PlaneSectionSkin`, built on first use
         self._normals_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (global source, its normals)
@@ -846,9 +847,34 @@ class Pipeline:
         consecutive = tr.pose is not None and tr.index == frame.index - 1
         tr.prev_pose = tr.pose if consecutive else None
         tr.prev_bent_template_frame = tr.bent_template_frame if consecutive else None
-        tr.bent_template_frame = ((surface.float() - t) @ R).contiguous()
+        bent = ((surface.float() - t) @ R).contiguous()
+        if self.config.run.track_butt_based and self.config.run.pose_butt_section_m:
+            pose, bent = self._butt_based(pose, bent)
+            self.bender.set_pose_rotation(pose[:3, :3])  # its twist constraints' roll: the based pose's
+            frame.data["pose"] = pose
+        tr.bent_template_frame = bent
         tr.pose = pose
         tr.index = frame.index
+
+    def _butt_based(self, pose: np.ndarray, bent: torch.Tensor) -> tuple[np.ndarray, torch.Tensor]:
+        """The pose and the bent surface (template frame) re-based onto the bent surface's butt
+        section (``run.pose_butt_section_m``): ``pose G`` and ``G^-1 bent``, ``G`` the rigid motion
+        (Kabsch) of the rest surface's butt section onto the bent one's. The world surface is the
+        same; what changes is the split between pose and bend. Tracking aligns the last bent
+        surface rigidly, so a rigid part of the bend passes into the pose and back unchecked: on
+        generated shots the butt section had turned 25-48 deg from the rest's in the template frame
+        by the end of a shot, and the pose's axis with it."""
+        rest = self._rest_surface64[self._butt_section]
+        moved = bent[self._butt_section].double()
+        ca, cb = rest.mean(0), moved.mean(0)
+        # the 3x3 SVD on the host (one read of 15 numbers; a CUDA SVD is a solver launch and a sync)
+        H, ca, cb = _to_host((rest - ca).T @ (moved - cb), ca, cb)
+        U, _, Vh = np.linalg.svd(H)
+        Rg = Vh.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vh.T @ U.T))]) @ U.T  # rest -> bent, template frame
+        G = np.eye(4)
+        G[:3, :3], G[:3, 3] = Rg, cb - Rg @ ca
+        Gr, Gt = _pose_to_device(G, torch.float64, bent.device)
+        return np.asarray(pose, dtype=np.float64) @ G, ((bent.double() - Gt) @ Gr).float().contiguous()
 
     def _measure(self, frame: Frame) -> None:
         from stickwarp.measure import bend_angles_deg
@@ -867,8 +893,13 @@ class Pipeline:
         self.last_ok = (frame.index, np.asarray(frame.data["pose"], dtype=np.float64))
         self.last_good_bent = (frame.index, self.tracking.bent_template_frame)
         self._last_track = dataclasses.replace(self.tracking)  # what a re-acquisition tracks from
-        if self.config.run.output_seen_slide_m and frame.points is not None and frame.points.shape[0]:
+        run = self.config.run
+        if run.output_seen_slide_m and frame.points is not None and frame.points.shape[0]:
             self._output_slide(frame)
+        if run.pose_butt_section_m and not run.track_butt_based:
+            # the written pose: the butt's frame of the written surface (the tracking keeps its own;
+            # the output slide, a translation, moved both alike)
+            frame.data["pose"] = self._butt_based(frame.data["pose"], self.tracking.bent_template_frame)[0]
 
     def _pose_slide(self, frame: Frame, surface: torch.Tensor, pose: np.ndarray, reach_m: float
                     ) -> tuple[float, torch.Tensor]:
@@ -895,7 +926,11 @@ class Pipeline:
         (perf/results/2026-12-23-cpu-pipeline-accuracy-seen.md)."""
         pose = np.asarray(frame.data["pose"], dtype=np.float64)
         surface = frame.data["surface_vertices"]
-        slide, axis = self._pose_slide(frame, surface, pose, self.config.run.output_seen_slide_m)
+        if self.config.run.output_slide_axis == "shaft":
+            axis = self._shaft_axis(frame.data["curve_points"]).to(surface.device)
+            slide = self._best_slide(frame, surface, axis, self.config.run.output_seen_slide_m)[0]
+        else:
+            slide, axis = self._pose_slide(frame, surface, pose, self.config.run.output_seen_slide_m)
         frame.quality["output_seen_slide_m"] = slide
         if not slide:
             return
@@ -906,8 +941,20 @@ class Pipeline:
         curve = frame.data["curve_points"]
         frame.data["curve_points"] = (curve.double() + shift).to(curve.dtype)
         moved = pose.copy()
-        moved[:3, 3] += slide * pose[:3, 2]
+        moved[:3, 3] += _to_host(shift)[0]
         frame.data["pose"] = moved
+
+    @staticmethod
+    def _shaft_axis(curve: torch.Tensor) -> torch.Tensor:
+        """(3,) float64 unit direction a bent shaft slides along most freely: the principal axis of
+        its centreline's tangents ``curve`` (S, 3), i.e. the direction ``a`` that moves the shaft
+        least across itself (the smallest sum of ``|a x t(s)|^2``), oriented from the butt."""
+        c = curve.double()
+        t = torch.diff(c, dim=0)
+        t = t / t.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        _, vecs = torch.linalg.eigh(t.T @ t)
+        a = vecs[:, -1]
+        return a if float(a @ (c[-1] - c[0])) >= 0.0 else -a
 
     def _confirm_global(self, frame: Frame, result: Any, fitness: float) -> Any:
         """Accepts a global alignment only if it matches well (``run.global_min_fitness``) and

@@ -82,7 +82,7 @@ def test_the_seen_slides_move_the_surface_along_its_shaft(generated_shot, tmp_pa
 
 def test_the_output_slide_moves_the_results_and_nothing_else(generated_shot, tmp_path, device):
     """``run.output_seen_slide_m``: the same frames, angles and tracking as without it; each frame's
-    written surface, markers and pose moved along the pose's shaft axis by its reported slide."""
+    written surface, markers and pose moved by one translation of its reported slide's length."""
     from stickwarp.io import read_bend_csv
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
 
@@ -107,9 +107,70 @@ def test_the_output_slide_moves_the_results_and_nothing_else(generated_shot, tmp
         slide = q1[f]["output_seen_slide_m"]
         assert "output_seen_slide_m" not in q0[f]
         with np.load(off / "frames" / f"{f:06d}.npz") as a, np.load(on / "frames" / f"{f:06d}.npz") as b:
-            shift = slide * a["pose"][:3, 2]
+            # one translation of the slide's length (along the tracked pose's axis, which is not
+            # written: the written pose is the butt's frame, ``run.pose_butt_section_m``)
+            shift = (b["surface_vertices"].astype(np.float64) - a["surface_vertices"]).mean(0)
+            assert abs(np.linalg.norm(shift) - abs(slide)) < 2e-6
             assert np.allclose(b["surface_vertices"], a["surface_vertices"] + shift, atol=2e-6)
             assert np.allclose(b["markers"], a["markers"] + shift, atol=2e-6)
             assert np.allclose(b["pose"][:3, 3], a["pose"][:3, 3] + shift) and np.array_equal(b["pose"][:3, :3], a["pose"][:3, :3])
         moved += slide != 0.0
     assert moved  # the generated frames' tracking slides by millimetres: some frame moves
+
+
+def test_the_written_pose_is_the_butt_frame_of_the_written_surface(generated_shot, tmp_path, device):
+    """``run.pose_butt_section_m``: each ok frame's written pose takes the rest surface's butt
+    section onto the written surface's (the rigid fit of one onto the other is the identity), the
+    bend angles are those of the tracked pose (the written pose moves nothing), and with
+    ``run.track_butt_based`` the tracking's own pose is the butt's frame too."""
+    from stickwarp.io import open_shot, read_bend_csv
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+    from stickwarp.pipeline.diagnose import _kabsch
+    from stickwarp.pipeline.loop import load_template
+
+    shot_dir, _ = generated_shot
+    rest = np.asarray(load_template(open_shot(shot_dir), "medium").surface_vertices, dtype=np.float64)
+    butt = rest[:, 2] < 0.3
+    outs = {}
+    for name, section, based in (("tracked", None, False), ("butt", 0.3, False), ("based", 0.3, True)):
+        config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, output_seen_slide_m=0.0,
+                                              pose_butt_section_m=section, track_butt_based=based))
+        run_shot(shot_dir, tmp_path / name, device=device, frames=(0, 3), config=config)
+        outs[name] = tmp_path / name
+    rows = {k: read_bend_csv(v / "bend.csv") for k, v in outs.items()}
+    assert [(r["status"], r["angle_A_C_deg"]) for r in rows["tracked"]] == \
+        [(r["status"], r["angle_A_C_deg"]) for r in rows["butt"]]
+    for name in ("tracked", "butt", "based"):
+        turns = []
+        for r in rows[name]:
+            if r["status"] != "ok":
+                continue
+            with np.load(outs[name] / "frames" / f"{r['frame']:06d}.npz") as z:
+                pose, surface = z["pose"], z["surface_vertices"].astype(np.float64)
+            local = (surface - pose[:3, 3]) @ pose[:3, :3]
+            R, ca, cb = _kabsch(rest[butt], local[butt])
+            turns.append((np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))),
+                          np.linalg.norm(cb - ca @ R.T)))
+        assert turns
+        if name != "tracked":
+            assert max(t for t, _ in turns) < 0.01 and max(d for _, d in turns) < 1e-4, (name, turns)
+
+
+def test_the_shaft_axis_of_a_circular_arc_is_its_chord():
+    """``run.output_slide_axis = "shaft"``: for a circular arc (symmetric about its middle) the
+    principal direction of the tangents is the chord's, oriented from the first point."""
+    import math
+
+    import torch
+
+    from stickwarp.pipeline.stages import Pipeline
+
+    theta = torch.linspace(-0.3, 0.3, 129, dtype=torch.float64)
+    arc = torch.stack([torch.sin(theta), 1.0 - torch.cos(theta), torch.zeros_like(theta)], 1) * 1.5
+    tilt = torch.tensor([[math.cos(0.4), 0.0, math.sin(0.4)], [0.0, 1.0, 0.0], [-math.sin(0.4), 0.0, math.cos(0.4)]],
+                        dtype=torch.float64)
+    curve = arc @ tilt.T
+    chord = (curve[-1] - curve[0]) / (curve[-1] - curve[0]).norm()
+    axis = Pipeline._shaft_axis(curve.float())
+    assert float(axis @ chord) > 1.0 - 1e-6
+    assert float(Pipeline._shaft_axis(curve.flip(0)) @ chord) < -1.0 + 1e-6
