@@ -56,7 +56,9 @@ def test_the_pipeline_takes_the_fits_roll_when_asked(generated_shot, tmp_path, d
         def on_frame(f, seen=seen):
             seen.append((f.status, dict(f.quality), None if f.data.get("pose") is None else np.array(f.data["pose"])))
 
-        config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_roll=roll))
+        # the tracked pose written (not the butt's frame of the FEM's surface, run.pose_butt_section_m)
+        config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_roll=roll,
+                                              pose_butt_section_m=None))
         run_shot(shot_dir, tmp_path / str(roll), device=device, frames=(0, 2), config=config, on_frame=on_frame)
         runs[roll] = seen
     used = [(q, p) for s, q, p in runs[True] if s == "ok" and q.get("surface_fit_used") == 1.0]
