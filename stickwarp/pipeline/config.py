@@ -322,6 +322,18 @@ class RunConfig:
             surface into a rigid motion and a bend freely: it drifted 25-48 deg from the butt's frame
             over generated shots, so as written it said little about where the stick points. The
             surface, markers and angles are the same either way. ``None``/``0``: the tracked pose.
+        output_fit_roll: the frame's written results (surface, markers, curve, pose) moved rigidly onto
+            the chosen surface fit's surface (least squares over the vertices) where the fit was
+            used, before the output slide and after the tracking took its state (no angle or later
+            frame changes). The FEM follows the fit's centreline but takes the section's roll from
+            the tracked pose; the fit's own roll is closer to the truth (RMS 0.75 against 1.70 deg on
+            generated slap seed 0, 0.77 against 2.15 on wrist seed 1). On the 40 generated shots
+            (session 15), the median frame's vertex error 4.8 / 4.5 / 4.8 / 4.8 -> 4.1 / 4.0 / 3.9 /
+            4.2 mm (slap, wrist, slap three-point, wrist three-point), the roll's median error
+            0.9-1.05 -> 0.45-0.53 deg.
+        output_fit_roll_max_deg: that move is skipped where it would turn the results by more than
+            this (degrees): the fit and the FEM then disagree by more than a roll's scatter, and the
+            fit is the suspect (a wrong basin rolled the wrist set's results by up to tens of degrees).
         track_butt_based: the tracking itself re-based the same way every frame (pose and bent
             surface, the FEM's twist constraints with them). Off: on the 40 generated shots (session
             15) vertex RMS wrist 11.7 -> 8.7, wrist three-point 15.1 -> 8.8 mm but slap 8.3 -> 16.8,
@@ -440,6 +452,8 @@ class RunConfig:
     output_slide_axis: Literal["pose", "shaft"] = "pose"
     pose_butt_section_m: float | None = 0.3
     track_butt_based: bool = False
+    output_fit_roll: bool = True
+    output_fit_roll_max_deg: float = 4.0
     surface_fit_slide_iterations: int = 1
     surface_fit_slide_max_turn_deg: float = 3.0
     surface_fit_load_beyond_heel_m: float | None = 0.14

@@ -894,12 +894,45 @@ class Pipeline:
         self.last_good_bent = (frame.index, self.tracking.bent_template_frame)
         self._last_track = dataclasses.replace(self.tracking)  # what a re-acquisition tracks from
         run = self.config.run
+        if run.output_fit_roll and frame.quality.get("surface_fit_used") == 1.0:
+            self._output_roll(frame)
         if run.output_seen_slide_m and frame.points is not None and frame.points.shape[0]:
             self._output_slide(frame)
         if run.pose_butt_section_m and not run.track_butt_based:
             # the written pose: the butt's frame of the written surface (the tracking keeps its own;
-            # the output slide, a translation, moved both alike)
+            # the output's rigid moves moved both alike)
             frame.data["pose"] = self._butt_based(frame.data["pose"], self.tracking.bent_template_frame)[0]
+
+    def _output_roll(self, frame: Frame) -> None:
+        """The frame's results (surface, markers, curve, pose) moved rigidly onto the chosen surface
+        fit's surface (``run.output_fit_roll``; least squares over the surface's vertices). The FEM
+        follows the fit's centreline but takes its roll from the tracked pose (its twist
+        constraints); the fit's own roll scatters less than half as much about the truth (generated
+        slap seed 0: RMS 0.75 against 1.70 deg). Before the output slide, after the tracking took
+        its state: the next frames and the angles are as without it."""
+        fits = frame.data.get("surface_fits")
+        if not fits:
+            return
+        fit = fits[int(frame.quality.get("surface_start", 0.0))]
+        a, b = frame.data["surface_vertices"].double(), fit.vertices.double()
+        ca, cb = a.mean(0), b.mean(0)
+        H, ca, cb = _to_host((a - ca).T @ (b - cb), ca, cb)
+        U, _, Vh = np.linalg.svd(H)
+        move = np.eye(4)
+        move[:3, :3] = Vh.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vh.T @ U.T))]) @ U.T
+        move[:3, 3] = cb - move[:3, :3] @ ca
+        pose = np.asarray(frame.data["pose"], dtype=np.float64)
+        turn = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(move[:3, :3]) - 1.0) / 2.0))))
+        if turn > self.config.run.output_fit_roll_max_deg:
+            # the fit and the FEM disagree by more than a roll's scatter: the fit is the suspect one
+            frame.quality["output_fit_roll_skipped_deg"] = turn
+            return
+        frame.quality["output_fit_roll_deg"] = math.degrees(_roll_between(pose, move @ pose))
+        R, t = _pose_to_device(move, torch.float64, self.device)
+        for key in ("surface_vertices", "markers", "curve_points"):
+            x = frame.data[key]
+            frame.data[key] = (x.double() @ R.T + t).to(x.dtype)
+        frame.data["pose"] = move @ pose
 
     def _pose_slide(self, frame: Frame, surface: torch.Tensor, pose: np.ndarray, reach_m: float
                     ) -> tuple[float, torch.Tensor]:

@@ -56,9 +56,9 @@ def test_the_pipeline_takes_the_fits_roll_when_asked(generated_shot, tmp_path, d
         def on_frame(f, seen=seen):
             seen.append((f.status, dict(f.quality), None if f.data.get("pose") is None else np.array(f.data["pose"])))
 
-        # the tracked pose written (not the butt's frame of the FEM's surface, run.pose_butt_section_m)
+        # the tracked pose written (not the butt's frame, nor moved onto the fit: run.pose_butt_section_m, output_fit_roll)
         config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_roll=roll,
-                                              pose_butt_section_m=None))
+                                              pose_butt_section_m=None, output_fit_roll=False))
         run_shot(shot_dir, tmp_path / str(roll), device=device, frames=(0, 2), config=config, on_frame=on_frame)
         runs[roll] = seen
     used = [(q, p) for s, q, p in runs[True] if s == "ok" and q.get("surface_fit_used") == 1.0]

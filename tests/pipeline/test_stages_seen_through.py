@@ -174,3 +174,49 @@ def test_the_shaft_axis_of_a_circular_arc_is_its_chord():
     axis = Pipeline._shaft_axis(curve.float())
     assert float(axis @ chord) > 1.0 - 1e-6
     assert float(Pipeline._shaft_axis(curve.flip(0)) @ chord) < -1.0 + 1e-6
+
+
+def test_the_output_roll_moves_the_results_onto_the_fit_and_nothing_else(generated_shot, tmp_path, device):
+    """``run.output_fit_roll``: the same frames and angles as without it; each frame whose surface
+    fit was used has its written surface and markers moved by one rigid motion, the least-squares
+    one onto the chosen fit's surface, unless that turns them more than
+    ``run.output_fit_roll_max_deg`` (the output slide off in both runs, so nothing else moves)."""
+    from stickwarp.io import read_bend_csv
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+    from stickwarp.pipeline.diagnose import _kabsch
+
+    shot_dir, _ = generated_shot
+    quality, fitted = {}, {}
+
+    def on_frame(f):
+        quality[f.index] = dict(f.quality)
+        if f.quality.get("surface_fit_used") == 1.0:
+            fitted[f.index] = f.data["surface_fits"][int(f.quality.get("surface_start", 0.0))].vertices.double().cpu().numpy()
+
+    for on in (False, True):
+        config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False, output_fit_roll=on,
+                                              output_seen_slide_m=0.0))
+        run_shot(shot_dir, tmp_path / str(on), device=device, frames=(0, 3), config=config,
+                 on_frame=on_frame if on else None)
+    off_rows, on_rows = (read_bend_csv(tmp_path / str(k) / "bend.csv") for k in (False, True))
+    assert [(r["status"], r["angle_A_C_deg"]) for r in off_rows] == [(r["status"], r["angle_A_C_deg"]) for r in on_rows]
+    moved = 0
+    for r in on_rows:
+        f = r["frame"]
+        if r["status"] != "ok" or f not in fitted:
+            continue
+        with np.load(tmp_path / "False" / "frames" / f"{f:06d}.npz") as a, \
+                np.load(tmp_path / "True" / "frames" / f"{f:06d}.npz") as b:
+            sa, sb = a["surface_vertices"].astype(np.float64), b["surface_vertices"].astype(np.float64)
+            if "output_fit_roll_skipped_deg" in quality[f]:  # a larger turn than run.output_fit_roll_max_deg
+                assert quality[f]["output_fit_roll_skipped_deg"] > 4.0 and np.array_equal(sa, sb)
+                continue
+            assert "output_fit_roll_deg" in quality[f]
+            R, ca, cb = _kabsch(sa, sb)
+            assert np.abs((sa - ca) @ R.T + cb - sb).max() < 2e-6  # one rigid motion
+            assert np.allclose(b["markers"], (a["markers"] - ca) @ R.T + cb, atol=2e-6)
+            R2, c2a, c2b = _kabsch(sb, fitted[f])  # the least-squares one onto the fit: nothing left
+            assert np.degrees(np.arccos(np.clip((np.trace(R2) - 1.0) / 2.0, -1.0, 1.0))) < 1e-3
+            assert np.linalg.norm(c2b - c2a) < 1e-5
+            moved += not np.allclose(sa, sb, atol=1e-5)
+    assert moved
