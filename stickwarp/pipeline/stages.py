@@ -864,15 +864,7 @@ class Pipeline:
         surface rigidly, so a rigid part of the bend passes into the pose and back unchecked: on
         generated shots the butt section had turned 25-48 deg from the rest's in the template frame
         by the end of a shot, and the pose's axis with it."""
-        rest = self._rest_surface64[self._butt_section]
-        moved = bent[self._butt_section].double()
-        ca, cb = rest.mean(0), moved.mean(0)
-        # the 3x3 SVD on the host (one read of 15 numbers; a CUDA SVD is a solver launch and a sync)
-        H, ca, cb = _to_host((rest - ca).T @ (moved - cb), ca, cb)
-        U, _, Vh = np.linalg.svd(H)
-        Rg = Vh.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vh.T @ U.T))]) @ U.T  # rest -> bent, template frame
-        G = np.eye(4)
-        G[:3, :3], G[:3, 3] = Rg, cb - Rg @ ca
+        G = _rigid_onto(self._rest_surface64[self._butt_section], bent[self._butt_section])  # rest -> bent
         Gr, Gt = _pose_to_device(G, torch.float64, bent.device)
         return np.asarray(pose, dtype=np.float64) @ G, ((bent.double() - Gt) @ Gr).float().contiguous()
 
@@ -914,13 +906,7 @@ class Pipeline:
         if not fits:
             return
         fit = fits[int(frame.quality.get("surface_start", 0.0))]
-        a, b = frame.data["surface_vertices"].double(), fit.vertices.double()
-        ca, cb = a.mean(0), b.mean(0)
-        H, ca, cb = _to_host((a - ca).T @ (b - cb), ca, cb)
-        U, _, Vh = np.linalg.svd(H)
-        move = np.eye(4)
-        move[:3, :3] = Vh.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vh.T @ U.T))]) @ U.T
-        move[:3, 3] = cb - move[:3, :3] @ ca
+        move = _rigid_onto(frame.data["surface_vertices"], fit.vertices)
         pose = np.asarray(frame.data["pose"], dtype=np.float64)
         turn = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(move[:3, :3]) - 1.0) / 2.0))))
         if turn > self.config.run.output_fit_roll_max_deg:
@@ -1200,6 +1186,20 @@ class Pipeline:
                     arrays[f"mask_{side}_packed"] = np.packbits(mask.bool().cpu().numpy(), axis=-1)
                     arrays["mask_shape"] = np.asarray(mask.shape, dtype=np.int32)
         return arrays
+
+
+def _rigid_onto(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+    """(4, 4) the least-squares rigid motion of points ``a`` onto ``b`` (both (N, 3), one device;
+    Kabsch in float64). The 3x3 SVD runs on the host: one read of 15 numbers (on CUDA an SVD is a
+    solver launch and a sync of its own)."""
+    a, b = a.double(), b.double()
+    ca, cb = a.mean(0), b.mean(0)
+    H, ca, cb = _to_host((a - ca).T @ (b - cb), ca, cb)
+    U, _, Vh = np.linalg.svd(H)
+    out = np.eye(4)
+    out[:3, :3] = Vh.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vh.T @ U.T))]) @ U.T
+    out[:3, 3] = cb - out[:3, :3] @ ca
+    return out
 
 
 def _roll_between(pose: np.ndarray, other: np.ndarray) -> float:
