@@ -469,9 +469,9 @@ def bench_step_tolerance(ctx: Context) -> list[tuple[str, Case]]:
     ref_surfaces, ref_angles, _ = _sequence_results(tpl, ctx.device, REFERENCE, calls)
     cases = []
     for tol in TOLERANCES_N:
-        bender, step = _template_problem(tpl, ctx.device, dict(cg_absolute_tolerance_n=tol))
+        _, step = _template_problem(tpl, ctx.device, dict(cg_absolute_tolerance_n=tol))
 
-        def accuracy(tol=tol, bender=bender):
+        def accuracy(tol=tol):
             surfaces, angles, its = _sequence_results(tpl, ctx.device, dict(cg_absolute_tolerance_n=tol), calls)
             d = np.stack([np.linalg.norm(a - b, axis=1) for a, b in zip(surfaces, ref_surfaces)])
             da = np.abs(np.stack(angles) - np.stack(ref_angles))

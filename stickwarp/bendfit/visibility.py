@@ -59,6 +59,7 @@ class SeenThrough:
         self._count = torch.zeros(self.slots, dtype=torch.int32, device=self.device)
         self._mesh = None
         self._slide_count: torch.Tensor | None = None  # best_slide's counts, sized on first use
+        self._slide_table: tuple[list[float], torch.Tensor] | None = None  # best_slide's slides, on the device
 
     def _set_surface(self, v: torch.Tensor) -> None:
         """The mesh takes surface ``v`` (V, 3): built on the first call, its hierarchy refitted in
@@ -223,7 +224,9 @@ class SeenThrough:
         n = int(math.floor(float(reach_m) / float(step_m) + 1e-9))
         slides = [0.0] + [sign * k * float(step_m) for k in range(1, n + 1) for sign in (-1.0, 1.0)]
         axis = axis.to(device=self.device, dtype=torch.float64).reshape(3)
-        offsets = torch.tensor(slides, dtype=torch.float64, device=self.device)[:, None] * axis
+        if self._slide_table is None or self._slide_table[0] != slides:  # once per shot: no copy a frame
+            self._slide_table = (slides, torch.tensor(slides, dtype=torch.float64, device=self.device))
+        offsets = self._slide_table[1][:, None] * axis
         if self.device.type == "cuda":  # see count_cloud
             cloud = points.to(device=self.device, dtype=torch.float32).contiguous()
         else:

@@ -194,10 +194,7 @@ class TemplateBender:
             raise ValueError(f"set_pose_rotation: expected a finite (3, 3) rotation, got shape {R.shape}")
         self._set_pose(R)
         if self._have_prev:  # the last kinematic bend under the new rotation (the next one's change is from it)
-            sol = self.solver
-            wp.launch(K.fem_curve_predictor_kernel, dim=sol.num_nodes, device=self.device,
-                      inputs=[self._node_arc, self._node_offset, self._curve_targets, self._curve_s0, self._curve_ds,
-                              self.num_curve_constraints, self._pose], outputs=[self._pred_prev])
+            self._kinematic_bend(self._pred_prev)
 
     def move_rigidly(self, rotation: np.ndarray, translation: np.ndarray) -> None:
         """Moves the warm start rigidly, ``x <- R x + t`` (R (3, 3), t (3,) m): the frame-to-frame
@@ -262,16 +259,20 @@ class TemplateBender:
         curve (plane sections); later frames from the last solution plus the change of the
         kinematic bend since the last frame."""
         sol = self.solver
-        out = self._pred if self._have_prev else sol.x
-        wp.launch(K.fem_curve_predictor_kernel, dim=sol.num_nodes, device=self.device,
-                  inputs=[self._node_arc, self._node_offset, self._curve_targets, self._curve_s0, self._curve_ds,
-                          self.num_curve_constraints, self._pose], outputs=[out])
+        self._kinematic_bend(self._pred if self._have_prev else sol.x)
         if self._have_prev:
             wp.launch(K.fem_shift_by_prediction_kernel, dim=sol.num_nodes, device=self.device,
                       inputs=[self._pred], outputs=[self._pred_prev, sol.x])
         else:
             wp.copy(self._pred_prev, sol.x)
             self._have_prev = True
+
+    def _kinematic_bend(self, out: wp.array) -> None:
+        """``out`` (V,) vec3d: every node on the current curve targets by plane sections, the
+        sections' roll from the pose rotation."""
+        wp.launch(K.fem_curve_predictor_kernel, dim=self.solver.num_nodes, device=self.device,
+                  inputs=[self._node_arc, self._node_offset, self._curve_targets, self._curve_s0, self._curve_ds,
+                          self.num_curve_constraints, self._pose], outputs=[out])
 
     def embed(self, x: wp.array, out: wp.array) -> None:
         """Surface vertices ``out`` (Vs,) from node positions ``x`` (V,)."""

@@ -864,7 +864,7 @@ class Pipeline:
         surface rigidly, so a rigid part of the bend passes into the pose and back unchecked: on
         generated shots the butt section had turned 25-48 deg from the rest's in the template frame
         by the end of a shot, and the pose's axis with it."""
-        G = _rigid_onto(self._rest_surface64[self._butt_section], bent[self._butt_section])  # rest -> bent
+        G = _rigid_onto((self._rest_surface64[self._butt_section], bent[self._butt_section]))[0]  # rest -> bent
         Gr, Gt = _pose_to_device(G, torch.float64, bent.device)
         return np.asarray(pose, dtype=np.float64) @ G, ((bent.double() - Gt) @ Gr).float().contiguous()
 
@@ -886,27 +886,32 @@ class Pipeline:
         self.last_good_bent = (frame.index, self.tracking.bent_template_frame)
         self._last_track = dataclasses.replace(self.tracking)  # what a re-acquisition tracks from
         run = self.config.run
-        if run.output_fit_roll and frame.quality.get("surface_fit_used") == 1.0:
-            self._output_roll(frame)
+        fits = frame.data.get("surface_fits") if frame.quality.get("surface_fit_used") == 1.0 else None
+        pairs = []  # the rigid fits the written results need, read to the host together
+        if run.output_fit_roll and fits:
+            fit = fits[int(frame.quality.get("surface_start", 0.0))]
+            pairs.append((frame.data["surface_vertices"], fit.vertices))
+        based = bool(run.pose_butt_section_m) and not run.track_butt_based
+        if based:
+            # the butt's frame of the written surface in the template frame: the output's rigid
+            # moves below move the pose and the surface alike, so it holds after them too
+            pairs.append((self._rest_surface64[self._butt_section],
+                          self.tracking.bent_template_frame[self._butt_section]))
+        moves = _rigid_onto(*pairs) if pairs else []
+        if run.output_fit_roll and fits:
+            self._output_roll(frame, moves[0])
         if run.output_seen_slide_m and frame.points is not None and frame.points.shape[0]:
             self._output_slide(frame)
-        if run.pose_butt_section_m and not run.track_butt_based:
-            # the written pose: the butt's frame of the written surface (the tracking keeps its own;
-            # the output's rigid moves moved both alike)
-            frame.data["pose"] = self._butt_based(frame.data["pose"], self.tracking.bent_template_frame)[0]
+        if based:  # the written pose: the butt's frame of the written surface (the tracking keeps its own)
+            frame.data["pose"] = np.asarray(frame.data["pose"], dtype=np.float64) @ moves[-1]
 
-    def _output_roll(self, frame: Frame) -> None:
-        """The frame's results (surface, markers, curve, pose) moved rigidly onto the chosen surface
-        fit's surface (``run.output_fit_roll``; least squares over the surface's vertices). The FEM
-        follows the fit's centreline but takes its roll from the tracked pose (its twist
-        constraints); the fit's own roll scatters less than half as much about the truth (generated
-        slap seed 0: RMS 0.75 against 1.70 deg). Before the output slide, after the tracking took
-        its state: the next frames and the angles are as without it."""
-        fits = frame.data.get("surface_fits")
-        if not fits:
-            return
-        fit = fits[int(frame.quality.get("surface_start", 0.0))]
-        move = _rigid_onto(frame.data["surface_vertices"], fit.vertices)
+    def _output_roll(self, frame: Frame, move: np.ndarray) -> None:
+        """The frame's results (surface, markers, curve, pose) moved rigidly by ``move`` (4, 4), the
+        least-squares motion of the written surface onto the chosen surface fit's
+        (``run.output_fit_roll``). The FEM follows the fit's centreline but takes its roll from the
+        tracked pose (its twist constraints); the fit's own roll scatters less than half as much
+        about the truth (generated slap seed 0: RMS 0.75 against 1.70 deg). Before the output slide,
+        after the tracking took its state: the next frames and the angles are as without it."""
         pose = np.asarray(frame.data["pose"], dtype=np.float64)
         turn = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(move[:3, :3]) - 1.0) / 2.0))))
         if turn > self.config.run.output_fit_roll_max_deg:
@@ -948,8 +953,10 @@ class Pipeline:
         if self.config.run.output_slide_axis == "shaft":
             axis = self._shaft_axis(frame.data["curve_points"]).to(surface.device)
             slide = self._best_slide(frame, surface, axis, self.config.run.output_seen_slide_m)[0]
+            axis_host = _to_host(axis)[0] if slide else None
         else:
             slide, axis = self._pose_slide(frame, surface, pose, self.config.run.output_seen_slide_m)
+            axis_host = pose[:3, 2]
         frame.quality["output_seen_slide_m"] = slide
         if not slide:
             return
@@ -960,7 +967,7 @@ class Pipeline:
         curve = frame.data["curve_points"]
         frame.data["curve_points"] = (curve.double() + shift).to(curve.dtype)
         moved = pose.copy()
-        moved[:3, 3] += _to_host(shift)[0]
+        moved[:3, 3] += slide * axis_host
         frame.data["pose"] = moved
 
     @staticmethod
@@ -1188,17 +1195,23 @@ class Pipeline:
         return arrays
 
 
-def _rigid_onto(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+def _rigid_onto(*pairs: tuple[torch.Tensor, torch.Tensor]) -> list[np.ndarray]:
     """(4, 4) the least-squares rigid motion of points ``a`` onto ``b`` (both (N, 3), one device;
-    Kabsch in float64). The 3x3 SVD runs on the host: one read of 15 numbers (on CUDA an SVD is a
-    solver launch and a sync of its own)."""
-    a, b = a.double(), b.double()
-    ca, cb = a.mean(0), b.mean(0)
-    H, ca, cb = _to_host((a - ca).T @ (b - cb), ca, cb)
-    U, _, Vh = np.linalg.svd(H)
-    out = np.eye(4)
-    out[:3, :3] = Vh.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vh.T @ U.T))]) @ U.T
-    out[:3, 3] = cb - out[:3, :3] @ ca
+    Kabsch in float64) for each pair ``(a, b)``. The 3x3 SVDs run on the host after one read of 15
+    numbers a pair (on CUDA an SVD is a solver launch and a sync of its own)."""
+    parts = []
+    for a, b in pairs:
+        a, b = a.double(), b.double()
+        ca, cb = a.mean(0), b.mean(0)
+        parts += [(a - ca).T @ (b - cb), ca, cb]
+    host = _to_host(*parts)
+    out = []
+    for H, ca, cb in zip(host[0::3], host[1::3], host[2::3]):
+        U, _, Vh = np.linalg.svd(H)
+        m = np.eye(4)
+        m[:3, :3] = Vh.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vh.T @ U.T))]) @ U.T
+        m[:3, 3] = cb - m[:3, :3] @ ca
+        out.append(m)
     return out
 
 

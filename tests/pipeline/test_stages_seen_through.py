@@ -154,6 +154,8 @@ def test_the_written_pose_is_the_butt_frame_of_the_written_surface(generated_sho
         assert turns
         if name != "tracked":
             assert max(t for t, _ in turns) < 0.01 and max(d for _, d in turns) < 1e-4, (name, turns)
+        else:  # the tracked pose is not the butt's frame: what the others' check would catch
+            assert max(t for t, _ in turns) > 0.05, turns
 
 
 def test_the_shaft_axis_of_a_circular_arc_is_its_chord():
