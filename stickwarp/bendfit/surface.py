@@ -64,6 +64,7 @@ import warp as wp
 from stickwarp.bendfit import model as M
 
 __all__ = ["N_BEND", "SurfaceFit", "deform_template", "fit_to_vertices", "fit_surface_bend", "slide_search", "centreline",
+           "glove_spread",
            "surface_normals", "hand_zones", "scaled_start", "profile_start", "profile_starts"]
 
 #: bend parameters: ``kappa_1 (a, b, c)``, ``kappa_2 (a, b, c)``, ``(s_t, s_b)``; units 1/m, 1/m^2, m
@@ -275,6 +276,81 @@ def centreline(fit: SurfaceFit, s: torch.Tensor, *, length_m: float, reference_m
     return c @ fit.rotation.T + fit.translation
 
 
+def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: float,
+                 zone_m: tuple[float, float] = (-0.10, 0.20), band_m: tuple[float, float] = (0.025, 0.09),
+                 reference_m: float = 0.6, samples: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+    """How well each fit's axis runs through the top glove: the spread of the glove's points'
+    distances from it.
+
+    The top hand holds the butt and its glove wraps the shaft, so the shaft's axis runs through the
+    glove's middle and the glove's points (the camera side of it) lie at about one distance from the
+    true axis; an axis off the glove's middle by ``d`` spreads those distances by up to ``d``
+    across the glove's visible side. Fits from different loadings' starts that explain the seen
+    shaft equally well differ most above marker A, under that glove: on loaded frames of four
+    generated shots (slap and wrist, cantilever and three-point loading) their centrelines at the
+    top hand lay 5-25 mm apart, and of the 21 frames whose two fits' marker angles differed by more
+    than 1 deg the fit with the smaller spread was the nearer the truth on all 21, the one of lower
+    robust cost on 10.
+
+    Each fit's centreline from the butt to ``zone_m[1]`` (extended straight beyond the butt, along
+    its first tangent, to ``zone_m[0]`` when that is negative: a glove at the butt reaches past
+    it) takes the cloud points whose nearest point on it lies in ``zone_m`` (arc length, metres)
+    at a distance in ``band_m`` (metres: past the shaft's own surface and depth noise, within a
+    glove); the spread is their distances' median absolute deviation.
+
+    Args:
+        points: (N, 3) cloud, world metres (the motion-pruned points: the gloves move with the stick).
+        fits: K fits of one frame (:func:`fit_surface_bend`).
+        length_m: the heel's arc length, metres.
+        zone_m, band_m: see above, metres.
+        samples: centreline samples over the zone.
+
+    Returns:
+        ``(spread (K,) metres, count (K,) int)``: NaN spread where a fit has no point in its zone.
+    """
+    if points.ndim != 2 or points.shape[-1] != 3:
+        raise ValueError(f"glove_spread: expected (N, 3) points, got {tuple(points.shape)}")
+    lo, hi = float(zone_m[0]), float(zone_m[1])
+    if not lo < hi or hi <= 0.0 or not 0.0 <= band_m[0] < band_m[1]:
+        raise ValueError(f"glove_spread: expected zone_m lo < hi with hi > 0 and 0 <= band_m lo < hi, got "
+                         f"{zone_m}, {band_m}")
+    dt = fits[0].bend.dtype
+    dev = fits[0].bend.device
+    if points.shape[0] == 0:
+        return torch.full((len(fits),), float("nan"), dtype=dt, device=dev), torch.zeros(len(fits), dtype=torch.long,
+                                                                                         device=dev)
+    # arc lengths of the polyline: beyond the butt (negative, straight), then the centreline's
+    s_in = torch.linspace(0.0, min(hi + 0.02, length_m), samples, dtype=dt, device=dev)
+    lines, arcs = [], None
+    for fit in fits:
+        c = centreline(fit, s_in, length_m=length_m, reference_m=reference_m)
+        if lo < 0.0:
+            tangent = (c[1] - c[0]) / (c[1] - c[0]).norm().clamp_min(1e-12)
+            back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1]
+            c = torch.cat([c[0] + back[:, None] * tangent, c])
+            arcs = torch.cat([back, s_in])
+        else:
+            arcs = s_in
+        lines.append(c)
+    line = torch.stack(lines)  # (K, S, 3)
+    a, ab = line[:, :-1], line[:, 1:] - line[:, :-1]  # (K, S-1, 3)
+    seg2 = (ab * ab).sum(-1).clamp_min(1e-18)
+    dds = []
+    for p in points.to(dev, dt).split(8192):  # (K, n, S-1, 3) at a time: bounded memory, no host read
+        rel = p[None, :, None, :] - a[:, None]
+        u = ((rel * ab[:, None]).sum(-1) / seg2[:, None]).clamp(0.0, 1.0)
+        d = (rel - u[..., None] * ab[:, None]).norm(dim=-1)
+        dist, j = d.min(dim=-1)  # (K, n)
+        s = arcs[j] + u.gather(-1, j[..., None])[..., 0] * seg2.sqrt().gather(-1, j)
+        use = (s > lo) & (s < hi) & (dist > band_m[0]) & (dist < band_m[1])
+        dds.append(torch.where(use, dist, torch.full_like(dist, float("nan"))))
+    dd = torch.cat(dds, dim=1)
+    use = ~torch.isnan(dd)
+    med = dd.nanmedian(dim=1, keepdim=True).values
+    spread = (dd - med).abs().nanmedian(dim=1).values
+    return spread, use.sum(dim=1)
+
+
 def hand_zones(points: torch.Tensor, line: torch.Tensor, *, bin_m: float = 0.05,
                off_axis_m: tuple[float, float] = (0.025, 0.08), min_points: int = 12, dilate_bins: int = 1,
                heel_margin_m: float = 0.10) -> tuple[torch.Tensor, torch.Tensor]:
@@ -360,8 +436,8 @@ def scaled_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.
 
 
 def profile_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
-                  profile: str, *, length_m: float, load_arc_m: float, reference_m: float = 0.6
-                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  profile: str, *, length_m: float, load_arc_m: float, reference_m: float = 0.6,
+                  turn_from_m: float | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Another start for :func:`fit_surface_bend`: the start's turn from the top knot to the heel,
     per bending component, redistributed along one loading's curvature profile (knots kept), posed
     where it best overlays the start's surface (Kabsch).
@@ -379,17 +455,20 @@ def profile_start(rest: torch.Tensor, rotation: torch.Tensor, translation: torch
             cantilever's moment).
         length_m: the heel's arc length; load_arc_m: where the blade's load acts (> the bottom
             knot), metres.
+        turn_from_m: keep the start's turn from this arc length (metres; the top knot where that
+            lies lower) to the heel instead of from the top knot: the stretch the cloud and the curve
+            route see. ``None``: from the top knot.
 
     Returns:
         ``(rotation (3, 3), translation (3,), bend (8,))``.
     """
     return profile_starts(rest, rotation, translation, bend, (profile,), length_m=length_m, load_arc_m=load_arc_m,
-                          reference_m=reference_m)[0][:3]
+                          reference_m=reference_m, turn_from_m=turn_from_m)[0][:3]
 
 
 def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, bend: torch.Tensor,
-                   profiles: tuple[str, ...], *, length_m: float, load_arc_m: float, reference_m: float = 0.6
-                   ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]:
+                   profiles: tuple[str, ...], *, length_m: float, load_arc_m: float, reference_m: float = 0.6,
+                   turn_from_m: float | None = None) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]:
     """:func:`profile_start` for several profiles of one start: the start's surface, knots and turn
     found once (one host read), and each start's posed surface (V, 3) returned beside it (the
     pipeline crops the cloud around its starts' surfaces).
@@ -401,27 +480,31 @@ def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torc
     b0 = bend.to(dt)
     if not profiles:
         return []
-    heel = torch.tensor([float(length_m)], dtype=dt, device=b0.device)
-    turn = M.curvature_integral(heel, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)[:, 0]  # (2,) rad
-    st, sb, *turn = torch.cat([b0[6:8], turn]).tolist()  # the one host read
+    # the turn from turn_from_m (clamped to the top knot on the device: w is constant above it) to the heel
+    arcs = torch.tensor([0.0 if turn_from_m is None else float(turn_from_m), float(length_m)], dtype=dt,
+                        device=b0.device)
+    w = M.curvature_integral(arcs, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)  # (2, 2) rad
+    st, sb, *turn = torch.cat([b0[6:8], w[:, 1] - w[:, 0]]).tolist()  # the one host read
+    s0 = st if turn_from_m is None else max(float(turn_from_m), st)
     target = deform_template(rest, b0, length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
         + translation.to(dt)
     out = []
     for profile in profiles:
         b = _profile_bend(b0, profile, length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m,
-                          knots_turn=(st, sb, turn))
+                          knots_turn=(st, sb, turn), turn_from_m=s0)
         R, t, moved = _kabsch_onto(rest, target, b, length_m=length_m, reference_m=reference_m)
         out.append((R, t, b, moved @ R.T + t))
     return out
 
 
 def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m: float,
-                  reference_m: float, knots_turn: tuple) -> torch.Tensor:
+                  reference_m: float, knots_turn: tuple, turn_from_m: float | None = None) -> torch.Tensor:
     """The bend parameters (8,) of :func:`profile_starts`: ``b0``'s turn to the heel and knots, the
     curvature along ``profile``'s shape (``knots_turn``: ``(s_t, s_b, [turn_1, turn_2])`` of ``b0``,
-    read on the host by the caller)."""
+    read on the host by the caller; the turn from ``turn_from_m``, at least the top knot, to the heel)."""
     if profile == "between":  # the two loadings' curvatures averaged: the same turn, half the top hand's moment
-        kw = dict(length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m, knots_turn=knots_turn)
+        kw = dict(length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m, knots_turn=knots_turn,
+                  turn_from_m=turn_from_m)
         b = _profile_bend(b0, "cantilever", **kw)
         b[_KAPPA] = 0.5 * (b[_KAPPA] + _profile_bend(b0, "three_point", **kw)[_KAPPA])
         return b
@@ -430,15 +513,21 @@ def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m
     dt, dev = b0.dtype, b0.device
     st, sb, turn = knots_turn
     sl, L = max(float(load_arc_m), sb + 1e-3), float(length_m)
+    s0 = st if turn_from_m is None else min(max(float(turn_from_m), st), L - 1e-3)
     values = []
     for comp in range(2):
+        # unit: the profile's turn from s0 to the heel per unit of its peak curvature
         if profile == "cantilever":  # kappa = k0 (s_L - s) / (s_L - s_t) below the top knot
-            unit = ((sl - st) ** 2 - (sl - L) ** 2) / (2.0 * (sl - st))
+            unit = ((sl - s0) ** 2 - (sl - L) ** 2) / (2.0 * (sl - st))
             k0 = turn[comp] / unit
             slope = -k0 / (sl - st)
             a, c = k0 + slope * (reference_m - st), 0.0
         else:  # 0 at the top knot, k_p at the bottom knot, 0 at the load
-            unit = 0.5 * (sb - st) + ((sl - sb) ** 2 - (sl - L) ** 2) / (2.0 * (sl - sb))
+            if s0 < sb:
+                unit = ((sb - st) ** 2 - (s0 - st) ** 2) / (2.0 * (sb - st)) \
+                    + ((sl - sb) ** 2 - (sl - L) ** 2) / (2.0 * (sl - sb))
+            else:
+                unit = ((sl - s0) ** 2 - (sl - L) ** 2) / (2.0 * (sl - sb))
             kp = turn[comp] / unit
             slope = kp / (sb - st)
             a, c = slope * (reference_m - st), -slope - kp / (sl - sb)

@@ -244,6 +244,20 @@ class RunConfig:
             cantilever on the three-point shot (1.07/1.10): per frame is the default. The curve's own
             start (``surface_fit_start_scales=(1.0,)``) beside the two adds nothing (0.88/0.85 against
             0.87/0.88, 0.76/0.86 against 0.76/0.86, 1.74/1.52 against 1.71/1.50) and costs one more fit.
+        surface_fit_profile_turn_from_m: the profiles' starts keep the curve's turn from this arc
+            length (metres; the top knot where that lies lower) to the heel, the stretch the cloud and
+            the curve see, instead of from the top knot (``None``). From the top knot, a cantilever's
+            start puts the curve's turn where its curvature is largest, above marker A, where the top
+            glove hides the shaft, and read the loaded generated frames' A-C a further 2-4 deg below
+            the curve's (which is itself low).
+        surface_fit_glove_pick: with several starts, the fit whose axis runs through the top glove's
+            middle wins (the smallest spread of the glove's points' distances from it,
+            :func:`stickwarp.bendfit.surface.glove_spread`) instead of the lowest robust cost, where
+            every fit has ``surface_fit_glove_min_points`` glove points: the top hand holds the butt
+            and its glove wraps the shaft, and the loadings' fits, which explain the seen shaft alike,
+            differ most under it. ``surface_fit_glove_zone_m``: the glove's stretch of arc length
+            (metres from the butt; negative: beyond it), ``surface_fit_glove_band_m``: its points'
+            distances from the axis (metres).
         surface_fit_slides_m: after the starts, the winning fit is slid along its butt's axis by each
             of these (metres) and refitted briefly (``surface_fit_slide_iterations`` iterations a
             radius); from the probe of lowest robust cost it is refitted in full, and that fit replaces
@@ -439,6 +453,11 @@ class RunConfig:
     surface_fit_exclude_below_m: float | None = 0.20
     surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
+    surface_fit_profile_turn_from_m: float | None = None
+    surface_fit_glove_pick: bool = False
+    surface_fit_glove_zone_m: tuple[float, float] = (-0.10, 0.20)
+    surface_fit_glove_band_m: tuple[float, float] = (0.025, 0.09)
+    surface_fit_glove_min_points: int = 50
     surface_fit_slides_m: tuple[float, ...] = ()
     surface_fit_seen_through_weight: float = 1.0
     surface_fit_seen_through_margin_m: float = 0.02

@@ -640,7 +640,8 @@ class Pipeline:
                                                      else beyond)
         surfaces = [None] * len(starts)  # the starts' posed surfaces, where known
         for Rk, tk, bk, vk in S.profile_starts(rest_sub, R, t, b, tuple(run.surface_fit_start_profiles),
-                                               length_m=self.shaft_length, load_arc_m=profile_load_arc):
+                                               length_m=self.shaft_length, load_arc_m=profile_load_arc,
+                                               turn_from_m=run.surface_fit_profile_turn_from_m):
             starts.append((Rk, tk, bk))
             surfaces.append(vk)
         if run.surface_fit_straight_start and points.shape[0]:
@@ -693,7 +694,24 @@ class Pipeline:
                 costs = costs + weight * seen.to(costs.dtype)
                 frame.data["surface_seen_through"] = seen
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
-            best = int(torch.argmin(costs))  # one small host sync per frame
+            motion = frame.data["motion_points"]
+            if run.surface_fit_glove_pick and motion.shape[0]:
+                # the fits explain the seen shaft alike (their costs a few points apart) and differ
+                # under the top glove: the axis through the glove's middle wins
+                spread, count = S.glove_spread(motion, fits, length_m=self.shaft_length,
+                                               zone_m=tuple(run.surface_fit_glove_zone_m),
+                                               band_m=tuple(run.surface_fit_glove_band_m))
+                by_glove = (count >= run.surface_fit_glove_min_points).all() & torch.isfinite(spread).all()
+                key = torch.where(by_glove, torch.where(torch.isfinite(costs), spread.to(costs.dtype),
+                                                        torch.full_like(costs, float("inf"))), costs)
+                best_t = torch.argmin(key)
+                best, glove, chosen = _to_host(torch.stack([best_t.to(costs.dtype), by_glove.to(costs.dtype),
+                                                            spread.to(costs.dtype)[best_t]]))[0].tolist()
+                best = int(best)
+                frame.quality.update(surface_pick_glove=glove, surface_glove_spread_mm=chosen * 1e3)
+                frame.data["surface_glove_spread"] = spread
+            else:
+                best = int(torch.argmin(costs))  # one small host sync per frame
             frame.quality["surface_start"] = float(best)  # index into scales, then profiles
         else:
             best = 0

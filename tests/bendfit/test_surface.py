@@ -368,6 +368,36 @@ def test_profile_start_redistributes_the_turn(profile, device):
             assert err > 1.0, (source, profile, got, st.angles_deg)
 
 
+@pytest.mark.parametrize("profile", ["cantilever", "three_point", "between"])
+def test_profile_start_keeps_the_turn_from_turn_from_m(profile, device):
+    """``turn_from_m``: the start's turn from that arc length to the heel kept per component (the
+    top knot's turn where it lies below the top knot: the default's start); the generator's own
+    loading still comes back as it is, with another distribution above ``turn_from_m`` than the
+    default's where the start's is not the profile's."""
+    for source in ("cantilever", "three_point"):
+        m, st = _state(source)
+        g = m.stick
+        L, sl = g.heel_s_m, m.s_load_m
+        rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+        pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+        R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
+                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10)
+        arcs = torch.tensor([0.3, L], dtype=torch.float64, device=device)
+        w0 = M.curvature_integral(arcs, b0[6:], b0[:6].reshape(2, 3), 0.6)
+        R, t, b = S.profile_start(rest, R0, t0, b0, profile, length_m=L, load_arc_m=sl, turn_from_m=0.3)
+        w = M.curvature_integral(arcs, b[6:], b[:6].reshape(2, 3), 0.6)
+        assert torch.allclose(w[:, 1] - w[:, 0], w0[:, 1] - w0[:, 0], atol=1e-9) and torch.equal(b[6:], b0[6:])
+        assert float(_kappa_at(b.cpu(), sl).abs().max()) < 1e-9
+        # below the top knot: the default's start
+        low = S.profile_start(rest, R0, t0, b0, profile, length_m=L, load_arc_m=sl, turn_from_m=0.0)
+        default = S.profile_start(rest, R0, t0, b0, profile, length_m=L, load_arc_m=sl)
+        for x, y in zip(low, default):
+            assert torch.allclose(x, y, atol=1e-12)
+        if source == profile:
+            got = _angles(R, t, b, g.markers, L, m.pairs)
+            assert max(abs(got[k] - st.angles_deg[k]) for k in st.angles_deg) < 0.3
+
+
 def test_load_prior_holds_the_curvature_at_the_load_point(device):
     """``load_arc_m``: a tight prior puts both curvature components to zero at the load point; at the
     true load point (where the generator's curvature is zero) it costs the fit no accuracy."""
@@ -789,3 +819,38 @@ def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkey
     _same_fit(first, second)
     _same_fit(first, S.fit_surface_bend(cloud, c.rest, c.normals, R1, t1, b0, view, **kw))
     S._SURFACE_FIT_PLANS.clear()
+
+
+def _straight_fit(offset_m: tuple[float, float, float], device) -> S.SurfaceFit:
+    """A straight shaft along world z from ``offset_m``, as a fit (glove_spread reads its centreline)."""
+    dt = torch.float64
+    b = torch.tensor([0.0] * 6 + [0.05, 0.55], dtype=dt, device=device)
+    z = torch.zeros((), dtype=dt, device=device)
+    return S.SurfaceFit(torch.eye(3, dtype=dt, device=device), torch.tensor(offset_m, dtype=dt, device=device), b,
+                        torch.zeros((1, 3), dtype=dt, device=device), z, z)
+
+
+def test_glove_spread_is_smallest_for_the_axis_through_the_glove(device):
+    """A glove wrapping the butt (its camera side seen: a half cylinder of 5 cm radius about the true
+    axis, 1.5 mm noise, from 5 cm beyond the butt to 15 cm along it): the fit along the true axis
+    has the smallest spread, one 1 cm across the view less so, 2 cm further; points past the zone
+    (the shaft's own, a glove at the bottom hand) are not counted; no points, no spread."""
+    rng = np.random.default_rng(3)
+    n = 400
+    theta = rng.uniform(-0.5 * math.pi, 0.5 * math.pi, n)  # the camera at -y sees the side y < 0
+    z = rng.uniform(-0.05, 0.15, n)
+    r = 0.05 + rng.normal(0.0, 0.0015, n)
+    glove = np.stack([r * np.sin(theta), -r * np.cos(theta), z], 1)
+    shaft = np.stack([rng.uniform(-0.01, 0.01, 200), np.full(200, -0.012), rng.uniform(0.0, 1.4, 200)], 1)
+    bottom = glove + [0.0, 0.0, 0.6]  # a glove at the bottom hand: out of the zone
+    points = torch.as_tensor(np.concatenate([glove, shaft, bottom]), device=device)
+    fits = [_straight_fit((0.0, 0.0, 0.0), device), _straight_fit((0.01, 0.0, 0.0), device),
+            _straight_fit((0.02, 0.0, 0.0), device)]
+    spread, count = S.glove_spread(points, fits, length_m=1.45)
+    spread, count = spread.cpu().numpy(), count.cpu().numpy()
+    assert spread[0] < 0.002 and spread[0] < spread[1] < spread[2], spread
+    assert abs(int(count[0]) - n) <= 5  # the glove's points, not the shaft's or the bottom glove's
+    empty, none = S.glove_spread(points[:0], fits, length_m=1.45)
+    assert torch.isnan(empty).all() and int(none.sum()) == 0
+    with pytest.raises(ValueError, match="zone_m"):
+        S.glove_spread(points, fits, length_m=1.45, zone_m=(0.2, 0.1))
