@@ -244,6 +244,40 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
             assert "surface_start" not in q and "surface_hand_bins" not in q
 
 
+def test_glove_pick_keeps_the_fit_through_the_top_glove(generated_shot, tmp_path: Path, device: str) -> None:
+    """``run.surface_fit_glove_pick``: of the loadings' fits, the one whose axis runs through the top
+    glove's middle (the smallest :func:`~stickwarp.bendfit.surface.glove_spread` of the frame's
+    motion points) is kept where every fit has enough glove points, else the lowest cost."""
+    from stickwarp.bendfit import surface as S
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    shot_dir, _ = generated_shot
+    run = RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_glove_pick=True)
+    seen = []
+
+    def on_frame(f):
+        fits = f.data.get("surface_fits")
+        if f.status == "ok" and fits and len(fits) > 1:
+            spread, count = S.glove_spread(f.data["motion_points"], fits, length_m=f.data["surface_fit_inputs"]["kwargs"]["length_m"],
+                                           zone_m=run.surface_fit_glove_zone_m, band_m=run.surface_fit_glove_band_m)
+            seen.append((dict(f.quality), spread.cpu().numpy(), count.cpu().numpy(),
+                         f.data["surface_glove_spread"].cpu().numpy()))
+
+    run_shot(shot_dir, tmp_path / "glove", device=device, frames=(0, 6), config=PipelineConfig(run=run),
+             on_frame=on_frame)
+    assert len(seen) >= 3
+    by_glove = 0
+    for q, spread, count, recorded in seen:
+        np.testing.assert_allclose(recorded, spread, rtol=1e-12)
+        if (count >= run.surface_fit_glove_min_points).all():
+            by_glove += 1
+            assert q["surface_pick_glove"] == 1.0 and q["surface_start"] == int(np.argmin(spread))
+            assert abs(q["surface_glove_spread_mm"] - 1e3 * spread.min()) < 1e-9
+        else:
+            assert q["surface_pick_glove"] == 0.0
+    assert by_glove >= 2  # the generated shot's gloves are seen
+
+
 def test_slide_search_runs_after_the_starts_when_asked(generated_shot, tmp_path: Path, device: str,
                                                       monkeypatch) -> None:
     """``run.surface_fit_slides_m``: after the starts' fits, one probe per slide (its iterations
