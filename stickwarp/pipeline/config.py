@@ -250,14 +250,16 @@ class RunConfig:
             start puts the curve's turn where its curvature is largest, above marker A, where the top
             glove hides the shaft, and read the loaded generated frames' A-C a further 2-4 deg below
             the curve's (which is itself low).
-        surface_fit_glove_pick: with several starts, the fit whose axis runs through the top glove's
-            middle wins (the smallest spread of the glove's points' distances from it,
-            :func:`stickwarp.bendfit.surface.glove_spread`) instead of the lowest robust cost, where
-            every fit has ``surface_fit_glove_min_points`` glove points: the top hand holds the butt
-            and its glove wraps the shaft, and the loadings' fits, which explain the seen shaft alike,
-            differ most under it. ``surface_fit_glove_zone_m``: the glove's stretch of arc length
-            (metres from the butt; negative: beyond it), ``surface_fit_glove_band_m``: its points'
-            distances from the axis (metres).
+        surface_fit_glove_weight_per_mm: with several starts, each fit's cost in the pick also counts
+            this many points per millimetre of the spread of the top glove's points' distances from
+            its axis (:func:`stickwarp.bendfit.surface.glove_spread`), where every fit has
+            ``surface_fit_glove_min_points`` glove points (0: off): the top hand holds the butt and
+            its glove wraps the shaft, and the loadings' fits, which explain the seen shaft alike
+            (robust costs a few points apart), differ most under it. The spread's standard error is
+            about 0.5 mm (~250 glove points); at 50 a fit whose cost is more than 50 points higher
+            needs a 1 mm tighter glove to win. ``surface_fit_glove_zone_m``: the glove's stretch of
+            arc length (metres from the butt; negative: beyond it), ``surface_fit_glove_band_m``:
+            its points' distances from the axis (metres).
         surface_fit_slides_m: after the starts, the winning fit is slid along its butt's axis by each
             of these (metres) and refitted briefly (``surface_fit_slide_iterations`` iterations a
             radius); from the probe of lowest robust cost it is refitted in full, and that fit replaces
@@ -454,7 +456,7 @@ class RunConfig:
     surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
     surface_fit_profile_turn_from_m: float | None = None
-    surface_fit_glove_pick: bool = False
+    surface_fit_glove_weight_per_mm: float = 0.0
     surface_fit_glove_zone_m: tuple[float, float] = (-0.10, 0.20)
     surface_fit_glove_band_m: tuple[float, float] = (0.025, 0.09)
     surface_fit_glove_min_points: int = 50

@@ -695,15 +695,15 @@ class Pipeline:
                 frame.data["surface_seen_through"] = seen
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
             motion = frame.data["motion_points"]
-            if run.surface_fit_glove_pick and motion.shape[0]:
+            if run.surface_fit_glove_weight_per_mm and motion.shape[0]:
                 # the fits explain the seen shaft alike (their costs a few points apart) and differ
-                # under the top glove: the axis through the glove's middle wins
+                # under the top glove: the axis through the glove's middle is favoured
                 spread, count = S.glove_spread(motion, fits, length_m=self.shaft_length,
                                                zone_m=tuple(run.surface_fit_glove_zone_m),
                                                band_m=tuple(run.surface_fit_glove_band_m))
                 by_glove = (count >= run.surface_fit_glove_min_points).all() & torch.isfinite(spread).all()
-                key = torch.where(by_glove, torch.where(torch.isfinite(costs), spread.to(costs.dtype),
-                                                        torch.full_like(costs, float("inf"))), costs)
+                glove_cost = (1e3 * run.surface_fit_glove_weight_per_mm) * spread.to(costs.dtype)
+                key = costs + torch.where(by_glove, glove_cost, torch.zeros_like(glove_cost))
                 best_t = torch.argmin(key)
                 best, glove, chosen = _to_host(torch.stack([best_t.to(costs.dtype), by_glove.to(costs.dtype),
                                                             spread.to(costs.dtype)[best_t]]))[0].tolist()

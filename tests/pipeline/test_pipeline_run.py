@@ -245,14 +245,15 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
 
 
 def test_glove_pick_keeps_the_fit_through_the_top_glove(generated_shot, tmp_path: Path, device: str) -> None:
-    """``run.surface_fit_glove_pick``: of the loadings' fits, the one whose axis runs through the top
-    glove's middle (the smallest :func:`~stickwarp.bendfit.surface.glove_spread` of the frame's
-    motion points) is kept where every fit has enough glove points, else the lowest cost."""
+    """``run.surface_fit_glove_weight_per_mm`` (here large: the glove decides): of the loadings' fits,
+    the one whose axis runs through the top glove's middle (the smallest
+    :func:`~stickwarp.bendfit.surface.glove_spread` of the frame's motion points) is kept where every
+    fit has enough glove points, else the lowest cost."""
     from stickwarp.bendfit import surface as S
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
 
     shot_dir, _ = generated_shot
-    run = RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_glove_pick=True)
+    run = RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_glove_weight_per_mm=1e6)
     seen = []
 
     def on_frame(f):
