@@ -333,10 +333,15 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
             arcs = s_in
         lines.append(c)
     line = torch.stack(lines)  # (K, S, 3)
+    # only points near a butt can be in a zone: one cheap pass, one host read, then a few hundred
+    p_all = points.to(dev, dt)
+    reach = max(abs(lo), hi) + float(band_m[1]) + 0.03
+    near = ((p_all[:, None, :] - line[None, :, line.shape[1] - samples]).norm(dim=-1) < reach).any(dim=1)
+    p_near = p_all[near]
     a, ab = line[:, :-1], line[:, 1:] - line[:, :-1]  # (K, S-1, 3)
     seg2 = (ab * ab).sum(-1).clamp_min(1e-18)
     dds = []
-    for p in points.to(dev, dt).split(8192):  # (K, n, S-1, 3) at a time: bounded memory, no host read
+    for p in p_near.split(8192):  # (K, n, S-1, 3) at a time: bounded memory
         rel = p[None, :, None, :] - a[:, None]
         u = ((rel * ab[:, None]).sum(-1) / seg2[:, None]).clamp(0.0, 1.0)
         d = (rel - u[..., None] * ab[:, None]).norm(dim=-1)
@@ -344,6 +349,9 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
         s = arcs[j] + u.gather(-1, j[..., None])[..., 0] * seg2.sqrt().gather(-1, j)
         use = (s > lo) & (s < hi) & (dist > band_m[0]) & (dist < band_m[1])
         dds.append(torch.where(use, dist, torch.full_like(dist, float("nan"))))
+    if not dds:
+        return torch.full((len(fits),), float("nan"), dtype=dt, device=dev), torch.zeros(len(fits), dtype=torch.long,
+                                                                                         device=dev)
     dd = torch.cat(dds, dim=1)
     use = ~torch.isnan(dd)
     med = dd.nanmedian(dim=1, keepdim=True).values
