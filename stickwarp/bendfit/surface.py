@@ -338,6 +338,9 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
     reach = max(abs(lo), hi) + float(band_m[1]) + 0.03
     near = ((p_all[:, None, :] - line[None, :, line.shape[1] - samples]).norm(dim=-1) < reach).any(dim=1)
     p_near = p_all[near]
+    if p_near.shape[0] == 0:
+        return torch.full((len(fits),), float("nan"), dtype=dt, device=dev), torch.zeros(len(fits), dtype=torch.long,
+                                                                                         device=dev)
     a, ab = line[:, :-1], line[:, 1:] - line[:, :-1]  # (K, S-1, 3)
     seg2 = (ab * ab).sum(-1).clamp_min(1e-18)
     dds = []
@@ -349,9 +352,6 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
         s = arcs[j] + u.gather(-1, j[..., None])[..., 0] * seg2.sqrt().gather(-1, j)
         use = (s > lo) & (s < hi) & (dist > band_m[0]) & (dist < band_m[1])
         dds.append(torch.where(use, dist, torch.full_like(dist, float("nan"))))
-    if not dds:
-        return torch.full((len(fits),), float("nan"), dtype=dt, device=dev), torch.zeros(len(fits), dtype=torch.long,
-                                                                                         device=dev)
     dd = torch.cat(dds, dim=1)
     use = ~torch.isnan(dd)
     med = dd.nanmedian(dim=1, keepdim=True).values

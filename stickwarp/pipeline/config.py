@@ -257,9 +257,14 @@ class RunConfig:
             its glove wraps the shaft, and the loadings' fits, which explain the seen shaft alike
             (robust costs a few points apart), differ most under it. The spread's standard error is
             about 0.5 mm (~250 glove points); at 50 a fit whose cost is more than 50 points higher
-            needs a 1 mm tighter glove to win. ``surface_fit_glove_zone_m``: the glove's stretch of
-            arc length (metres from the butt; negative: beyond it), ``surface_fit_glove_band_m``:
-            its points' distances from the axis (metres).
+            needs a 1 mm tighter glove to win. On the 40 generated shots (slap, wrist, each loading,
+            10 seeds) against the cost alone: angle RMS A-B/A-C slap 1.02/1.05 -> 0.66/0.79, slap
+            three-point 1.17/1.44 -> 0.80/0.82, wrist 1.11/1.11 -> 1.15/1.31, wrist three-point
+            1.33/1.67 -> 1.35/1.59 deg; peak error slap three-point 1.01/0.84 -> 0.60/0.59, wrist
+            0.50/0.72 -> 0.40/0.51, wrist three-point 0.85/0.78 -> 1.13/0.90
+            (``perf/results/2026-12-24-cpu-pipeline-accuracy-glove.md``). ``surface_fit_glove_zone_m``:
+            the glove's stretch of arc length (metres from the butt; negative: beyond it),
+            ``surface_fit_glove_band_m``: its points' distances from the axis (metres).
         surface_fit_slides_m: after the starts, the winning fit is slid along its butt's axis by each
             of these (metres) and refitted briefly (``surface_fit_slide_iterations`` iterations a
             radius); from the probe of lowest robust cost it is refitted in full, and that fit replaces
@@ -456,7 +461,7 @@ class RunConfig:
     surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
     surface_fit_profile_turn_from_m: float | None = None
-    surface_fit_glove_weight_per_mm: float = 0.0
+    surface_fit_glove_weight_per_mm: float = 50.0
     surface_fit_glove_zone_m: tuple[float, float] = (-0.10, 0.20)
     surface_fit_glove_band_m: tuple[float, float] = (0.025, 0.09)
     surface_fit_glove_min_points: int = 50

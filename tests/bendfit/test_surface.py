@@ -850,7 +850,8 @@ def test_glove_spread_is_smallest_for_the_axis_through_the_glove(device):
     spread, count = spread.cpu().numpy(), count.cpu().numpy()
     assert spread[0] < 0.002 and spread[0] < spread[1] < spread[2], spread
     assert abs(int(count[0]) - n) <= 5  # the glove's points, not the shaft's or the bottom glove's
-    empty, none = S.glove_spread(points[:0], fits, length_m=1.45)
-    assert torch.isnan(empty).all() and int(none.sum()) == 0
+    for far in (points[:0], points[:50] + 5.0):  # no points; none near the butts
+        empty, none = S.glove_spread(far, fits, length_m=1.45)
+        assert torch.isnan(empty).all() and int(none.sum()) == 0
     with pytest.raises(ValueError, match="zone_m"):
         S.glove_spread(points, fits, length_m=1.45, zone_m=(0.2, 0.1))

@@ -8,6 +8,7 @@ targets (``stickwarp.pipeline.evaluate.TARGETS``: peak error 0.5 deg, angle RMS 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -218,7 +219,8 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
                                           surface_fit_start_scales=(1.0, 1.5), surface_fit_hand_zones=True,
                                           surface_fit_start_profiles=("cantilever",),
-                                          surface_fit_seen_through_weight=0.0))  # the cost alone (see test_stages_seen_through)
+                                          surface_fit_seen_through_weight=0.0,  # the cost alone (see test_stages_seen_through)
+                                          surface_fit_glove_weight_per_mm=0.0))
     run_shot(shot_dir, tmp_path / "ms", device=device, frames=(0, 3), config=config, on_frame=on_frame)
     ok = [(q, c, m) for s, q, c, m in seen if s == "ok"]
     assert len(ok) >= 2
@@ -245,38 +247,50 @@ def test_surface_fit_keeps_the_start_of_lowest_cost(generated_shot, tmp_path: Pa
 
 
 def test_glove_pick_keeps_the_fit_through_the_top_glove(generated_shot, tmp_path: Path, device: str) -> None:
-    """``run.surface_fit_glove_weight_per_mm`` (here large: the glove decides): of the loadings' fits,
-    the one whose axis runs through the top glove's middle (the smallest
-    :func:`~stickwarp.bendfit.surface.glove_spread` of the frame's motion points) is kept where every
-    fit has enough glove points, else the lowest cost."""
+    """``run.surface_fit_glove_weight_per_mm``: each start's fit is picked by its robust cost plus the
+    seen-through count plus the weight times its top glove's spread in mm
+    (:func:`~stickwarp.bendfit.surface.glove_spread` of the frame's motion points) where every fit has
+    enough glove points, else without the glove's term; a large weight keeps the smallest spread."""
     from stickwarp.bendfit import surface as S
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
 
     shot_dir, _ = generated_shot
-    run = RunConfig(plot=False, overlay_video=False, recording=False, surface_fit_glove_weight_per_mm=1e6)
-    seen = []
 
-    def on_frame(f):
-        fits = f.data.get("surface_fits")
-        if f.status == "ok" and fits and len(fits) > 1:
-            spread, count = S.glove_spread(f.data["motion_points"], fits, length_m=f.data["surface_fit_inputs"]["kwargs"]["length_m"],
-                                           zone_m=run.surface_fit_glove_zone_m, band_m=run.surface_fit_glove_band_m)
-            seen.append((dict(f.quality), spread.cpu().numpy(), count.cpu().numpy(),
-                         f.data["surface_glove_spread"].cpu().numpy()))
+    def picks(run: RunConfig, name: str) -> list:
+        seen = []
 
-    run_shot(shot_dir, tmp_path / "glove", device=device, frames=(0, 6), config=PipelineConfig(run=run),
-             on_frame=on_frame)
-    assert len(seen) >= 3
-    by_glove = 0
-    for q, spread, count, recorded in seen:
-        np.testing.assert_allclose(recorded, spread, rtol=1e-12)
-        if (count >= run.surface_fit_glove_min_points).all():
-            by_glove += 1
-            assert q["surface_pick_glove"] == 1.0 and q["surface_start"] == int(np.argmin(spread))
-            assert abs(q["surface_glove_spread_mm"] - 1e3 * spread.min()) < 1e-9
-        else:
-            assert q["surface_pick_glove"] == 0.0
-    assert by_glove >= 2  # the generated shot's gloves are seen
+        def on_frame(f):
+            fits = f.data.get("surface_fits")
+            if f.status == "ok" and fits and len(fits) > 1:
+                spread, count = S.glove_spread(f.data["motion_points"], fits,
+                                               length_m=f.data["surface_fit_inputs"]["kwargs"]["length_m"],
+                                               zone_m=run.surface_fit_glove_zone_m, band_m=run.surface_fit_glove_band_m)
+                costs = np.array([float(x.cost) for x in fits]) + run.surface_fit_seen_through_weight * \
+                    f.data["surface_seen_through"].cpu().numpy()
+                seen.append((dict(f.quality), spread.cpu().numpy(), count.cpu().numpy(), costs,
+                             f.data["surface_glove_spread"].cpu().numpy()))
+
+        run_shot(shot_dir, tmp_path / name, device=device, frames=(0, 6), config=PipelineConfig(run=run),
+                 on_frame=on_frame)
+        return seen
+
+    defaults = RunConfig(plot=False, overlay_video=False, recording=False)
+    assert defaults.surface_fit_glove_weight_per_mm == 50.0
+    for run in (defaults, dataclasses.replace(defaults, surface_fit_glove_weight_per_mm=1e6)):
+        seen = picks(run, f"glove{run.surface_fit_glove_weight_per_mm:g}")
+        assert len(seen) >= 3
+        by_glove = 0
+        for q, spread, count, costs, recorded in seen:
+            np.testing.assert_allclose(recorded, spread, rtol=1e-12)
+            if (count >= run.surface_fit_glove_min_points).all():
+                by_glove += 1
+                assert q["surface_pick_glove"] == 1.0
+                assert q["surface_start"] == int(np.argmin(costs + 1e3 * run.surface_fit_glove_weight_per_mm * spread))
+                if run.surface_fit_glove_weight_per_mm > 1e3:
+                    assert q["surface_start"] == int(np.argmin(spread))
+            else:
+                assert q["surface_pick_glove"] == 0.0 and q["surface_start"] == int(np.argmin(costs))
+        assert by_glove >= 2  # the generated shot's gloves are seen
 
 
 def test_slide_search_runs_after_the_starts_when_asked(generated_shot, tmp_path: Path, device: str,

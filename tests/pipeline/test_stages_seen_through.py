@@ -32,7 +32,8 @@ def test_the_start_of_lowest_cost_plus_seen_through_points_wins(generated_shot, 
         checked.append(f.index)
 
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
-                                          surface_fit_seen_through_weight=weight))
+                                          surface_fit_seen_through_weight=weight,
+                                          surface_fit_glove_weight_per_mm=0.0))  # (test_pipeline_run's glove test)
     run_shot(shot_dir, tmp_path / "on", device=device, frames=(0, 3), config=config, on_frame=on_frame)
     assert checked
 
@@ -91,7 +92,9 @@ def test_the_output_slide_moves_the_results_and_nothing_else(generated_shot, tmp
     for reach in (0.0, 0.04):
         quality = {}
         config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False,
-                                              output_seen_slide_m=reach, surface_fit_seen_slide_min_drop=1))
+                                              output_seen_slide_m=reach, surface_fit_seen_slide_min_drop=1,
+                                              # the frames this test was written on (the cost's pick)
+                                              surface_fit_glove_weight_per_mm=0.0))
         out = tmp_path / f"reach{reach}"
         run_shot(shot_dir, out, device=device, frames=(0, 3), config=config,
                  on_frame=lambda f, q=quality: q.__setitem__(f.index, dict(f.quality)))
