@@ -42,12 +42,16 @@ near-straight frames), which makes tracking slip on some shots.
 The cloud hardly sees the shaft above marker A (the top glove hides it), and there a cantilever's
 curvature (largest at the top hand) and a three-point loading's (zero at the top hand) differ most:
 the fit keeps its start's distribution of the bend. :func:`profile_start` gives a start of each
-loading with the curve's turn, and the pipeline keeps the lowest robust cost of the two; a prior
-on the curvature at the blade's load point (zero moment there, ``load_arc_m``) holds the lower
-shaft's slope, which the sparse points there leave loose.
+loading with the curve's turn. Their fits' robust costs hardly differ (the wrong loading's fit reads
+loaded frames 2-4 deg off at a cost a few points from the right one's), but their axes under the top
+glove do: :func:`glove_spread` measures how well each runs through the glove's middle, and the
+pipeline keeps the lowest cost plus that spread's weight. A prior on the curvature at the blade's
+load point (zero moment there, ``load_arc_m``) holds the lower shaft's slope, which the sparse
+points there leave loose.
 
 Functional core: :func:`deform_template` (the model), :func:`fit_to_vertices` (the model's
-parameters of a given bent surface, e.g. the curve route's, as a start), :func:`profile_start` and
+parameters of a given bent surface, e.g. the curve route's, as a start), :func:`glove_spread` (the
+starts' tie-break), :func:`profile_start` and
 :func:`scaled_start` (other starts), :func:`fit_surface_bend` (the fit to the cloud),
 :func:`centreline` (for the FEM).
 """

@@ -233,7 +233,8 @@ class RunConfig:
             knot to the heel redistributed along each named loading's curvature
             (:func:`stickwarp.bendfit.surface.profile_start`: ``cantilever``, ``three_point``,
             ``between``); the
-            lowest robust cost on the common crop wins, per frame. The cloud hardly sees the shaft
+            lowest robust cost on the common crop (plus the seen-through count and the top glove's
+            spread, ``surface_fit_glove_weight_per_mm``) wins, per frame. The cloud hardly sees the shaft
             above marker A (the top glove, ``surface_fit_exclude_below_m``), where the two loadings
             differ most, and the fit keeps its start's distribution of the bend there. Replayed on
             generated shots (angle RMS A-B/A-C, deg; the load prior on in all): slap seed 0
