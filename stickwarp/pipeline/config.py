@@ -247,10 +247,16 @@ class RunConfig:
             0.87/0.88, 0.76/0.86 against 0.76/0.86, 1.74/1.52 against 1.71/1.50) and costs one more fit.
         surface_fit_profile_turn_from_m: the profiles' starts keep the curve's turn from this arc
             length (metres; the top knot where that lies lower) to the heel, the stretch the cloud and
-            the curve see, instead of from the top knot (``None``). From the top knot, a cantilever's
-            start puts the curve's turn where its curvature is largest, above marker A, where the top
-            glove hides the shaft, and read the loaded generated frames' A-C a further 2-4 deg below
-            the curve's (which is itself low).
+            the curve see (the default: ``surface_fit_exclude_below_m``'s 0.2 m), instead of from the
+            top knot (``None``). From the top knot, a cantilever's start puts the curve's turn where
+            its curvature is largest, above marker A, where the top glove hides the shaft, and read
+            the loaded generated frames' A-C a further 2-4 deg below the curve's (which is itself
+            low). With the glove's pick, on the 40 generated shots (peak error / angle RMS A-B/A-C,
+            deg, None -> 0.2): slap 0.55/0.62 -> 0.30/0.40 (signed -0.52/-0.50 -> -0.24/-0.17) and
+            0.66/0.79 -> 0.74/0.83; wrist 0.40/0.51 -> 0.36/0.46 and 1.15/1.31 -> 1.04/1.23; slap
+            three-point 0.60/0.59 -> 1.08/0.77 and 0.80/0.82 -> 0.85/0.85; wrist three-point
+            1.13/0.90 -> 0.69/0.69 and 1.35/1.59 -> 1.14/1.32 (0.25 m, without the glove, read worse
+            than 0.2 on three sets: not a trend past the fit's own exclusion).
         surface_fit_glove_weight_per_mm: with several starts, each fit's cost in the pick also counts
             this many points per millimetre of the spread of the top glove's points' distances from
             its axis (:func:`stickwarp.bendfit.surface.glove_spread`), where every fit has
@@ -461,7 +467,7 @@ class RunConfig:
     surface_fit_exclude_below_m: float | None = 0.20
     surface_fit_start_scales: tuple[float, ...] = ()
     surface_fit_start_profiles: tuple[Literal["cantilever", "three_point", "between"], ...] = ("cantilever", "three_point")
-    surface_fit_profile_turn_from_m: float | None = None
+    surface_fit_profile_turn_from_m: float | None = 0.2
     surface_fit_glove_weight_per_mm: float = 50.0
     surface_fit_glove_zone_m: tuple[float, float] = (-0.10, 0.20)
     surface_fit_glove_band_m: tuple[float, float] = (0.025, 0.09)
