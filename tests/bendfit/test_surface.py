@@ -333,19 +333,25 @@ def _kappa_at(bend: torch.Tensor, s: float, reference_m: float = 0.6) -> torch.T
     return k[:, 0] + k[:, 1] * (s - reference_m) + k[:, 2] * max(0.0, s - float(bend[7]))
 
 
+def _loaded_start(source: str, device):
+    """A generated loaded state of ``source``'s loading and the model's fit of its true vertices:
+    ``(model, state, stick, heel arc, load arc, rest (V, 3), R0, t0, b0)``."""
+    m, st = _state(source)
+    g = m.stick
+    rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
+                                   pose[:3, :3], pose[:3, 3], length_m=g.heel_s_m, iterations=10)
+    return m, st, g, g.heel_s_m, m.s_load_m, rest, R0, t0, b0
+
+
 @pytest.mark.parametrize("profile", ["cantilever", "three_point", "between"])
 def test_profile_start_redistributes_the_turn(profile, device):
     """The start's turn from the top knot to the heel kept per component, along the named loading's
     curvature (zero at the load point; zero slope change for the cantilever, zero at the top knot for
     three-point); the generator's own loading comes back as it is, the other one does not."""
     for source in ("cantilever", "three_point"):
-        m, st = _state(source)
-        g = m.stick
-        L, sl = g.heel_s_m, m.s_load_m
-        rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
-        pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
-        R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
-                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10)
+        m, st, g, L, sl, rest, R0, t0, b0 = _loaded_start(source, device)
         R, t, b = S.profile_start(rest, R0, t0, b0, profile, length_m=L, load_arc_m=sl)
         heel = torch.tensor([L], dtype=torch.float64, device=device)
         turn0 = M.curvature_integral(heel, b0[6:], b0[:6].reshape(2, 3), 0.6)[:, 0]
@@ -375,13 +381,7 @@ def test_profile_start_keeps_the_turn_from_turn_from_m(profile, device):
     loading still comes back as it is, with another distribution above ``turn_from_m`` than the
     default's where the start's is not the profile's."""
     for source in ("cantilever", "three_point"):
-        m, st = _state(source)
-        g = m.stick
-        L, sl = g.heel_s_m, m.s_load_m
-        rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)
-        pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
-        R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices, dtype=torch.float64, device=device),
-                                       pose[:3, :3], pose[:3, 3], length_m=L, iterations=10)
+        m, st, g, L, sl, rest, R0, t0, b0 = _loaded_start(source, device)
         arcs = torch.tensor([0.3, L], dtype=torch.float64, device=device)
         w0 = M.curvature_integral(arcs, b0[6:], b0[:6].reshape(2, 3), 0.6)
         R, t, b = S.profile_start(rest, R0, t0, b0, profile, length_m=L, load_arc_m=sl, turn_from_m=0.3)
