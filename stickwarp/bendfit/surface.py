@@ -280,6 +280,18 @@ def centreline(fit: SurfaceFit, s: torch.Tensor, *, length_m: float, reference_m
     return c @ fit.rotation.T + fit.translation
 
 
+def _nearest_on_polylines(p: torch.Tensor, line: torch.Tensor, arcs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each point's nearest point on each polyline: ``(distance (K, N), arc length (K, N))`` of points
+    ``p`` (N, 3) on polylines ``line`` (K, S, 3) whose vertices lie at arc lengths ``arcs`` (S,)."""
+    a, ab = line[:, :-1], line[:, 1:] - line[:, :-1]  # (K, S-1, 3)
+    seg = ab.norm(dim=-1)
+    rel = p[None, :, None, :] - a[:, None]  # (K, N, S-1, 3)
+    u = ((rel * ab[:, None]).sum(-1) / (seg * seg).clamp_min(1e-18)[:, None]).clamp(0.0, 1.0)
+    d = (rel - u[..., None] * ab[:, None]).norm(dim=-1)
+    dist, j = d.min(dim=-1)
+    return dist, arcs[j] + u.gather(-1, j[..., None])[..., 0] * seg.gather(-1, j)
+
+
 def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: float,
                  zone_m: tuple[float, float] = (-0.10, 0.20), band_m: tuple[float, float] = (0.025, 0.09),
                  reference_m: float = 0.6, samples: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
@@ -320,40 +332,27 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
                          f"{zone_m}, {band_m}")
     dt = fits[0].bend.dtype
     dev = fits[0].bend.device
-    if points.shape[0] == 0:
-        return torch.full((len(fits),), float("nan"), dtype=dt, device=dev), torch.zeros(len(fits), dtype=torch.long,
-                                                                                         device=dev)
     # arc lengths of the polyline: beyond the butt (negative, straight), then the centreline's
     s_in = torch.linspace(0.0, min(hi + 0.02, length_m), samples, dtype=dt, device=dev)
-    lines, arcs = [], None
+    back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1] if lo < 0.0 else s_in[:0]
+    arcs = torch.cat([back, s_in])
+    lines = []
     for fit in fits:
         c = centreline(fit, s_in, length_m=length_m, reference_m=reference_m)
-        if lo < 0.0:
-            tangent = (c[1] - c[0]) / (c[1] - c[0]).norm().clamp_min(1e-12)
-            back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1]
-            c = torch.cat([c[0] + back[:, None] * tangent, c])
-            arcs = torch.cat([back, s_in])
-        else:
-            arcs = s_in
-        lines.append(c)
+        tangent = (c[1] - c[0]) / (c[1] - c[0]).norm().clamp_min(1e-12)
+        lines.append(torch.cat([c[0] + back[:, None] * tangent, c]))
     line = torch.stack(lines)  # (K, S, 3)
     # only points near a butt can be in a zone: one cheap pass, one host read, then a few hundred
     p_all = points.to(dev, dt)
     reach = max(abs(lo), hi) + float(band_m[1]) + 0.03
-    near = ((p_all[:, None, :] - line[None, :, line.shape[1] - samples]).norm(dim=-1) < reach).any(dim=1)
+    near = ((p_all[:, None, :] - line[None, :, back.shape[0]]).norm(dim=-1) < reach).any(dim=1)
     p_near = p_all[near]
     if p_near.shape[0] == 0:
         return torch.full((len(fits),), float("nan"), dtype=dt, device=dev), torch.zeros(len(fits), dtype=torch.long,
                                                                                          device=dev)
-    a, ab = line[:, :-1], line[:, 1:] - line[:, :-1]  # (K, S-1, 3)
-    seg2 = (ab * ab).sum(-1).clamp_min(1e-18)
     dds = []
     for p in p_near.split(8192):  # (K, n, S-1, 3) at a time: bounded memory
-        rel = p[None, :, None, :] - a[:, None]
-        u = ((rel * ab[:, None]).sum(-1) / seg2[:, None]).clamp(0.0, 1.0)
-        d = (rel - u[..., None] * ab[:, None]).norm(dim=-1)
-        dist, j = d.min(dim=-1)  # (K, n)
-        s = arcs[j] + u.gather(-1, j[..., None])[..., 0] * seg2.sqrt().gather(-1, j)
+        dist, s = _nearest_on_polylines(p, line, arcs)  # (K, n)
         use = (s > lo) & (s < hi) & (dist > band_m[0]) & (dist < band_m[1])
         dds.append(torch.where(use, dist, torch.full_like(dist, float("nan"))))
     dd = torch.cat(dds, dim=1)
@@ -402,8 +401,7 @@ def hand_zones(points: torch.Tensor, line: torch.Tensor, *, bin_m: float = 0.05,
         raise ValueError(f"hand_zones: expected (N, 3) points and an (S >= 2, 3) centreline, got "
                          f"{tuple(points.shape)}, {tuple(line.shape)}")
     p, c = points.to(line.dtype), line
-    a, ab = c[:-1], c[1:] - c[:-1]
-    seg = ab.norm(dim=-1)
+    seg = (c[1:] - c[:-1]).norm(dim=-1)
     s0 = torch.cat([torch.zeros(1, dtype=c.dtype, device=c.device), torch.cumsum(seg, 0)])
     length = float(s0[-1])
     n_bins = max(int(math.ceil(length / bin_m)), 1)
@@ -412,11 +410,7 @@ def hand_zones(points: torch.Tensor, line: torch.Tensor, *, bin_m: float = 0.05,
     if p.shape[0] == 0:
         return keep, held
     # each point's nearest point on the polyline: its arc length and its distance from the axis
-    rel = p[:, None, :] - a[None]
-    u = ((rel * ab[None]).sum(-1) / (seg * seg).clamp_min(1e-18)[None]).clamp(0.0, 1.0)
-    d = (rel - u[..., None] * ab[None]).norm(dim=-1)
-    dist, j = d.min(dim=1)
-    s = s0[j] + u.gather(1, j[:, None])[:, 0] * seg[j]
+    dist, s = (x[0] for x in _nearest_on_polylines(p, c[None], s0))
     interior = (s > 1e-6) & (s < length - heel_margin_m)
     band = interior & (dist >= off_axis_m[0]) & (dist <= off_axis_m[1])
     k = (s / bin_m).long().clamp(0, n_bins - 1)
@@ -492,18 +486,19 @@ def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torc
     b0 = bend.to(dt)
     if not profiles:
         return []
-    # the turn from turn_from_m (clamped to the top knot on the device: w is constant above it) to the heel
-    arcs = torch.tensor([0.0 if turn_from_m is None else float(turn_from_m), float(length_m)], dtype=dt,
-                        device=b0.device)
+    # the turn from turn_from_m (short of the heel; above the top knot w is 0, so no clamp there on
+    # the device) to the heel
+    if turn_from_m is not None:
+        turn_from_m = min(float(turn_from_m), float(length_m) - 1e-3)
+    arcs = torch.tensor([0.0 if turn_from_m is None else turn_from_m, float(length_m)], dtype=dt, device=b0.device)
     w = M.curvature_integral(arcs, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)  # (2, 2) rad
     st, sb, *turn = torch.cat([b0[6:8], w[:, 1] - w[:, 0]]).tolist()  # the one host read
-    s0 = st if turn_from_m is None else max(float(turn_from_m), st)
     target = deform_template(rest, b0, length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
         + translation.to(dt)
     out = []
     for profile in profiles:
         b = _profile_bend(b0, profile, length_m=length_m, load_arc_m=load_arc_m, reference_m=reference_m,
-                          knots_turn=(st, sb, turn), turn_from_m=s0)
+                          knots_turn=(st, sb, turn), turn_from_m=turn_from_m)
         R, t, moved = _kabsch_onto(rest, target, b, length_m=length_m, reference_m=reference_m)
         out.append((R, t, b, moved @ R.T + t))
     return out
@@ -525,7 +520,7 @@ def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m
     dt, dev = b0.dtype, b0.device
     st, sb, turn = knots_turn
     sl, L = max(float(load_arc_m), sb + 1e-3), float(length_m)
-    s0 = st if turn_from_m is None else min(max(float(turn_from_m), st), L - 1e-3)
+    s0 = st if turn_from_m is None else max(float(turn_from_m), st)
     values = []
     for comp in range(2):
         # unit: the profile's turn from s0 to the heel per unit of its peak curvature

@@ -701,12 +701,12 @@ class Pipeline:
                 spread, count = S.glove_spread(motion, fits, length_m=self.shaft_length,
                                                zone_m=tuple(run.surface_fit_glove_zone_m),
                                                band_m=tuple(run.surface_fit_glove_band_m))
+                spread = spread.to(costs.dtype)
                 by_glove = (count >= run.surface_fit_glove_min_points).all() & torch.isfinite(spread).all()
-                glove_cost = (1e3 * run.surface_fit_glove_weight_per_mm) * spread.to(costs.dtype)
-                key = costs + torch.where(by_glove, glove_cost, torch.zeros_like(glove_cost))
-                best_t = torch.argmin(key)
+                glove_cost = (1e3 * run.surface_fit_glove_weight_per_mm) * spread
+                best_t = torch.argmin(costs + torch.where(by_glove, glove_cost, torch.zeros_like(glove_cost)))
                 best, glove, chosen = _to_host(torch.stack([best_t.to(costs.dtype), by_glove.to(costs.dtype),
-                                                            spread.to(costs.dtype)[best_t]]))[0].tolist()
+                                                            spread[best_t]]))[0].tolist()
                 best = int(best)
                 frame.quality.update(surface_pick_glove=glove, surface_glove_spread_mm=chosen * 1e3)
                 frame.data["surface_glove_spread"] = spread
