@@ -5,12 +5,13 @@ The fit is the one of :mod:`stickwarp.bendfit.fit` (the torch reference), evalua
 in float64: per Levenberg-Marquardt step of K knot candidates, the centreline tables of each
 candidate's parameters and of their 14 finite-difference neighbours (``setup``: section base and
 bend-plane angle per parameter set; ``tangents``: one thread per sample; ``prefix``: the
-trapezoidal integral and the extra residual rows, one thread per parameter set), the foot points
+trapezoidal integral and the extra residual rows, a few lanes per parameter set), the foot points
 and residuals (one thread per polyline point), the robust scale (a rank count instead of a sort:
-the same lower median), the normal equations (one thread per entry), the damped solve with the
-knots' bound handling (one thread per candidate, Cholesky), the trial's tables and residuals, and
-the accept test. No launch depends on a value read back on the host: a fixed schedule that a CUDA
-graph replays.
+the same lower median), the normal equations (CUDA: a block of lanes per entry and a tile sum; CPU:
+a thread per row), the damped solve with the knots' bound handling (one thread per candidate,
+Cholesky), the trial's tables and residuals, and the accept test (a block of lanes per
+candidate). No launch depends on a value read back on the host: a fixed schedule that a CUDA graph
+replays.
 
 Layout: parameters ``(K, 14)`` float64 (:mod:`stickwarp.bendfit.model`); tables ``(K, Q, S)``
 ``vec3d`` with ``Q = 15`` (the parameters, then one neighbour per parameter) or 1; residuals
@@ -340,18 +341,6 @@ def bendfit_tangents(
             tangents[k, q, i] = Bq * local_tangent(theta, k, q, fd_h, cs, wr, s_table[i], r)
 
 
-@wp.func
-def prefix_store(points: wp.array3d(dtype=wp.vec3d), k: int, q: int, i: int, last: int, acc: wp.vec3d,
-                 increment: wp.vec3d, p0: wp.vec3d) -> wp.vec3d:
-    """``acc + increment`` (stored plus ``p0`` at sample ``i``) returned; past the ``last`` sample
-    ``acc`` unchanged."""
-    if i > last:
-        return acc
-    acc = acc + increment
-    points[k, q, i] = acc + p0
-    return acc
-
-
 @wp.kernel
 def bendfit_prefix(
     theta: wp.array2d(dtype=wp.float64),
@@ -369,55 +358,55 @@ def bendfit_prefix(
     gauge_w: wp.float64,
     reference_m: wp.float64,
     length_m: wp.float64,
+    lanes: int,
     points: wp.array3d(dtype=wp.vec3d),
     extra: wp.array3d(dtype=wp.float64),
 ):
-    """Per parameter set (k, q): the centreline (butt point plus the trapezoidal integral of the
-    tangents) and the extra residual rows: gauge, energy (unscaled), sign."""
-    k, q = wp.tid()
+    """Per parameter set (k, q), ``lanes`` threads: the centreline (butt point plus the trapezoidal
+    integral of the tangents) and the extra residual rows: gauge, energy (unscaled), sign.
+
+    Lane ``l`` stores the ``l``-th contiguous run of samples. It first sums the increments before
+    its run itself, in the sequential order from the butt, so every lane's running sum has the
+    bits of the one-thread integral (and of the CPU's, ``lanes = 1``). One thread per set kept the
+    launch on one SM and took 37 us on the H100 (136 launches a frame, 5.1 ms); the lanes' prefix
+    reads are the same addresses across a warp (one broadcast load each) and store nothing."""
+    k, q, lane = wp.tid()
     if is_held(held, q):
         return
     p0 = wp.vec3d(param(theta, k, q, 0, fd_h), param(theta, k, q, 1, fd_h), param(theta, k, q, 2, fd_h))
     h2 = F64_HALF * (s_table[1] - s_table[0])
     acc = wp.vec3d(F64_0, F64_0, F64_0)
-    points[k, q, 0] = acc + p0
-    prev = tangents[k, q, 0]
-    # eight loads before their eight stores: a load after a store to ``points`` (which may alias
-    # ``tangents``, for all the compiler knows) waits for it, one memory latency a sample (54 us a
-    # launch of 193 samples on an H100); the sums are the same, in the same order
     last = n_samples - 1
-    for i in range(1, n_samples, 8):
-        t0 = tangents[k, q, i]
-        t1 = tangents[k, q, wp.min(i + 1, last)]
-        t2 = tangents[k, q, wp.min(i + 2, last)]
-        t3 = tangents[k, q, wp.min(i + 3, last)]
-        t4 = tangents[k, q, wp.min(i + 4, last)]
-        t5 = tangents[k, q, wp.min(i + 5, last)]
-        t6 = tangents[k, q, wp.min(i + 6, last)]
-        t7 = tangents[k, q, wp.min(i + 7, last)]
-        acc = prefix_store(points, k, q, i, last, acc, h2 * (t0 + prev), p0)
-        acc = prefix_store(points, k, q, i + 1, last, acc, h2 * (t1 + t0), p0)
-        acc = prefix_store(points, k, q, i + 2, last, acc, h2 * (t2 + t1), p0)
-        acc = prefix_store(points, k, q, i + 3, last, acc, h2 * (t3 + t2), p0)
-        acc = prefix_store(points, k, q, i + 4, last, acc, h2 * (t4 + t3), p0)
-        acc = prefix_store(points, k, q, i + 5, last, acc, h2 * (t5 + t4), p0)
-        acc = prefix_store(points, k, q, i + 6, last, acc, h2 * (t6 + t5), p0)
-        acc = prefix_store(points, k, q, i + 7, last, acc, h2 * (t7 + t6), p0)
-        prev = t7
-    butt = anchors[0]
-    extra[k, q, 0] = gauge_w * wp.dot(points[k, q, 0] - butt, tangents[k, q, 0])
+    per = (last + lanes - 1) // lanes
+    i0 = wp.min(1 + lane * per, n_samples)
+    i1 = wp.min(i0 + per, n_samples)
+    prev = tangents[k, q, 0]
+    for i in range(1, i0):  # the sum before this lane's run (no stores: the loads pipeline)
+        t = tangents[k, q, i]
+        acc = acc + h2 * (t + prev)
+        prev = t
+    if lane == 0:
+        points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
+    for i in range(i0, i1):
+        t = tangents[k, q, i]
+        acc = acc + h2 * (t + prev)
+        points[k, q, i] = acc + p0
+        prev = t
     r = reference_m
     st = param(theta, k, q, 11, fd_h)
     sb = param(theta, k, q, 12, fd_h)
-    row = int(1)
     if n_energy > 0:
         for c in range(2):
             a = param(theta, k, q, 5 + 3 * c, fd_h)
             b = param(theta, k, q, 6 + 3 * c, fd_h)
             cc = param(theta, k, q, 7 + 3 * c, fd_h)
-            for e in range(n_energy):
-                extra[k, q, row] = energy_w * curvature_at(energy_s[e], st, sb, a, b, cc, r)
-                row += 1
+            for e in range(lane, n_energy, lanes):
+                extra[k, q, 1 + c * n_energy + e] = energy_w * curvature_at(energy_s[e], st, sb, a, b, cc, r)
+    if lane != 0:
+        return
+    butt = anchors[0]
+    extra[k, q, 0] = gauge_w * wp.dot(p0 - butt, tangents[k, q, 0])
+    row = 1 + 2 * n_energy
     if sign_rows != 0:
         a = param(theta, k, q, 5, fd_h)
         b = param(theta, k, q, 6, fd_h)
@@ -774,6 +763,82 @@ def bendfit_normal(
                          fd_h, fused, theta, prior_w, prior_mean, lam, k, p, q, A, g)
 
 
+@wp.kernel
+def bendfit_normal_lanes(
+    jac: wp.array3d(dtype=wp.vec3d),
+    r0: wp.array2d(dtype=wp.vec3d),
+    mag: wp.array2d(dtype=wp.float64),
+    extra: wp.array3d(dtype=wp.float64),
+    n_rows: int,
+    n_energy: int,
+    scale: wp.array(dtype=wp.float64),
+    valid: wp.array(dtype=wp.int32),
+    n_points: int,
+    ls: int,
+    tukey_c: wp.float64,
+    fd_h: wp.array(dtype=wp.float64),
+    theta: wp.array2d(dtype=wp.float64),
+    prior_w: wp.array(dtype=wp.float64),
+    prior_mean: wp.array(dtype=wp.float64),
+    lam: wp.array(dtype=wp.float64),
+    held: int,
+    lanes: int,
+    A: wp.array3d(dtype=wp.float64),
+    g: wp.array2d(dtype=wp.float64),
+):
+    """The entries of :func:`bendfit_normal` in its fused (CUDA) layout, one block of ``lanes``
+    threads per entry ``(k, p, q)`` (launched ``K x 14 x 15 x lanes`` with ``block_dim = lanes``):
+    lane ``l`` sums points ``l, l + lanes, ...`` and the extra rows likewise, a tile sum adds the
+    lanes, lane 0 writes. One thread per entry, each looping over every point, took 62 us a launch
+    on the H100 (64 a frame). ``lanes = 1``: the sums of :func:`normal_entry`, in its order."""
+    tid = wp.tid()
+    e = tid // lanes
+    lane = tid - e * lanes
+    q = e % (N_PARAMS + 1)
+    kp = e // (N_PARAMS + 1)
+    p = kp % N_PARAMS
+    k = kp // N_PARAMS
+    # whole blocks return together: the tile sum below is reached by every lane of the others
+    if is_held(held, p + 1) or q < p:
+        return
+    if q < N_PARAMS:
+        if is_held(held, q + 1):
+            return
+    sc = scale[k]
+    acc = F64_0
+    ext = F64_0
+    if q < N_PARAMS:
+        for j in range(lane, n_points, lanes):
+            if valid[j] != 0:
+                acc += robust_weight(mag[k, j], sc, ls, tukey_c) * wp.dot(jac[k, p, j], jac[k, q, j])
+        for rr in range(lane, n_rows, lanes):
+            f = extra_factor(rr, n_energy, sc)
+            ext += ((extra[k, p + 1, rr] * f - extra[k, 0, rr] * f) / fd_h[p]) * (
+                (extra[k, q + 1, rr] * f - extra[k, 0, rr] * f) / fd_h[q])
+    else:
+        for j in range(lane, n_points, lanes):
+            if valid[j] != 0:
+                acc += robust_weight(mag[k, j], sc, ls, tukey_c) * wp.dot(jac[k, p, j], r0[k, j])
+        for rr in range(lane, n_rows, lanes):
+            f = extra_factor(rr, n_energy, sc)
+            ext += ((extra[k, p + 1, rr] * f - extra[k, 0, rr] * f) / fd_h[p]) * (extra[k, 0, rr] * f)
+    if lanes > 1:
+        s = wp.tile_sum(wp.tile(wp.vec2d(acc, ext), preserve_type=True))[0]
+        acc = s[0]
+        ext = s[1]
+    if lane != 0:
+        return
+    if q < N_PARAMS:
+        a = acc + ext
+        if p == q:
+            a = a + prior_w[p]
+            a = a + (lam[k] * a + wp.float64(1.0e-12))
+        A[k, p, q] = a
+        A[k, q, p] = a
+    else:
+        g[k, p] = acc + ext + prior_w[p] * (theta[k, p] - prior_mean[p])
+
+
 bendfit_vec14i = wp.types.vector(length=N_PARAMS, dtype=wp.int32)
 bendfit_vec14d = wp.types.vector(length=N_PARAMS, dtype=wp.float64)
 bendfit_mat14d = wp.types.matrix(shape=(N_PARAMS, N_PARAMS), dtype=wp.float64)
@@ -880,6 +945,18 @@ def bendfit_solve(
 
 
 @wp.func
+def cost_total(data: wp.float64, ext: wp.float64, theta: wp.array2d(dtype=wp.float64), k: int, sc: wp.float64,
+               prior_w: wp.array(dtype=wp.float64), prior_mean: wp.array(dtype=wp.float64)):
+    """The robust cost from its sums: rho over the points (``data``) times the scale squared, plus
+    the squared extra rows (``ext``) and the knots' prior of candidate k."""
+    pr = F64_0
+    for j in range(14):
+        d = theta[k, j] - prior_mean[j]
+        pr += prior_w[j] * d * d
+    return data * (sc * sc) + ext + pr
+
+
+@wp.func
 def robust_cost(
     r: wp.array2d(dtype=wp.vec3d),
     extra: wp.array3d(dtype=wp.float64),
@@ -901,16 +978,11 @@ def robust_cost(
     for j in range(n_points):
         if valid[j] != 0:
             data += robust_rho(wp.length(r[k, j]), sc, ls, tukey_c)
-    data = data * (sc * sc)
     ext = F64_0
     for rr in range(n_rows):
         e = extra[k, 0, rr] * extra_factor(rr, n_energy, sc)
         ext += e * e
-    pr = F64_0
-    for j in range(14):
-        d = theta[k, j] - prior_mean[j]
-        pr += prior_w[j] * d * d
-    return data + ext + pr
+    return cost_total(data, ext, theta, k, sc, prior_w, prior_mean)
 
 
 @wp.kernel
@@ -954,17 +1026,44 @@ def bendfit_accept(
     tukey_c: wp.float64,
     prior_w: wp.array(dtype=wp.float64),
     prior_mean: wp.array(dtype=wp.float64),
+    lanes: int,
     theta: wp.array2d(dtype=wp.float64),
     lam: wp.array(dtype=wp.float64),
     taken: wp.array(dtype=wp.float64),
 ):
     """The trial replaces the parameters if it does not raise the robust cost (damping x 0.3,
-    floored at 1e-7), else the damping grows x 10."""
-    k = wp.tid()
+    floored at 1e-7), else the damping grows x 10. One block of ``lanes`` threads per candidate
+    (``block_dim = lanes``): lane ``l`` sums points and extra rows ``l, l + lanes, ...`` of both
+    costs, a tile sum adds the lanes (one thread per candidate took 41 us a launch on the H100);
+    ``lanes = 1``: :func:`robust_cost`'s sums in its order."""
+    tid = wp.tid()
+    k = tid // lanes
+    lane = tid - k * lanes
     sc = scale[k]
-    c0 = robust_cost(r0, extra, theta, k, valid, n_points, n_rows, n_energy, sc, ls, tukey_c, prior_w, prior_mean)
-    c1 = robust_cost(trial_r, trial_extra, cand, k, valid, n_points, n_rows, n_energy, sc, ls, tukey_c, prior_w,
-                     prior_mean)
+    d0 = F64_0
+    d1 = F64_0
+    for j in range(lane, n_points, lanes):
+        if valid[j] != 0:
+            d0 += robust_rho(wp.length(r0[k, j]), sc, ls, tukey_c)
+            d1 += robust_rho(wp.length(trial_r[k, j]), sc, ls, tukey_c)
+    e0 = F64_0
+    e1 = F64_0
+    for rr in range(lane, n_rows, lanes):
+        f = extra_factor(rr, n_energy, sc)
+        x0 = extra[k, 0, rr] * f
+        x1 = trial_extra[k, 0, rr] * f
+        e0 += x0 * x0
+        e1 += x1 * x1
+    if lanes > 1:
+        s = wp.tile_sum(wp.tile(wp.vec4d(d0, d1, e0, e1), preserve_type=True))[0]
+        d0 = s[0]
+        d1 = s[1]
+        e0 = s[2]
+        e1 = s[3]
+    if lane != 0:
+        return
+    c0 = cost_total(d0, e0, theta, k, sc, prior_w, prior_mean)
+    c1 = cost_total(d1, e1, cand, k, sc, prior_w, prior_mean)
     if c1 <= c0:
         for j in range(14):
             theta[k, j] = cand[k, j]

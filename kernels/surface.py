@@ -581,7 +581,16 @@ def surface_nearest_pairs_kernel(
 
 #: the normal equations' terms a lane accumulates: J^T W J's upper triangle (105), J^T W r (14),
 #: sum w, pairs of positive weight, sum w r^2
-surface_vec122d = wp.types.vector(length=122, dtype=wp.float64)
+
+
+@wp.func
+def surface_upper_entry(e: int) -> wp.vec2i:
+    """Row and column ``(a, b)``, ``a <= b``, of entry ``e`` (< 105) of a 14 x 14 upper triangle
+    stored row by row (row ``a`` starts at ``14 a - a (a - 1) / 2``)."""
+    a = int(0)
+    while (a + 1) * 14 - (a + 1) * a / 2 <= e:
+        a += 1
+    return wp.vec2i(a, e - (a * 14 - a * (a - 1) / 2) + a)
 
 
 @wp.kernel
@@ -593,41 +602,53 @@ def surface_normal_equations_kernel(
     lanes: int,
     partial: wp.array2d(dtype=wp.float64),
 ):
-    """Blocks of ``lanes`` threads (CUDA: 32; CPU: one block of 1, the pairs in order), block ``k``'s
-    partial sums in ``partial[k]`` (122): ``J^T W J`` (its upper triangle, row by row), ``J^T W r``,
-    ``sum w``, the pairs with ``w > 0`` and ``sum w r^2``, from the 15 evaluations' residuals (row 0
-    at the state, row ``k + 1`` after forward step ``steps[k]``: ``J[m, k] = (r_{k+1} - r_0) / h_k``;
-    ``r``: ``values``). Thread ``i`` of all ``T`` sums pairs ``i, i + T, ...``, then a tile sum per
-    block; :func:`surface_normal_equations_sum_kernel` adds the blocks in order (no atomics: the
-    same sums every run). Replaces ~12 torch ops an iteration."""
+    """Blocks of ``lanes`` threads (CUDA: 32; CPU: one thread, the pairs in order), block
+    ``(part, e)`` the partial sum ``partial[part, e]`` of one of the 122 entries: ``J^T W J`` (its
+    upper triangle, row by row), ``J^T W r``, ``sum w``, the pairs with ``w > 0`` and ``sum w r^2``,
+    from the 15 evaluations' residuals (row 0 at the state, row ``k + 1`` after forward step
+    ``steps[k]``: ``J[m, k] = (r_{k+1} - r_0) / h_k``; ``r``: ``values``). Lane ``l`` of part ``p``
+    sums pairs ``p lanes + l`` in strides of ``lanes x parts``, then a tile sum;
+    :func:`surface_normal_equations_sum_kernel` adds the parts in order (no atomics: the same sums
+    every run). A block per entry reads two residual rows, coalesced; a thread for all 122 sums
+    (a local vector, its tile sum through shared memory) took 55 us a launch on the H100. Replaces
+    ~12 torch ops an iteration."""
     tid = wp.tid()
     block = tid / lanes
     lane = tid - block * lanes
-    acc = surface_vec122d()
+    n_parts = partial.shape[0]
+    e = block % 122
+    part = block / 122
     zero = wp.float64(0.0)
-    for m in range(tid, weights.shape[0], lanes * partial.shape[0]):
+    ab = wp.vec2i(0, 0)
+    if e < 105:
+        ab = surface_upper_entry(e)
+    elif e < 119:
+        ab = wp.vec2i(e - 105, 0)
+    ia = ab[0]
+    ib = ab[1]
+    acc = zero
+    for m in range(part * lanes + lane, weights.shape[0], lanes * n_parts):
         wm = weights[m]
         if wm != zero:
-            r0 = residuals[0, m]
-            J = surface_vec14d()
-            for k in range(14):
-                J[k] = (residuals[k + 1, m] - r0) / steps[k]
-            idx = int(0)
-            for a in range(14):
-                wa = J[a] * wm
-                for b in range(a, 14):
-                    acc[idx] = acc[idx] + wa * J[b]
-                    idx += 1
-                acc[105 + a] = acc[105 + a] + wa * values[m]
-            acc[119] = acc[119] + wm
-            if wm > zero:
-                acc[120] = acc[120] + wp.float64(1.0)
-            acc[121] = acc[121] + wm * values[m] * values[m]
+            if e < 105:
+                r0 = residuals[0, m]
+                ja = (residuals[ia + 1, m] - r0) / steps[ia]
+                jb = (residuals[ib + 1, m] - r0) / steps[ib]
+                acc = acc + (ja * wm) * jb
+            elif e < 119:
+                ja = (residuals[ia + 1, m] - residuals[0, m]) / steps[ia]
+                acc = acc + (ja * wm) * values[m]
+            elif e == 119:
+                acc = acc + wm
+            elif e == 120:
+                if wm > zero:
+                    acc = acc + wp.float64(1.0)
+            else:
+                acc = acc + wm * values[m] * values[m]
     if lanes > 1:
-        acc = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
+        acc = wp.tile_sum(wp.tile(acc))[0]
     if lane == 0:
-        for e in range(122):
-            partial[block, e] = acc[e]
+        partial[part, e] = acc
 
 
 @wp.kernel
@@ -646,11 +667,9 @@ def surface_normal_equations_sum_kernel(
     for k in range(1, partial.shape[0]):
         total = total + partial[k, e]
     if e < 105:
-        # row a of the upper triangle starts at 14 a - a (a - 1) / 2
-        a = int(0)
-        while (a + 1) * 14 - (a + 1) * a / 2 <= e:
-            a += 1
-        b = e - (a * 14 - a * (a - 1) / 2) + a
+        ab = surface_upper_entry(e)
+        a = ab[0]
+        b = ab[1]
         normal[a, b] = total
         normal[b, a] = total
     elif e < 119:

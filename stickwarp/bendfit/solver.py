@@ -165,6 +165,10 @@ class BendFitSolver:
         # (set :attr:`samples_per_thread` before the first step to choose; the tests run the CUDA
         # layout on CPU too)
         self.samples_per_thread = 1 if self.wp_device.is_cuda else S
+        # threads per block of the normal equations' entries and of the accept test (their sums
+        # over the points split between lanes, then a tile sum): 32 on CUDA, 1 on CPU, whose blocks
+        # are one thread (unless ``wp.config.enable_cpu_blocks``; set before the first step)
+        self.lanes = 32 if self.wp_device.is_cuda else 1
         self._bins_in = None  # the bins' arrays the "bins" schedules read
         self._bins_staged = None  # the fitter's own copies of other bins
         self._schedules: dict[tuple, list] = {}
@@ -178,8 +182,15 @@ class BendFitSolver:
         (fewer launches; the repetition runs in parallel), 0 on CPU (computed once, then read)."""
         return 0 if self.samples_per_thread > 1 else 1
 
-    def _record(self, kernel, dim, inputs) -> object:
-        return wp.launch(kernel, dim=dim, inputs=inputs, device=self.wp_device, record_cmd=True)
+    @property
+    def _prefix_lanes(self) -> int:
+        """Threads per parameter set of the centreline's integral: 32 in the CUDA layout (every lane
+        sums the samples before its run itself: the same bits as one thread), 1 on CPU."""
+        return 1 if self.samples_per_thread > 1 else 32
+
+    def _record(self, kernel, dim, inputs, block_dim: int | None = None) -> object:
+        return wp.launch(kernel, dim=dim, inputs=inputs, device=self.wp_device, record_cmd=True,
+                         block_dim=block_dim)
 
     def _tables(self, cmds: list, theta: wp.array, n: int, sets: int, base, plane, T, C, E, setup: bool,
                 held: int = 0) -> None:
@@ -191,10 +202,12 @@ class BendFitSolver:
         cmds.append(self._record(K.bendfit_tangents, (n, 10 if sets > 1 else 1, (self.n_samples + chunk - 1) // chunk),
                                  [theta, self._fd_h, held, self._frame, fused, base, plane, self._s, self.n_samples,
                                   chunk, wp.float64(cfg.reference_m), T]))
-        cmds.append(self._record(K.bendfit_prefix, (n, sets), [
+        lanes = self._prefix_lanes
+        cmds.append(self._record(K.bendfit_prefix, (n, sets, lanes), [
             theta, self._fd_h, T, held, self._s, self.n_samples, self._anchors, self._energy_s, self._energy_n,
             wp.float64(self._energy_w), self._sign, wp.float64(np.sqrt(cfg.sign_weight)),
-            wp.float64(np.sqrt(cfg.gauge_weight)), wp.float64(cfg.reference_m), wp.float64(self.length_m), C, E]))
+            wp.float64(np.sqrt(cfg.gauge_weight)), wp.float64(cfg.reference_m), wp.float64(self.length_m), lanes,
+            C, E]))
 
     def _foot(self, cmds: list, n: int, sets: int, C, T, r0, mag, sj, held: int = 0) -> None:
         cmds.append(self._record(self.K.bendfit_foot, (n, self.n_bins), [
@@ -223,10 +236,18 @@ class BendFitSolver:
             cmds.append(self._record(K.bendfit_weights, (n, P + 1), [
                 self._mag, self._E, self.n_rows, self._energy_n, self._scale, self._valid, self.n_bins, int(ls), c,
                 self._fd_h, held, self._w, self._Jg]))
-        cmds.append(self._record(K.bendfit_normal, (n, P, (P + qc) // qc), [
-            self._J, self._r0, self._w, self._mag, self._E, self._Jg, self.n_rows, self._energy_n, self._scale,
-            self._valid, self.n_bins, int(ls), c, self._fd_h, fused, theta, self._prior_w, self._prior_mean, self._lam,
-            held, qc, self._A, self._g]))
+        lanes = int(self.lanes)
+        block = lanes if lanes > 1 else None
+        if fused:  # a block of lanes per entry
+            cmds.append(self._record(K.bendfit_normal_lanes, n * P * (P + 1) * lanes, [
+                self._J, self._r0, self._mag, self._E, self.n_rows, self._energy_n, self._scale, self._valid,
+                self.n_bins, int(ls), c, self._fd_h, theta, self._prior_w, self._prior_mean, self._lam, held, lanes,
+                self._A, self._g], block))
+        else:
+            cmds.append(self._record(K.bendfit_normal, (n, P, (P + qc) // qc), [
+                self._J, self._r0, self._w, self._mag, self._E, self._Jg, self.n_rows, self._energy_n, self._scale,
+                self._valid, self.n_bins, int(ls), c, self._fd_h, fused, theta, self._prior_w, self._prior_mean,
+                self._lam, held, qc, self._A, self._g]))
         lo = wp.vec2d(cfg.top_knot_m[1], cfg.bottom_knot_m[1])
         hi = wp.vec2d(cfg.top_knot_m[2], cfg.bottom_knot_m[2])
         cmds.append(self._record(K.bendfit_solve, n, [
@@ -235,9 +256,9 @@ class BendFitSolver:
             self._cplane]))
         self._tables(cmds, self._cand, n, 1, self._cbase, self._cplane, self._cT, self._cC, self._cE, False)
         self._foot(cmds, n, 1, self._cC, self._cT, self._cr, self._cmag, self._csj)
-        cmds.append(self._record(K.bendfit_accept, n, [
+        cmds.append(self._record(K.bendfit_accept, n * lanes, [
             self._r0, self._E, self._cr, self._cE, self._cand, self._scale, self._valid, self.n_bins, self.n_rows,
-            self._energy_n, int(ls), c, self._prior_w, self._prior_mean, theta, self._lam, self._taken]))
+            self._energy_n, int(ls), c, self._prior_w, self._prior_mean, lanes, theta, self._lam, self._taken], block))
 
     def _schedule(self, warm: bool, bins: tuple | None) -> list:
         """The launches of one frame (the reference's ``fit``), recorded once per kind of start."""

@@ -880,16 +880,17 @@ class _KernelFit:
                                 weight_sum: torch.Tensor | None = None) -> "_Launches":
         """The recorded ``surface_normal_equations_kernel`` (block partial sums) and its in-order sum
         of fixed buffers: ``A``, ``g`` and the weight sum in the fit's state (or in ``weight_sum``,
-        (1,)), ``stats`` (2,) = [pairs, sum w r^2]. CUDA: blocks of 32 lanes, about
-        :data:`_NE_PAIRS_PER_THREAD` pairs a thread (one block of 32 over all pairs took 0.37 ms a
-        launch on an H100, a third of the curve stage's GPU time); CPU: one lane, the pairs in order."""
+        (1,)), ``stats`` (2,) = [pairs, sum w r^2]. CUDA: a block of 32 lanes per entry and part of
+        the pairs, about :data:`_NE_PAIRS_PER_THREAD` pairs a thread (one block of 32 over all pairs
+        took 0.37 ms a launch on an H100, a third of the curve stage's GPU time); CPU: one lane per
+        entry, the pairs in order."""
         cuda = self.device.type == "cuda"
         lanes = 32 if cuda else 1
-        blocks = max(1, min(_NE_MAX_BLOCKS, -(-int(w.shape[0]) // (lanes * _NE_PAIRS_PER_THREAD)))) if cuda else 1
-        partial = torch.empty((blocks, 122), dtype=torch.float64, device=self.device)
+        parts = max(1, min(_NE_MAX_BLOCKS, -(-int(w.shape[0]) // (lanes * _NE_PAIRS_PER_THREAD)))) if cuda else 1
+        partial = torch.empty((parts, 122), dtype=torch.float64, device=self.device)
         partial_w = wp.from_torch(partial, dtype=wp.float64)
         ws = self.W["wsum"] if weight_sum is None else wp.from_torch(weight_sum, dtype=wp.float64)
-        sums = wp.launch(self.KS.surface_normal_equations_kernel, dim=blocks * lanes, block_dim=lanes if cuda else None,
+        sums = wp.launch(self.KS.surface_normal_equations_kernel, dim=parts * 122 * lanes, block_dim=lanes if cuda else None,
                          device=self.wdev, record_cmd=True,
                          inputs=[wp.from_torch(r_jac, dtype=wp.float64), wp.from_torch(r, dtype=wp.float64),
                                  wp.from_torch(w, dtype=wp.float64), wp.from_torch(self.h, dtype=wp.float64), lanes],
@@ -1120,10 +1121,10 @@ _SURFACE_FIT_GRAPH: bool | None = None
 #: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
 _SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
 _SURFACE_FIT_PLANS_MAX = 4
-#: the normal equations' kernel on CUDA: pairs a thread (blocks of 32 lanes, at most
-#: _NE_MAX_BLOCKS blocks; their partial sums added in order by a second launch)
-_NE_PAIRS_PER_THREAD = 4
-_NE_MAX_BLOCKS = 256
+#: the normal equations' kernel on CUDA: pairs a thread (a block of 32 lanes per entry and part of
+#: the pairs, at most _NE_MAX_BLOCKS parts; their partial sums added in order by a second launch)
+_NE_PAIRS_PER_THREAD = 8
+_NE_MAX_BLOCKS = 64
 #: the graph plan's smallest point capacity; it doubles past it (a new capacity is captured again)
 _SURFACE_FIT_MIN_CAPACITY = 1024
 

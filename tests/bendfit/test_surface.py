@@ -461,8 +461,8 @@ def test_deform_kernels_match_the_torch_ops(device):
 
 @pytest.mark.parametrize("blocks", [1, 7])
 def test_normal_equations_kernel_blocks_sum_to_the_reference(blocks, device):
-    """``surface_normal_equations_kernel``'s block partial sums (CPU: blocks of one lane; CUDA: of
-    32) added in order by ``surface_normal_equations_sum_kernel``: ``A = J^T W J``, ``g = J^T W r``,
+    """``surface_normal_equations_kernel``'s partial sums (a block per entry and part of the pairs;
+    CPU: blocks of one lane; CUDA: of 32) added in order by ``surface_normal_equations_sum_kernel``: ``A = J^T W J``, ``g = J^T W r``,
     ``sum w``, the pairs with ``w > 0`` and ``sum w r^2`` against float64 numpy, zero weights and a
     negative one (counted in ``sum w``, not as a pair) among them; and the same figures every run."""
     import warp as wp
@@ -487,7 +487,7 @@ def test_normal_equations_kernel_blocks_sum_to_the_reference(blocks, device):
     A, gv, ws, stats = (torch.empty(s, dtype=torch.float64, device=dev) for s in ((14, 14), 14, 1, 2))
     runs = []
     for _ in range(2):
-        wp.launch(KS.surface_normal_equations_kernel, dim=blocks * lanes, block_dim=lanes if lanes > 1 else None,
+        wp.launch(KS.surface_normal_equations_kernel, dim=blocks * 122 * lanes, block_dim=lanes if lanes > 1 else None,
                   device=str(dev), inputs=[f(r_t), f(r_t[0]), f(w_t), f(h_t), lanes], outputs=[f(partial)])
         wp.launch(KS.surface_normal_equations_sum_kernel, dim=122, device=str(dev), inputs=[f(partial)],
                   outputs=[f(A), f(gv), f(ws), f(stats)])
