@@ -381,10 +381,33 @@ def bendfit_prefix(
     i0 = wp.min(1 + lane * per, n_samples)
     i1 = wp.min(i0 + per, n_samples)
     prev = tangents[k, q, 0]
-    for i in range(1, i0):  # the sum before this lane's run (no stores: the loads pipeline)
+    # the sum before this lane's run, eight loads at a time (no stores in between: they are all in
+    # flight together; one at a time, each waited for the last, 26 us a launch on the H100)
+    i = int(1)
+    while i + 8 <= i0:
+        t0 = tangents[k, q, i]
+        t1 = tangents[k, q, i + 1]
+        t2 = tangents[k, q, i + 2]
+        t3 = tangents[k, q, i + 3]
+        t4 = tangents[k, q, i + 4]
+        t5 = tangents[k, q, i + 5]
+        t6 = tangents[k, q, i + 6]
+        t7 = tangents[k, q, i + 7]
+        acc = acc + h2 * (t0 + prev)
+        acc = acc + h2 * (t1 + t0)
+        acc = acc + h2 * (t2 + t1)
+        acc = acc + h2 * (t3 + t2)
+        acc = acc + h2 * (t4 + t3)
+        acc = acc + h2 * (t5 + t4)
+        acc = acc + h2 * (t6 + t5)
+        acc = acc + h2 * (t7 + t6)
+        prev = t7
+        i += 8
+    while i < i0:
         t = tangents[k, q, i]
         acc = acc + h2 * (t + prev)
         prev = t
+        i += 1
     if lane == 0:
         points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
     for i in range(i0, i1):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .surface import surface_nearest_index, surface_rotation_vector
+from .surface import surface_nearest_index_lanes, surface_rotation_vector
 
 # nothing here is differentiated; the solve's small fixed loops stay loops (build time)
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
@@ -37,19 +37,23 @@ def refine_pairs_kernel(
     points: wp.array(dtype=wp.vec3d),
     radius: wp.float64,
     occluder: wp.float64,
+    lanes: int,
     rows: wp.array2d(dtype=wp.float64),
 ):
-    """Per template vertex (``refine_visible``'s pairing): the moved and posed vertex
+    """Per template vertex, a block of ``lanes`` threads (CUDA 32, CPU 1; ``refine_visible``'s pairing): the moved and posed vertex
     ``R (v0 + sum_k a_k m_k) + t`` and normal ``R n0``; a camera-facing one pairs with its nearest
     cloud point (brute force; ties: the lower index), the point-to-plane residual along the
     template's normal, its Tukey weight (0: back-facing, further than ``radius``, an occluder more
     than ``occluder`` in front along the ray, or ``|r| >= radius``), and its terms of the normal
     equations in ``rows[i]``: ``[w > 0, w, w J_a J_b (a <= b, row-major upper triangle of the 9
     unknowns), w J_a r]``, ``J = [(v - c) x n, n, n . (R m_k)]``."""
-    i = wp.tid()
+    tid = wp.tid()
+    i = tid / lanes
+    lane = tid - i * lanes
     zero = wp.float64(0.0)
-    for c in range(REFINE_ROW):
-        rows[i, c] = zero
+    if lane == 0:
+        for c in range(REFINE_ROW):
+            rows[i, c] = zero
     centre = centre_of[0]
     eye = eye_of[0]
     R = rotation[0]
@@ -58,10 +62,10 @@ def refine_pairs_kernel(
         vm = vm + amplitudes[k] * modes[k, i]
     v = R * vm + translation[0]
     n = R * rest_normals[i]
-    if wp.dot(eye - v, n) <= zero:  # back-facing: the cloud sees the other side
+    if wp.dot(eye - v, n) <= zero:  # back-facing: the cloud sees the other side (the whole block)
         return
-    best_j = surface_nearest_index(points, v)
-    if best_j < 0:
+    best_j = surface_nearest_index_lanes(points, points.shape[0], v, lane, lanes)
+    if lane != 0 or best_j < 0:
         return
     dq = points[best_j] - v
     best = wp.dot(dq, dq)

@@ -504,23 +504,33 @@ def surface_ray_pairs_kernel(
 
 
 @wp.func
-def surface_nearest_index_of(points: wp.array(dtype=wp.vec3d), n: int, v: wp.vec3d) -> int:
-    """Index of the point nearest ``v`` among the first ``n`` (ties: the lower index; -1: none)."""
+def surface_nearer(a: wp.vec2d, b: wp.vec2d) -> wp.vec2d:
+    """Of two ``(squared distance, index)`` candidates the nearer; equal distances: the lower index."""
+    if b[0] < a[0] or (b[0] == a[0] and b[1] < a[1]):
+        return b
+    return a
+
+
+@wp.func
+def surface_nearest_index_lanes(points: wp.array(dtype=wp.vec3d), n: int, v: wp.vec3d, lane: int,
+                                lanes: int) -> int:
+    """Index of the point nearest ``v`` among the first ``n`` (ties: the lower index; -1: none), by
+    the ``lanes`` threads of a block (every lane must call it; the result on every lane): lane ``l``
+    scans points ``l, l + lanes, ...``, a tile reduction picks the nearest: the same point as one
+    thread's scan (``lanes = 1``). One thread per vertex scanning thousands of points waited on
+    each load in turn (the surface fit's ``nearest`` pairing: 117 us a launch on the H100)."""
     best = wp.float64(1.0e300)
     best_j = int(-1)
-    for j in range(n):
+    for j in range(lane, n, lanes):
         d = points[j] - v
         d2 = wp.dot(d, d)
         if d2 < best:
             best = d2
             best_j = j
+    if lanes > 1:
+        pick = wp.tile_reduce(surface_nearer, wp.tile(wp.vec2d(best, wp.float64(best_j)), preserve_type=True))[0]
+        best_j = int(pick[1])
     return best_j
-
-
-@wp.func
-def surface_nearest_index(points: wp.array(dtype=wp.vec3d), v: wp.vec3d) -> int:
-    """Index of the point nearest ``v`` by a scan of all of them (ties: the lower index; -1: none)."""
-    return surface_nearest_index_of(points, points.shape[0], v)
 
 
 @wp.kernel
@@ -535,13 +545,14 @@ def surface_nearest_pairs_kernel(
     eye: wp.array(dtype=wp.vec3d),
     radius: wp.float64,
     occluder: wp.float64,
+    lanes: int,
     targets: wp.array(dtype=wp.vec3d),
     normals: wp.array(dtype=wp.vec3d),
     residuals: wp.array(dtype=wp.float64),
     weights: wp.array(dtype=wp.float64),
     used: wp.array(dtype=wp.int32),
 ):
-    """Per template vertex, the ``nearest`` pairing of ``fit_surface_bend``
+    """Per template vertex (a block of ``lanes`` threads: CUDA 32, CPU 1), the ``nearest`` pairing of ``fit_surface_bend``
     (``stickwarp.bendfit.surface._nearest_pairs``) at fixed shapes: a usable (``usable`` bit 1)
     camera-facing vertex (normal ``R Q n0``) pairs with its nearest cloud point (brute force; ties:
     the lower index); the point-to-plane residual along the vertex normal and its Tukey weight (0:
@@ -549,22 +560,27 @@ def surface_nearest_pairs_kernel(
     ``|r| >= radius``); ``used`` marks the facing vertices (the Jacobian's posed ones). No host
     read (the torch pairing selects the facing vertices with a boolean index). ``count[0]``: the
     live points (the first of ``points``)."""
-    i = wp.tid()
+    tid = wp.tid()
+    i = tid / lanes
+    lane = tid - i * lanes
     zero = wp.float64(0.0)
     v = vertices[0, i]
     n = rotation[0] * (sections[0, i] * rest_normals[i])
     e = eye[0]
     ray = v - e
     ray = ray / wp.max(wp.length(ray), wp.float64(1.0e-12))
-    targets[i] = v
-    normals[i] = n
-    residuals[i] = zero
-    weights[i] = zero
-    used[i] = 0
-    if (usable[i] & 1) == 0 or wp.dot(n, ray) >= zero:
+    if lane == 0:
+        targets[i] = v
+        normals[i] = n
+        residuals[i] = zero
+        weights[i] = zero
+        used[i] = 0
+    if (usable[i] & 1) == 0 or wp.dot(n, ray) >= zero:  # the whole block returns
+        return
+    best_j = surface_nearest_index_lanes(points, count[0], v, lane, lanes)
+    if lane != 0:
         return
     used[i] = 1
-    best_j = surface_nearest_index_of(points, count[0], v)
     if best_j < 0:
         return
     dq = points[best_j] - v
@@ -577,10 +593,6 @@ def surface_nearest_pairs_kernel(
     front = wp.dot(q - v, ray) < -occluder
     if not front and wp.sqrt(best) < radius and wp.abs(u) < wp.float64(1.0):
         weights[i] = (wp.float64(1.0) - u * u) * (wp.float64(1.0) - u * u)
-
-
-#: the normal equations' terms a lane accumulates: J^T W J's upper triangle (105), J^T W r (14),
-#: sum w, pairs of positive weight, sum w r^2
 
 
 @wp.func

@@ -825,8 +825,9 @@ class _KernelFit:
             ("pose_deltas_full", self.deltas, wp.float64))}
         self._table15 = self.record_table(self.W["bends15"], self.W["table"])
 
-    def record(self, kernel, dim, inputs: list, outputs: list):
-        return wp.launch(kernel, dim=dim, device=self.wdev, inputs=inputs, outputs=outputs, record_cmd=True)
+    def record(self, kernel, dim, inputs: list, outputs: list, block_dim: int | None = None):
+        return wp.launch(kernel, dim=dim, device=self.wdev, inputs=inputs, outputs=outputs, record_cmd=True,
+                         block_dim=block_dim)
 
     def record_table(self, bends: Any, table: Any) -> "_Launches":
         """The recorded centreline table (K, T) of the bends (K, 8): the tangents, then their sums."""
@@ -1124,6 +1125,8 @@ _SURFACE_FIT_PLANS_MAX = 4
 #: the normal equations' kernel on CUDA: pairs a thread (a block of 32 lanes per entry and part of
 #: the pairs, at most _NE_MAX_BLOCKS parts; their partial sums added in order by a second launch)
 _NE_PAIRS_PER_THREAD = 8
+#: threads per vertex of the ``nearest`` pairing's scan of the cloud on CUDA (``surface_nearest_pairs_kernel``)
+_NEAREST_LANES = 32
 _NE_MAX_BLOCKS = 64
 #: the graph plan's smallest point capacity; it doubles past it (a new capacity is captured again)
 _SURFACE_FIT_MIN_CAPACITY = 1024
@@ -1278,11 +1281,13 @@ class _SurfaceFitPlan:
         eye_w = wp.from_torch(self.eye, dtype=wp.vec3d)
         if self.nearest_kernel and "nearest" in self.passes:
             V = self.v.shape[0]
-            self.run_near = fit.record(KS.surface_nearest_pairs_kernel, V,
+            lanes = _NEAREST_LANES if dev.type == "cuda" else 1  # a block per vertex (CPU: one thread)
+            self.run_near = fit.record(KS.surface_nearest_pairs_kernel, V * lanes,
                                        [wp.from_torch(self.v_buf, dtype=wp.vec3d), wp.from_torch(self.Q_buf, dtype=wp.mat33d),
                                         W["R"], wp.from_torch(self.n_rest, dtype=wp.vec3d),
                                         wp.from_torch(self.usable_i, dtype=wp.int32), p64_w, count_w, eye_w,
-                                        f64(self.radii[0]), f64(self.occluder)], self.n_out)
+                                        f64(self.radii[0]), f64(self.occluder), lanes], self.n_out,
+                                       block_dim=lanes if lanes > 1 else None)
         if not self.raycast:
             return
         self.hv = torch.empty((cap, 3), dtype=torch.int32, device=dev)

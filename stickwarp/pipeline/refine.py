@@ -278,9 +278,12 @@ def _refine_visible_kernels(p: torch.Tensor, v0: torch.Tensor, n0: torch.Tensor,
         ("R", R, wp.mat33d), ("t", t, wp.vec3d), ("a", a, wp.float64), ("inliers", inliers, wp.float64),
         ("rows", rows, wp.float64), ("v0", keep[0], wp.vec3d), ("n0", keep[1], wp.vec3d), ("p", keep[2], wp.vec3d),
         ("m", keep[3], wp.vec3d), ("c", keep[4], wp.vec3d), ("eye", keep[5], wp.vec3d))}
-    pairs = wp.launch(KR.refine_pairs_kernel, dim=V, device=wdev, record_cmd=True,
+    # a block of 32 per vertex scans the cloud for its nearest point (CUDA; CPU: one thread)
+    pair_lanes = 32 if dev.type == "cuda" else 1
+    pairs = wp.launch(KR.refine_pairs_kernel, dim=V * pair_lanes, block_dim=pair_lanes if pair_lanes > 1 else None,
+                      device=wdev, record_cmd=True,
                       inputs=[W["v0"], W["n0"], W["m"], K, W["a"], W["R"], W["t"], W["c"], W["eye"], W["p"],
-                              f64(radii_m[0]), f64(occluder_m)], outputs=[W["rows"]])
+                              f64(radii_m[0]), f64(occluder_m), pair_lanes], outputs=[W["rows"]])
     lanes = 256 if dev.type == "cuda" else 1
     solve = wp.launch(KR.refine_solve_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None, device=wdev,
                       record_cmd=True,
