@@ -921,6 +921,66 @@ def solve_free(
         delta[k, fi[i]] = yv[i]
 
 
+@wp.func
+def solve_free_lanes(
+    A: wp.array3d(dtype=wp.float64),
+    g: wp.array2d(dtype=wp.float64),
+    k: int,
+    held: int,
+    lane: int,
+):
+    """:func:`solve_free` by a block of at least ``N_PARAMS`` lanes, the same operations in the same
+    order (the bits of one thread): lane ``r`` holds row ``r`` of the free block's factor and
+    computes its entries column by column; column ``j``'s diagonal is lane ``j``'s, then its row is
+    broadcast through a tile to the lanes below, which keep it. Every lane ends with the whole
+    factor and solves the triangular systems itself. Returns the step (held unknowns: 0). One
+    thread's factor, a chain of ~500 dependent local-memory updates, took 35 us on the H100."""
+    n = int(0)
+    fi = bendfit_vec14i()
+    for i in range(N_PARAMS):
+        if ((held >> i) & 1) == 0:
+            fi[n] = i
+            n += 1
+    Lm = bendfit_mat14d()
+    row = bendfit_vec14d()
+    if lane < n:
+        ir = fi[lane]
+        for c in range(lane + 1):
+            row[c] = A[k, ir, fi[c]]
+    for j in range(n):
+        if lane == j:
+            d = row[j]
+            for m in range(j):
+                d = d - row[m] * row[m]
+            row[j] = wp.sqrt(d)
+        rj = wp.tile_extract(wp.tile(row, preserve_type=True), j)
+        for m in range(j + 1):
+            Lm[j, m] = rj[m]
+        if lane > j and lane < n:
+            v = row[j]
+            for m in range(j):
+                v = v - row[m] * rj[m]
+            row[j] = v / rj[j]
+    yv = bendfit_vec14d()
+    # forward: L y = -g
+    for i in range(n):
+        v = -g[k, fi[i]]
+        for m in range(i):
+            v = v - Lm[i, m] * yv[m]
+        yv[i] = v / Lm[i, i]
+    # backward: L^T x = y
+    for ii in range(n):
+        i = n - 1 - ii
+        v = yv[i]
+        for m in range(i + 1, n):
+            v = v - Lm[m, i] * yv[m]
+        yv[i] = v / Lm[i, i]
+    delta = bendfit_vec14d()
+    for i in range(n):
+        delta[fi[i]] = yv[i]
+    return delta
+
+
 @wp.kernel
 def bendfit_solve(
     A: wp.array3d(dtype=wp.float64),
@@ -936,21 +996,40 @@ def bendfit_solve(
     cand: wp.array2d(dtype=wp.float64),
     cand_base: wp.array2d(dtype=wp.mat33d),
     cand_plane: wp.array2d(dtype=wp.vec2d),
+    lanes: int,
 ):
     """Per candidate: the damped step over the free unknowns; a knot at its bound stepping outward
     is held and the step solved again without it; the trial (knots clamped, non-finite entries
-    kept from the current parameters) and its section base."""
-    k = wp.tid()
+    kept from the current parameters) and its section base. ``lanes``: 1 (CPU) a thread per
+    candidate; CUDA a block of 16 per candidate, :func:`solve_free_lanes` (the same bits)."""
+    tid = wp.tid()
+    k = tid // lanes
     held = held_bits
-    solve_free(A, g, k, held, delta)
-    more = held
-    for c in range(2):
-        kn = theta[k, 11 + c]
-        dk = delta[k, 11 + c]
-        if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
-            more = more | (1 << (11 + c))
-    if more != held:  # the same hold gives the same step: solve again only when it changed
-        solve_free(A, g, k, more, delta)
+    if lanes > 1:
+        lane = tid - k * lanes
+        step = solve_free_lanes(A, g, k, held, lane)
+        more = held
+        for c in range(2):
+            kn = theta[k, 11 + c]
+            dk = step[11 + c]
+            if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
+                more = more | (1 << (11 + c))
+        if more != held:  # uniform over the block: every lane has the step
+            step = solve_free_lanes(A, g, k, more, lane)
+        if lane != 0:
+            return
+        for i in range(N_PARAMS):
+            delta[k, i] = step[i]
+    else:
+        solve_free(A, g, k, held, delta)
+        more = held
+        for c in range(2):
+            kn = theta[k, 11 + c]
+            dk = delta[k, 11 + c]
+            if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
+                more = more | (1 << (11 + c))
+        if more != held:  # the same hold gives the same step: solve again only when it changed
+            solve_free(A, g, k, more, delta)
     for j in range(14):
         t = theta[k, j]
         v = t + delta[k, j]

@@ -1,5 +1,5 @@
 """Warp kernels of the pose refinement against a one-sided cloud (``stickwarp.pipeline.refine``):
-one Gauss-Newton iteration of ``refine_visible`` as two launches, the state (pose, mode
+one Gauss-Newton iteration of ``refine_visible`` as three launches, the state (pose, mode
 amplitudes) updated in place on the device. The torch version is ~25 small ops an iteration and
 12 iterations a call, 2-3 calls a frame: on a GPU every op is a launch (H200, 2026-12-21: ~22 ms
 of host time a call)."""
@@ -100,9 +100,78 @@ def refine_pairs_kernel(
         rows[i, 47 + a] = w * J[a] * r
 
 
+@wp.func
+def refine_column_total(partial: wp.array2d(dtype=wp.float64), c: int):
+    """Column ``c`` of the blocks' partial sums added in block order, from the first block's (one
+    block: its sum unchanged)."""
+    n = partial.shape[0]
+    acc = partial[0, c]
+    b = int(1)
+    while b + 8 <= n:  # eight loads in flight, added in order
+        p0 = partial[b, c]
+        p1 = partial[b + 1, c]
+        p2 = partial[b + 2, c]
+        p3 = partial[b + 3, c]
+        p4 = partial[b + 4, c]
+        p5 = partial[b + 5, c]
+        p6 = partial[b + 6, c]
+        p7 = partial[b + 7, c]
+        acc = acc + p0
+        acc = acc + p1
+        acc = acc + p2
+        acc = acc + p3
+        acc = acc + p4
+        acc = acc + p5
+        acc = acc + p6
+        acc = acc + p7
+        b += 8
+    while b < n:
+        acc = acc + partial[b, c]
+        b += 1
+    return acc
+
+
+@wp.kernel
+def refine_sums_kernel(rows: wp.array2d(dtype=wp.float64), blocks: int, partial: wp.array2d(dtype=wp.float64)):
+    """Thread ``(b, c)``: column ``c`` of ``rows`` summed over the ``b``-th of ``blocks`` contiguous
+    runs of rows, in row order from zero (CPU: one block, the rows in order: one thread's bits).
+    A warp's threads read neighbouring columns of a row (one transaction), eight rows' loads in
+    flight at a time (one at a time, each waited for the last)."""
+    tid = wp.tid()
+    b = tid // REFINE_ROW
+    c = tid - b * REFINE_ROW
+    n = rows.shape[0]
+    per = (n + blocks - 1) // blocks
+    i = wp.min(b * per, n)
+    i1 = wp.min(i + per, n)
+    acc = wp.float64(0.0)
+    while i + 8 <= i1:
+        r0 = rows[i, c]
+        r1 = rows[i + 1, c]
+        r2 = rows[i + 2, c]
+        r3 = rows[i + 3, c]
+        r4 = rows[i + 4, c]
+        r5 = rows[i + 5, c]
+        r6 = rows[i + 6, c]
+        r7 = rows[i + 7, c]
+        acc = acc + r0
+        acc = acc + r1
+        acc = acc + r2
+        acc = acc + r3
+        acc = acc + r4
+        acc = acc + r5
+        acc = acc + r6
+        acc = acc + r7
+        i += 8
+    while i < i1:
+        acc = acc + rows[i, c]
+        i += 1
+    partial[b, c] = acc
+
+
 @wp.kernel
 def refine_solve_kernel(
-    rows: wp.array2d(dtype=wp.float64),
+    partial: wp.array2d(dtype=wp.float64),
     n_modes: int,
     lanes: int,
     damping: wp.float64,
@@ -116,19 +185,26 @@ def refine_solve_kernel(
     amplitudes: wp.array(dtype=wp.float64),
     inliers: wp.array(dtype=wp.float64),
 ):
-    """One block of ``lanes`` threads (CUDA: 256; CPU: 1, the rows in order): the normal equations'
-    totals (lane ``l`` sums rows ``l, l + lanes, ...``, then a tile sum), then on lane 0 the damped
-    step of ``refine_visible`` (the pose's damping ``damping`` times the mean of its diagonal, a
-    mode's relative to its own; the amplitudes' zero-mean prior ``k = sum(w) prior_factor`` where
-    ``use_prior``), solved by Gaussian elimination with partial pivoting, and the update of the
-    pose (a rotation about ``centre``) and the clamped amplitudes, in place."""
+    """The normal equations' totals, the column sums of :func:`refine_sums_kernel`'s blocks, then
+    on lane 0 the damped step of ``refine_visible`` (the pose's damping ``damping`` times the mean
+    of its diagonal, a mode's relative to its own; the amplitudes' zero-mean prior
+    ``k = sum(w) prior_factor`` where ``use_prior``), solved by Gaussian elimination with partial
+    pivoting, and the update of the pose (a rotation about ``centre``) and the clamped amplitudes,
+    in place. ``lanes``: CUDA 64, a block whose lane ``c`` adds up column ``c`` (gathered through
+    a tile); CPU 1, one thread adds up every column. One block of 256 lanes summing the rows
+    itself, then a tile sum of 56-vectors, took 90 us on the H100 (24 launches a frame)."""
     lane = wp.tid()
     s = vec56d()
-    for i in range(lane, rows.shape[0], lanes):
-        for c in range(REFINE_ROW):
-            s[c] = s[c] + rows[i, c]
     if lanes > 1:
-        s = wp.tile_sum(wp.tile(s, preserve_type=True))[0]
+        total = wp.float64(0.0)
+        if lane < REFINE_ROW:
+            total = refine_column_total(partial, lane)
+        gathered = wp.tile(total)
+        for c in range(REFINE_ROW):
+            s[c] = wp.tile_extract(gathered, c)
+    else:
+        for c in range(REFINE_ROW):
+            s[c] = refine_column_total(partial, c)
     if lane != 0:
         return
     nx = 6 + n_modes

@@ -284,6 +284,7 @@ def surface_gn_step_kernel(
     relative_damping: int,
     length: wp.float64,
     min_gap: wp.float64,
+    lanes: int,
     centre: wp.array(dtype=wp.vec3d),
     rotation: wp.array(dtype=wp.mat33d),
     translation: wp.array(dtype=wp.vec3d),
@@ -296,7 +297,9 @@ def surface_gn_step_kernel(
     ``k = sum(w) * prior_scale^2``; Levenberg-Marquardt damping relative to ``A``'s diagonal
     (``relative_damping``: ``damping`` times each diagonal entry, as ``fit_to_vertices``). The
     matrix is symmetric positive definite (damping > 0): a Cholesky solve; a failed one (NaN input)
-    leaves the state unchanged."""
+    leaves the state unchanged. ``lanes``: 1 (CPU) one thread; CUDA one block of 16, the factor's
+    rows in parallel (the same bits), lane 0 writes the state."""
+    lane = wp.tid()
     n = 14
     # the system in registers / local memory: in global scratch arrays every load after a store to
     # them waited for it (54 us a launch on an H100); the same operations in the same order
@@ -360,22 +363,51 @@ def surface_gn_step_kernel(
         W[i, i] = d + p
     # Cholesky, lower triangle in place
     ok = int(1)
-    for j in range(n):
-        s = W[j, j]
-        for m in range(j):
-            s = s - W[j, m] * W[j, m]
-        if not (s > zero):
-            ok = 0
-        else:
-            s = wp.sqrt(s)
-            W[j, j] = s
-            for i in range(j + 1, n):
-                v = W[i, j]
+    if lanes > 1:
+        # CUDA: lane i computes row i's entries column by column (the same operations in the same
+        # order as one thread); column j's diagonal is lane j's, then row j is broadcast through a
+        # tile and every lane keeps it (all end with the whole factor). One thread's factor, ~500
+        # dependent local-memory updates, took 34 us on the H100.
+        for j in range(n):
+            if lane == j:
+                s = W[j, j]
                 for m in range(j):
-                    v = v - W[i, m] * W[j, m]
-                W[i, j] = v / s
-    if ok == 0:
-        return
+                    s = s - W[j, m] * W[j, m]
+                if s > zero:
+                    s = wp.sqrt(s)
+                W[j, j] = s  # not positive (or NaN): the test below fails on every lane
+            mine = surface_vec14d()  # lanes past the 14 rows: zeros
+            if lane < n:
+                mine = W[lane]
+            rj = wp.tile_extract(wp.tile(mine, preserve_type=True), j)
+            for m in range(j + 1):
+                W[j, m] = rj[m]
+            if not (rj[j] > zero):
+                ok = 0
+            elif lane > j and lane < n:
+                v = W[lane, j]
+                for m in range(j):
+                    v = v - W[lane, m] * W[j, m]
+                W[lane, j] = v / rj[j]
+        if ok == 0 or lane != 0:
+            return
+    else:
+        for j in range(n):
+            s = W[j, j]
+            for m in range(j):
+                s = s - W[j, m] * W[j, m]
+            if not (s > zero):
+                ok = 0
+            else:
+                s = wp.sqrt(s)
+                W[j, j] = s
+                for i in range(j + 1, n):
+                    v = W[i, j]
+                    for m in range(j):
+                        v = v - W[i, m] * W[j, m]
+                    W[i, j] = v / s
+        if ok == 0:
+            return
     for i in range(n):  # L y = g
         v = x[i]
         for m in range(i):

@@ -250,10 +250,11 @@ class BendFitSolver:
                 self._lam, held, qc, self._A, self._g]))
         lo = wp.vec2d(cfg.top_knot_m[1], cfg.bottom_knot_m[1])
         hi = wp.vec2d(cfg.top_knot_m[2], cfg.bottom_knot_m[2])
-        cmds.append(self._record(K.bendfit_solve, n, [
+        # CUDA layout: a block of 16 lanes per candidate's Cholesky (a row each)
+        solve_lanes = 16 if lanes > 1 else 1
+        cmds.append(self._record(K.bendfit_solve, n * solve_lanes, [
             self._A, self._g, theta, held, lo, hi, self._frame, self._fd_h, self._fused, self._delta, self._cand,
-            self._cbase,
-            self._cplane]))
+            self._cbase, self._cplane, solve_lanes], solve_lanes if solve_lanes > 1 else None))
         self._tables(cmds, self._cand, n, 1, self._cbase, self._cplane, self._cT, self._cC, self._cE, False)
         self._foot(cmds, n, 1, self._cC, self._cT, self._cr, self._cmag, self._csj)
         cmds.append(self._record(K.bendfit_accept, n * lanes, [

@@ -862,15 +862,16 @@ class _KernelFit:
                 inv_var.contiguous(), mean.contiguous()]
         self._keep += pose
         W = self.W
+        lanes = _GN_STEP_LANES if dev.type == "cuda" else 1
         return self.record(
-            self.KS.surface_gn_step_kernel, 1,
+            self.KS.surface_gn_step_kernel, lanes,
             [W["A"], W["g"], W["wsum"], wp.from_torch(pose[4], dtype=wp.float64), wp.from_torch(pose[5], dtype=wp.float64),
              f64(prior_scale_sq), int(load_arc_m is not None), f64(0.0 if load_arc_m is None else load_arc_m),
              f64(1.0 / load_curvature_sd_per_m ** 2), f64(self.reference_m), int(use_pose),
              wp.from_torch(pose[0], dtype=wp.float64), wp.from_torch(pose[1], dtype=wp.mat33d),
              wp.from_torch(pose[2], dtype=wp.vec3d), wp.from_torch(pose[3], dtype=wp.vec3d), f64(damping),
-             int(relative_damping), f64(self.length_m), f64(min_gap_m), W["centre"]],
-            [W["R"], W["t"], W["b"]])
+             int(relative_damping), f64(self.length_m), f64(min_gap_m), lanes, W["centre"]],
+            [W["R"], W["t"], W["b"]], block_dim=lanes if lanes > 1 else None)
 
     def tables(self) -> None:
         """The 15 evaluations' bends (the state's plus each forward-difference step) and their tables."""
@@ -1128,6 +1129,8 @@ _NE_PAIRS_PER_THREAD = 8
 #: threads per vertex of the ``nearest`` pairing's scan of the cloud on CUDA (``surface_nearest_pairs_kernel``)
 _NEAREST_LANES = 32
 _NE_MAX_BLOCKS = 64
+#: threads of the Gauss-Newton step's block on CUDA (``surface_gn_step_kernel``: a row of its 14 x 14 factor a lane)
+_GN_STEP_LANES = 16
 #: the graph plan's smallest point capacity; it doubles past it (a new capacity is captured again)
 _SURFACE_FIT_MIN_CAPACITY = 1024
 

@@ -25,6 +25,8 @@ import torch
 __all__ = ["refine_pose", "camera_facing"]
 
 _CPU_TREE = True  # CPU tensors: nearest neighbours by a k-d tree (False: the device path, for tests)
+#: CUDA: blocks of rows whose column sums ``refine_sums_kernel`` forms (a thread per block and column)
+_SUM_BLOCKS = 64
 
 
 def _skew(w: torch.Tensor) -> torch.Tensor:
@@ -270,13 +272,14 @@ def _refine_visible_kernels(p: torch.Tensor, v0: torch.Tensor, n0: torch.Tensor,
     a = torch.zeros(max(K, 1), dtype=dt, device=dev)
     inliers = torch.zeros(1, dtype=dt, device=dev)
     rows = torch.empty((V, int(KR.REFINE_ROW)), dtype=dt, device=dev)
+    partial = torch.empty((_SUM_BLOCKS if dev.type == "cuda" else 1, int(KR.REFINE_ROW)), dtype=dt, device=dev)
     keep = [v0.contiguous(), n0.contiguous(), p.contiguous(),
             (m if m is not None else torch.zeros((1, V, 3), dtype=dt, device=dev)).contiguous(),
             c.reshape(1, 3).contiguous(), eye.reshape(1, 3).contiguous()]
     f64 = wp.float64
     W = {name: wp.from_torch(x, dtype=dtype) for name, x, dtype in (
         ("R", R, wp.mat33d), ("t", t, wp.vec3d), ("a", a, wp.float64), ("inliers", inliers, wp.float64),
-        ("rows", rows, wp.float64), ("v0", keep[0], wp.vec3d), ("n0", keep[1], wp.vec3d), ("p", keep[2], wp.vec3d),
+        ("rows", rows, wp.float64), ("partial", partial, wp.float64), ("v0", keep[0], wp.vec3d), ("n0", keep[1], wp.vec3d), ("p", keep[2], wp.vec3d),
         ("m", keep[3], wp.vec3d), ("c", keep[4], wp.vec3d), ("eye", keep[5], wp.vec3d))}
     # a block of 32 per vertex scans the cloud for its nearest point (CUDA; CPU: one thread)
     pair_lanes = 32 if dev.type == "cuda" else 1
@@ -284,10 +287,14 @@ def _refine_visible_kernels(p: torch.Tensor, v0: torch.Tensor, n0: torch.Tensor,
                       device=wdev, record_cmd=True,
                       inputs=[W["v0"], W["n0"], W["m"], K, W["a"], W["R"], W["t"], W["c"], W["eye"], W["p"],
                               f64(radii_m[0]), f64(occluder_m), pair_lanes], outputs=[W["rows"]])
-    lanes = 256 if dev.type == "cuda" else 1
+    # the rows' column sums over blocks of rows, then a block of lanes adds up each column's blocks
+    # (CPU: one block and one lane, the rows in order)
+    blocks, lanes = (_SUM_BLOCKS, 64) if dev.type == "cuda" else (1, 1)
+    sums = wp.launch(KR.refine_sums_kernel, dim=blocks * int(KR.REFINE_ROW), device=wdev, record_cmd=True,
+                     inputs=[W["rows"], blocks], outputs=[W["partial"]])
     solve = wp.launch(KR.refine_solve_kernel, dim=lanes, block_dim=lanes if lanes > 1 else None, device=wdev,
                       record_cmd=True,
-                      inputs=[W["rows"], K, lanes, f64(damping), int(prior_factor is not None),
+                      inputs=[W["partial"], K, lanes, f64(damping), int(prior_factor is not None),
                               f64(0.0 if prior_factor is None else prior_factor), f64(mode_range[0]),
                               f64(mode_range[1]), W["c"]],
                       outputs=[W["R"], W["t"], W["a"], W["inliers"]])
@@ -296,6 +303,7 @@ def _refine_visible_kernels(p: torch.Tensor, v0: torch.Tensor, n0: torch.Tensor,
             pairs.set_param_by_name("radius", f64(radius))
             for _ in range(iterations_per_radius):
                 pairs.launch()
+                sums.launch()
                 solve.launch()
     return R[0], t[0], inliers[0], a[:K]
 
