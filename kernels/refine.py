@@ -261,3 +261,27 @@ def refine_solve_kernel(
     for m in range(n_modes):
         amplitudes[m] = wp.clamp(amplitudes[m] + x[6 + m], mode_min, mode_max)
     inliers[0] = s[0]
+
+
+@wp.kernel
+def within_radius_kernel(
+    grid: wp.uint64,
+    points: wp.array(dtype=wp.vec3d),
+    vertices: wp.array(dtype=wp.vec3d),
+    radius: wp.float64,
+    keep: wp.array(dtype=wp.bool),
+):
+    """Point ``i``: whether some vertex lies closer than ``radius`` (its exact distance, float64),
+    the candidates from a hash grid over the vertices with cells of ``radius`` (every vertex of the
+    sphere's bounding box is visited; far cells that share a hash bucket are only extra candidates)."""
+    i = wp.tid()
+    p = points[i]
+    query = wp.hash_grid_query(grid, p, radius)
+    j = int(0)
+    found = int(0)
+    while wp.hash_grid_query_next(query, j):
+        d = vertices[j] - p
+        if wp.sqrt(wp.dot(d, d)) < radius:
+            found = 1
+            break
+    keep[i] = found != 0

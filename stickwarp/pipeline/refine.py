@@ -20,6 +20,8 @@ host reads in them.
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 
 __all__ = ["refine_pose", "camera_facing"]
@@ -27,6 +29,9 @@ __all__ = ["refine_pose", "camera_facing"]
 _CPU_TREE = True  # CPU tensors: nearest neighbours by a k-d tree (False: the device path, for tests)
 #: CUDA: blocks of rows whose column sums ``refine_sums_kernel`` forms (a thread per block and column)
 _SUM_BLOCKS = 64
+#: :func:`_within` as a Warp hash-grid launch: None = on CUDA only, True forces it (tests), False never
+_WITHIN_KERNEL: bool | None = None
+_WITHIN_GRIDS: dict[str, object] = {}  # the launch's hash grid per Warp device
 
 
 def _skew(w: torch.Tensor) -> torch.Tensor:
@@ -340,18 +345,49 @@ def _nearest_of(points: torch.Tensor):
     return nearest_dense
 
 
+def _within_kernel(points: torch.Tensor, vertices: torch.Tensor, radius: float) -> torch.Tensor:
+    """:func:`_within` as one Warp launch (``kernels/refine.py``: ``within_radius_kernel``) over a
+    hash grid of the vertices with cells of ``radius``, built on torch's stream (one grid per
+    device, rebuilt per call: its launches are ordered on that stream)."""
+    import warp as wp
+
+    from stickwarp.bendfit.surface import _warp_target
+    from stickwarp.kernels import refine as KR
+
+    dev = points.device
+    wdev, stream = _warp_target(dev)
+    p = points.to(torch.float64).contiguous()
+    v = vertices.to(dev, torch.float64).contiguous()
+    grid = _WITHIN_GRIDS.get(str(wdev))
+    if grid is None:
+        grid = _WITHIN_GRIDS[str(wdev)] = wp.HashGrid(128, 128, 128, device=wdev, dtype=wp.float64)
+    keep = torch.empty(p.shape[0], dtype=torch.bool, device=dev)
+    v_w = wp.from_torch(v, dtype=wp.vec3d)
+    with wp.ScopedStream(stream, sync_enter=False) if stream is not None else contextlib.nullcontext():
+        grid.build(v_w, float(radius))
+        wp.launch(KR.within_radius_kernel, dim=p.shape[0], device=wdev,
+                  inputs=[grid.id, wp.from_torch(p, dtype=wp.vec3d), v_w, wp.float64(radius)],
+                  outputs=[wp.from_torch(keep, dtype=wp.bool)])
+    return keep
+
+
 def _within(points: torch.Tensor, vertices: torch.Tensor, radius: float, chunk: int) -> torch.Tensor:
     """(N,) bool: points (N, 3) whose nearest of vertices (V, 3) is closer than ``radius`` (metres).
 
-    On CPU by a k-d tree over the vertices (exact distances; ``torch.cdist``'s differ in the last
-    bits, which moves a point at ``radius`` only: the cropping's edge, never paired within the
-    refinement's smaller radii). Elsewhere by ``torch.cdist`` over the points that can be that
-    close only: a point further than one cell (of 1.25 ``radius``) in some axis from every
-    vertex's cell is more than ``radius`` from every vertex (the full distance matrix of the
-    cropping was 2/3 of the refinement's time)."""
+    On CUDA one Warp launch over a hash grid of the vertices (:func:`_within_kernel`: exact
+    distances, no host read). On CPU by a k-d tree over the vertices (exact distances;
+    ``torch.cdist``'s differ in the last bits, which moves a point at ``radius`` only: the
+    cropping's edge, never paired within the refinement's smaller radii). Elsewhere (``_WITHIN_KERNEL
+    = False`` on CUDA, or no k-d tree) by ``torch.cdist`` over the points that can be that close
+    only: a point further than one cell (of 1.25 ``radius``) in some axis from every vertex's cell
+    is more than ``radius`` from every vertex (the full distance matrix of the cropping was 2/3 of
+    the refinement's time); it reads the grid's size and the candidates back to the host (two
+    synchronisations a call, 3-4 calls a frame)."""
     keep = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
     if points.shape[0] == 0 or vertices.shape[0] == 0:
         return keep
+    if points.device.type == "cuda" if _WITHIN_KERNEL is None else _WITHIN_KERNEL:
+        return _within_kernel(points, vertices, radius)
     if points.device.type == "cpu" and _CPU_TREE:
         from scipy.spatial import cKDTree
 

@@ -125,6 +125,37 @@ def test_refine_visible_cpu_tree_matches_device_path(monkeypatch) -> None:
     assert float(tree[2]) > 100
 
 
+def test_within_radius_paths_agree(monkeypatch, device) -> None:
+    """The crop ``_within`` (points with a vertex closer than the radius) three ways: the Warp
+    hash-grid launch (CUDA's default, forced here), the k-d tree (CPU's) and the cell-candidate
+    distance matrices; the same points, a far cloud and an empty one included. A point within
+    1e-9 m of the radius may differ (cdist's rounding): none is that close here."""
+    import stickwarp.pipeline.refine as refine
+
+    rng = np.random.default_rng(4)
+    vertices = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 1.4], (3000, 3))
+    points = np.concatenate([rng.uniform([-0.3, -0.3, -0.1], [0.3, 0.3, 1.5], (5000, 3)),
+                             vertices[::7] + rng.normal(scale=0.01, size=(429, 3)),
+                             [[50.0, -20.0, 3.0]]])  # far beyond the grid's cells: a hashed bucket
+    gap = np.min(np.abs(np.linalg.norm(points[:, None] - vertices[None], axis=-1) - 0.03))
+    assert gap > 1e-9
+    truth = torch.as_tensor((np.linalg.norm(points[:, None] - vertices[None], axis=-1) < 0.03).any(1))
+    P = torch.as_tensor(points, device=device)
+    V = torch.as_tensor(vertices, device=device)
+    got = {}
+    for name, kernel, tree in (("kernel", True, True), ("tree", False, True), ("cdist", False, False)):
+        monkeypatch.setattr(refine, "_WITHIN_KERNEL", kernel)
+        monkeypatch.setattr(refine, "_CPU_TREE", tree)
+        if name == "tree" and device != "cpu":
+            continue
+        got[name] = refine._within(P, V, 0.03, 4096)
+        assert got[name].dtype == torch.bool and got[name].device == P.device
+        assert torch.equal(got[name].cpu(), truth), name
+        assert not refine._within(P[:0], V, 0.03, 4096).numel()
+        assert not refine._within(P, V[:0], 0.03, 4096).any()
+    assert 400 < int(truth.sum()) < 5000
+
+
 @pytest.mark.parametrize("prior", [None, 0.5])
 def test_refine_visible_kernels_match_the_torch_ops(prior, device) -> None:
     """``refine_visible``'s iterations as Warp launches (pairing, normal equations, damped solve and
