@@ -23,11 +23,16 @@ CUDA round as the torch reference does.
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 
 wp.set_module_options({"fuse_fp": False, "enable_backward": False})
 
 N_PARAMS = wp.constant(14)
+#: the centreline table's samples that a block loads into shared memory at once (CUDA: the bend
+#: fit's integral and foot points read it there; a longer table reads global memory)
+BENDFIT_TILE = wp.constant(256)
 # state_i slots
 SI_NVALID = wp.constant(0)
 SI_SIZE = 4
@@ -358,20 +363,27 @@ def bendfit_prefix(
     gauge_w: wp.float64,
     reference_m: wp.float64,
     length_m: wp.float64,
+    n_sets: int,
     lanes: int,
+    tiled: int,
     points: wp.array3d(dtype=wp.vec3d),
     extra: wp.array3d(dtype=wp.float64),
 ):
-    """Per parameter set (k, q), ``lanes`` threads: the centreline (butt point plus the trapezoidal
-    integral of the tangents) and the extra residual rows: gauge, energy (unscaled), sign.
+    """Per parameter set (k, q), ``lanes`` threads (thread ``(k n_sets + q) lanes + lane``; on
+    CUDA a block of ``lanes``): the centreline (butt point plus the trapezoidal integral of the
+    tangents) and the extra residual rows: gauge, energy (unscaled), sign. ``tiled`` (CUDA, a table
+    of at most ``BENDFIT_TILE`` samples): the lanes read the set's tangents from shared memory.
 
     Lane ``l`` stores the ``l``-th contiguous run of samples. It first sums the increments before
     its run itself, in the sequential order from the butt, so every lane's running sum has the
     bits of the one-thread integral (and of the CPU's, ``lanes = 1``). One thread per set kept the
     launch on one SM and took 37 us on the H100 (136 launches a frame, 5.1 ms); the lanes' prefix
     reads are the same addresses across a warp (one broadcast load each) and store nothing."""
-    k, q, lane = wp.tid()
-    if is_held(held, q):
+    tid = wp.tid()
+    k = tid // (n_sets * lanes)
+    q = (tid // lanes) % n_sets
+    lane = tid % lanes
+    if is_held(held, q):  # uniform over the block (a block is one set)
         return
     p0 = wp.vec3d(param(theta, k, q, 0, fd_h), param(theta, k, q, 1, fd_h), param(theta, k, q, 2, fd_h))
     h2 = F64_HALF * (s_table[1] - s_table[0])
@@ -381,40 +393,76 @@ def bendfit_prefix(
     i0 = wp.min(1 + lane * per, n_samples)
     i1 = wp.min(i0 + per, n_samples)
     prev = tangents[k, q, 0]
-    # the sum before this lane's run, eight loads at a time (no stores in between: they are all in
-    # flight together; one at a time, each waited for the last, 26 us a launch on the H100)
     i = int(1)
-    while i + 8 <= i0:
-        t0 = tangents[k, q, i]
-        t1 = tangents[k, q, i + 1]
-        t2 = tangents[k, q, i + 2]
-        t3 = tangents[k, q, i + 3]
-        t4 = tangents[k, q, i + 4]
-        t5 = tangents[k, q, i + 5]
-        t6 = tangents[k, q, i + 6]
-        t7 = tangents[k, q, i + 7]
-        acc = acc + h2 * (t0 + prev)
-        acc = acc + h2 * (t1 + t0)
-        acc = acc + h2 * (t2 + t1)
-        acc = acc + h2 * (t3 + t2)
-        acc = acc + h2 * (t4 + t3)
-        acc = acc + h2 * (t5 + t4)
-        acc = acc + h2 * (t6 + t5)
-        acc = acc + h2 * (t7 + t6)
-        prev = t7
-        i += 8
-    while i < i0:
-        t = tangents[k, q, i]
-        acc = acc + h2 * (t + prev)
-        prev = t
-        i += 1
-    if lane == 0:
-        points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
-    for i in range(i0, i1):
-        t = tangents[k, q, i]
-        acc = acc + h2 * (t + prev)
-        points[k, q, i] = acc + p0
-        prev = t
+    if tiled != 0:
+        # CUDA: the set's table in shared memory, loaded by the block at once; each lane's sum
+        # before its run reads it there (the same values in the same order)
+        tt = wp.tile_load(tangents[k, q], shape=BENDFIT_TILE, storage="shared")
+        while i + 8 <= i0:
+            t0 = tt[i]
+            t1 = tt[i + 1]
+            t2 = tt[i + 2]
+            t3 = tt[i + 3]
+            t4 = tt[i + 4]
+            t5 = tt[i + 5]
+            t6 = tt[i + 6]
+            t7 = tt[i + 7]
+            acc = acc + h2 * (t0 + prev)
+            acc = acc + h2 * (t1 + t0)
+            acc = acc + h2 * (t2 + t1)
+            acc = acc + h2 * (t3 + t2)
+            acc = acc + h2 * (t4 + t3)
+            acc = acc + h2 * (t5 + t4)
+            acc = acc + h2 * (t6 + t5)
+            acc = acc + h2 * (t7 + t6)
+            prev = t7
+            i += 8
+        while i < i0:
+            t = tt[i]
+            acc = acc + h2 * (t + prev)
+            prev = t
+            i += 1
+        if lane == 0:
+            points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
+        for ii in range(i0, i1):
+            t = tt[ii]
+            acc = acc + h2 * (t + prev)
+            points[k, q, ii] = acc + p0
+            prev = t
+    else:
+        # (not tiled) the sum before this lane's run, eight loads at a time (no stores in between: they
+        # are all in flight together; one at a time, each waited for the last, 26 us a launch on the H100)
+        while i + 8 <= i0:
+            t0 = tangents[k, q, i]
+            t1 = tangents[k, q, i + 1]
+            t2 = tangents[k, q, i + 2]
+            t3 = tangents[k, q, i + 3]
+            t4 = tangents[k, q, i + 4]
+            t5 = tangents[k, q, i + 5]
+            t6 = tangents[k, q, i + 6]
+            t7 = tangents[k, q, i + 7]
+            acc = acc + h2 * (t0 + prev)
+            acc = acc + h2 * (t1 + t0)
+            acc = acc + h2 * (t2 + t1)
+            acc = acc + h2 * (t3 + t2)
+            acc = acc + h2 * (t4 + t3)
+            acc = acc + h2 * (t5 + t4)
+            acc = acc + h2 * (t6 + t5)
+            acc = acc + h2 * (t7 + t6)
+            prev = t7
+            i += 8
+        while i < i0:
+            t = tangents[k, q, i]
+            acc = acc + h2 * (t + prev)
+            prev = t
+            i += 1
+        if lane == 0:
+            points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
+        for i in range(i0, i1):
+            t = tangents[k, q, i]
+            acc = acc + h2 * (t + prev)
+            points[k, q, i] = acc + p0
+            prev = t
     r = reference_m
     st = param(theta, k, q, 11, fd_h)
     sb = param(theta, k, q, 12, fd_h)
@@ -444,35 +492,10 @@ def bendfit_prefix(
 # foot points, residuals, Jacobian, robust scale
 
 
-@wp.kernel
-def bendfit_foot(
-    points: wp.array3d(dtype=wp.vec3d),
-    tangents: wp.array3d(dtype=wp.vec3d),
-    n_sets: int,
-    s_table: wp.array(dtype=wp.float64),
-    n_samples: int,
-    length_m: wp.float64,
-    x: wp.array(dtype=wp.vec3d),
-    valid: wp.array(dtype=wp.int32),
-    fd_h: wp.array(dtype=wp.float64),
-    held: int,
-    r0: wp.array2d(dtype=wp.vec3d),
-    mag: wp.array2d(dtype=wp.float64),
-    s_foot: wp.array2d(dtype=wp.float64),
-    jac: wp.array3d(dtype=wp.vec3d),
-):
-    """Per candidate and polyline point: the nearest table sample of the candidate's curve (exact
-    argmin, first of ties; samples that the step bound ``|c_i - c_m| <= |i - m| ds`` proves farther
-    than the best so far are skipped), the foot point along its tangent, the orthogonal residual of
-    every parameter set at that foot point and the finite-difference Jacobian."""
-    k, j = wp.tid()
-    if valid[j] == 0:  # masked everywhere downstream
-        r0[k, j] = wp.vec3d(F64_0, F64_0, F64_0)
-        mag[k, j] = F64_0
-        s_foot[k, j] = F64_0
-        return
-    p = x[j]
-    S = n_samples
+@wp.func
+def foot_nearest(points: wp.array3d(dtype=wp.vec3d), k: int, p: wp.vec3d, S: int, s_table: wp.array(dtype=wp.float64)):
+    """Index of candidate ``k``'s table sample nearest ``p`` (exact argmin, first of ties), the scan
+    skipping samples that the step bound ``|c_i - c_m| <= |i - m| ds`` proves farther than the best."""
     ds = s_table[1] - s_table[0]
     bound = ds * wp.float64(1.000001)
     # a first guess: the point's position along the chord
@@ -504,6 +527,98 @@ def bendfit_foot(
         elif jump > F64_1:
             step = int(jump)
         i += step
+    return best
+
+
+@wp.func
+def foot_nearest_tiled(pts: Any, p: wp.vec3d, S: int, s_table: wp.array(dtype=wp.float64)):
+    """:func:`foot_nearest` reading the candidate's table from a shared-memory tile ``pts``."""
+    ds = s_table[1] - s_table[0]
+    bound = ds * wp.float64(1.000001)
+    c_first = pts[0]
+    chord = pts[S - 1] - c_first
+    cc = wp.dot(chord, chord)
+    m = int(0)
+    if cc > F64_0:
+        u = wp.dot(p - c_first, chord) / cc * wp.float64(S - 1)
+        u = wp.clamp(u, F64_0, wp.float64(S - 1))
+        m = int(u + F64_HALF)
+        m = wp.clamp(m, 0, S - 1)
+    dm = p - pts[m]
+    best = m
+    d2b = wp.dot(dm, dm)
+    db = wp.sqrt(d2b)
+    i = int(0)
+    while i < S:
+        di = p - pts[i]
+        d2 = wp.dot(di, di)
+        if d2 < d2b or (d2 == d2b and i < best):
+            best = i
+            d2b = d2
+            db = wp.sqrt(d2b)
+        jump = (wp.sqrt(d2) - db) / bound
+        step = int(1)
+        if jump >= wp.float64(S):
+            step = S
+        elif jump > F64_1:
+            step = int(jump)
+        i += step
+    return best
+
+
+@wp.kernel
+def bendfit_foot(
+    points: wp.array3d(dtype=wp.vec3d),
+    tangents: wp.array3d(dtype=wp.vec3d),
+    n_sets: int,
+    s_table: wp.array(dtype=wp.float64),
+    n_samples: int,
+    length_m: wp.float64,
+    x: wp.array(dtype=wp.vec3d),
+    valid: wp.array(dtype=wp.int32),
+    fd_h: wp.array(dtype=wp.float64),
+    held: int,
+    lanes: int,
+    tiled: int,
+    r0: wp.array2d(dtype=wp.vec3d),
+    mag: wp.array2d(dtype=wp.float64),
+    s_foot: wp.array2d(dtype=wp.float64),
+    jac: wp.array3d(dtype=wp.vec3d),
+):
+    """Per candidate and polyline point: the nearest table sample of the candidate's curve (exact
+    argmin, first of ties; samples that the step bound ``|c_i - c_m| <= |i - m| ds`` proves farther
+    than the best so far are skipped), the foot point along its tangent, the orthogonal residual of
+    every parameter set at that foot point and the finite-difference Jacobian. Thread
+    ``k lanes + j`` (``lanes`` >= the points; on CUDA a block per candidate); ``tiled`` (CUDA, a
+    table of at most ``BENDFIT_TILE`` samples): the block loads the candidate's centreline into
+    shared memory at once and the scans read it there (each step's load waited on the last's jump:
+    ~14 us a launch from global memory on the H100)."""
+    tid = wp.tid()
+    k = tid // lanes
+    j = tid - k * lanes
+    S = n_samples
+    best = int(0)
+    if tiled != 0:
+        pts = wp.tile_load(points[k, 0], shape=BENDFIT_TILE, storage="shared")
+        if j >= x.shape[0]:
+            return
+        if valid[j] == 0:
+            r0[k, j] = wp.vec3d(F64_0, F64_0, F64_0)
+            mag[k, j] = F64_0
+            s_foot[k, j] = F64_0
+            return
+        best = foot_nearest_tiled(pts, x[j], S, s_table)
+    else:
+        if j >= x.shape[0]:
+            return
+        if valid[j] == 0:
+            r0[k, j] = wp.vec3d(F64_0, F64_0, F64_0)
+            mag[k, j] = F64_0
+            s_foot[k, j] = F64_0
+            return
+        best = foot_nearest(points, k, x[j], S, s_table)
+    p = x[j]
+    ds = s_table[1] - s_table[0]
     ck = points[k, 0, best]
     tk = tangents[k, 0, best]
     sj = wp.clamp(s_table[best] + wp.dot(p - ck, tk), F64_0, length_m)

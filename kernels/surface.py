@@ -11,6 +11,10 @@ import warp as wp
 # (H200, 2026-12-21)
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
+#: the centreline table's samples a block loads into shared memory at once (CUDA; a longer table
+#: is summed from global memory)
+SURFACE_TILE = wp.constant(256)
+
 
 @wp.kernel
 def surface_ray_hit_kernel(
@@ -151,20 +155,36 @@ def surface_trapezoid_store(table: wp.array2d(dtype=wp.vec3d), k: int, j: int, l
 def surface_centreline_table_kernel(
     tangents: wp.array2d(dtype=wp.vec3d),
     length: wp.float64,
+    lanes: int,
     table: wp.array2d(dtype=wp.vec3d),
 ):
     """Per bend: the centreline ``c(s) = integral_0^s Q(u) e_z du`` on the ``T`` samples of
-    :func:`surface_centreline_tangents_kernel` by the trapezoid rule, summed in order."""
-    k = wp.tid()
+    :func:`surface_centreline_tangents_kernel` by the trapezoid rule, summed in order. ``lanes``
+    threads a bend (thread ``k lanes + lane``): 1 (CPU, or more than ``SURFACE_TILE`` samples) its
+    thread sums from global memory; on CUDA 32, a block loads the bend's tangents into shared memory
+    at once and its first lane sums them there (the same operations in the same order)."""
+    tid = wp.tid()
+    k = tid // lanes
     n = table.shape[1]
     h = wp.float64(0.5) * (length / wp.float64(n - 1))
     c = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+    last = n - 1
+    if lanes > 1:
+        tt = wp.tile_load(tangents[k], shape=SURFACE_TILE, storage="shared")
+        if tid - k * lanes != 0:
+            return
+        table[k, 0] = c
+        prev_t = tt[0]
+        for j in range(1, n):
+            t = tt[j]
+            c = surface_trapezoid_store(table, k, j, last, c, h * (t + prev_t))
+            prev_t = t
+        return
     table[k, 0] = c
     prev = tangents[k, 0]
     # eight loads before their eight stores: a load after a store to the table (which may alias the
     # tangents, for all the compiler knows) waits for it, one memory latency a sample (28 us a launch
     # of 129 samples on an H100); the sums are the same, in the same order
-    last = n - 1
     for j in range(1, n, 8):
         t0 = tangents[k, j]
         t1 = tangents[k, wp.min(j + 1, last)]

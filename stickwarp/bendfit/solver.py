@@ -169,6 +169,8 @@ class BendFitSolver:
         # over the points split between lanes, then a tile sum): 32 on CUDA, 1 on CPU, whose blocks
         # are one thread (unless ``wp.config.enable_cpu_blocks``; set before the first step)
         self.lanes = 32 if self.wp_device.is_cuda else 1
+        # the CUDA layout's integral and foot points read the centreline tables from shared memory
+        self.tile_tables = True
         self._bins_in = None  # the bins' arrays the "bins" schedules read
         self._bins_staged = None  # the fitter's own copies of other bins
         self._schedules: dict[tuple, list] = {}
@@ -181,6 +183,13 @@ class BendFitSolver:
         """1 in the CUDA layout: small per-set or per-row quantities are computed where they are used
         (fewer launches; the repetition runs in parallel), 0 on CPU (computed once, then read)."""
         return 0 if self.samples_per_thread > 1 else 1
+
+    @property
+    def _tiled(self) -> int:
+        """1 in the CUDA layout (with :attr:`tile_tables`) for a table of at most ``BENDFIT_TILE``
+        samples: a block loads a set's table into shared memory at once, its lanes read it there
+        (the same values: the same results)."""
+        return int(self.tile_tables and self.samples_per_thread == 1 and self.n_samples <= int(self.K.BENDFIT_TILE))
 
     @property
     def _prefix_lanes(self) -> int:
@@ -203,16 +212,19 @@ class BendFitSolver:
                                  [theta, self._fd_h, held, self._frame, fused, base, plane, self._s, self.n_samples,
                                   chunk, wp.float64(cfg.reference_m), T]))
         lanes = self._prefix_lanes
-        cmds.append(self._record(K.bendfit_prefix, (n, sets, lanes), [
+        cmds.append(self._record(K.bendfit_prefix, n * sets * lanes, [
             theta, self._fd_h, T, held, self._s, self.n_samples, self._anchors, self._energy_s, self._energy_n,
             wp.float64(self._energy_w), self._sign, wp.float64(np.sqrt(cfg.sign_weight)),
-            wp.float64(np.sqrt(cfg.gauge_weight)), wp.float64(cfg.reference_m), wp.float64(self.length_m), lanes,
-            C, E]))
+            wp.float64(np.sqrt(cfg.gauge_weight)), wp.float64(cfg.reference_m), wp.float64(self.length_m), sets,
+            lanes, self._tiled, C, E], lanes if lanes > 1 else None))
 
     def _foot(self, cmds: list, n: int, sets: int, C, T, r0, mag, sj, held: int = 0) -> None:
-        cmds.append(self._record(self.K.bendfit_foot, (n, self.n_bins), [
+        # tiled (CUDA): a block per candidate, its points' threads (rounded up to a warp) share the table
+        tiled = self._tiled and self.n_bins <= 1024
+        lanes = -(-self.n_bins // 32) * 32 if tiled else self.n_bins
+        cmds.append(self._record(self.K.bendfit_foot, n * lanes, [
             C, T, sets, self._s, self.n_samples, wp.float64(self.length_m), self._x, self._valid, self._fd_h, held,
-            r0, mag, sj, self._J]))
+            lanes, int(tiled), r0, mag, sj, self._J], lanes if tiled else None))
 
     def _scale_cmd(self, cmds: list, n: int, mag) -> None:
         if self.samples_per_thread > 1:  # CPU: a selection per candidate

@@ -151,6 +151,20 @@ def deform_template(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, 
     return v.reshape(*bend.shape[:-1], *v.shape[1:]), Q.reshape(*bend.shape[:-1], *Q.shape[1:])
 
 
+#: threads a bend of ``surface_centreline_table_kernel`` on CUDA: a block loads the bend's tangents
+#: into shared memory at once (one thread's loads from global memory, 13 us a launch on the H100);
+#: None = 32 on CUDA and 1 elsewhere, an int forces it (tests: CPU blocks)
+_TABLE_LANES: int | None = None
+
+
+def _table_lanes(dev: Any, samples: int) -> int:
+    """Threads a bend of the centreline table's launch (1 past ``SURFACE_TILE`` samples)."""
+    from stickwarp.kernels import surface as KS
+
+    lanes = (32 if torch.device(dev).type == "cuda" else 1) if _TABLE_LANES is None else int(_TABLE_LANES)
+    return lanes if samples <= int(KS.SURFACE_TILE) else 1
+
+
 def _use_kernels(rest: torch.Tensor, bend: torch.Tensor, arc_m: torch.Tensor | None) -> bool:
     """Whether :func:`deform_template` runs as the Warp kernels: float64, and no gradient asked for."""
     if rest.dtype != torch.float64 or bend.dtype != torch.float64 or bend.shape[-1] != N_BEND or bend.numel() == 0:
@@ -230,8 +244,10 @@ def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float,
     tangents_w = wp.from_torch(torch.empty((B, table_samples, 3), dtype=f64, device=dev), dtype=wp.vec3d)
     wp.launch(KS.surface_centreline_tangents_kernel, dim=(B, table_samples), device=wdev, stream=stream,
               inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[tangents_w])
-    wp.launch(KS.surface_centreline_table_kernel, dim=B, device=wdev, stream=stream,
-              inputs=[tangents_w, wp.float64(length_m)], outputs=[table_w])
+    lanes = _table_lanes(dev, table_samples)
+    wp.launch(KS.surface_centreline_table_kernel, dim=B * lanes, device=wdev, stream=stream,
+              block_dim=lanes if lanes > 1 else None,
+              inputs=[tangents_w, wp.float64(length_m), lanes], outputs=[table_w])
     if pose is None:
         R, t, c, deltas = const["eye"], const["zero"], const["zero"], const["zero_deltas"]
         posed = 0
@@ -832,12 +848,14 @@ class _KernelFit:
     def record_table(self, bends: Any, table: Any) -> "_Launches":
         """The recorded centreline table (K, T) of the bends (K, 8): the tangents, then their sums."""
         K, T = table.shape
+        lanes = _table_lanes(self.device, T)
         tangents = torch.empty((K, T, 3), dtype=torch.float64, device=self.device)
         tangents_w = wp.from_torch(tangents, dtype=wp.vec3d)
         return _Launches(self.record(self.KS.surface_centreline_tangents_kernel, (K, T),
                                      [bends, wp.float64(self.length_m), wp.float64(self.reference_m)], [tangents_w]),
-                         self.record(self.KS.surface_centreline_table_kernel, K, [tangents_w, wp.float64(self.length_m)],
-                                     [table]),
+                         self.record(self.KS.surface_centreline_table_kernel, K * lanes,
+                                     [tangents_w, wp.float64(self.length_m), lanes], [table],
+                                     block_dim=lanes if lanes > 1 else None),
                          keep=tangents)
 
     def posed_inputs(self, used) -> list:

@@ -34,11 +34,20 @@ _CHECK = textwrap.dedent('''
     lanes = PhysicalBendFitter(64, cfg, "cpu", shaft_length_m=L, backend="warp")
     lanes._solver.samples_per_thread = 1  # the CUDA layout
     lanes._solver.lanes = 32
+    # the CUDA layout without the shared-memory tables (their integral and foot points): the same bits
+    untiled = PhysicalBendFitter(64, cfg, "cpu", shaft_length_m=L, backend="warp")
+    untiled._solver.samples_per_thread = 1
+    untiled._solver.lanes = 32
+    untiled._solver.tile_tables = False
+    assert lanes._solver._tiled == 1 and untiled._solver._tiled == 0
     for P, keep, anchors in frames:
         args = (torch.as_tensor(P), torch.as_tensor(keep), torch.as_tensor(anchors))
         ref.fit(*args)
         lanes.fit(*args)
+        untiled.fit(*args)
         _assert_same_fit(lanes, ref)
+        for name in ("params", "frame", "points_table", "tangents_table", "quality", "s_range", "weights"):
+            assert torch.equal(getattr(lanes, name).cpu(), getattr(untiled, name).cpu()), name
 
     # the surface fit's normal equations: 3 parts of 32 lanes per entry against numpy
     g = np.random.default_rng(5)
@@ -167,13 +176,27 @@ _CHECK = textwrap.dedent('''
     for a, b in zip(*steps):
         assert np.abs(a - b).max() <= 1e-12 * max(np.abs(a).max(), 1e-300), (a, b)
     assert steps[0][3][0] == (w > 0).sum() and np.abs(steps[0][1]).max() > 0
+
+    # the surface fit's centreline table: a block of 32 whose tangents sit in shared memory (CUDA)
+    # against one thread reading global memory, through the deformed template: the same bits
+    import stickwarp.bendfit.surface as S
+    rest_v = torch.as_tensor(np.c_[g.normal(scale=0.01, size=(500, 2)), np.linspace(0.0, 1.5, 500)])
+    bends = torch.as_tensor(np.c_[g.normal(scale=0.05, size=(5, 6)), np.full(5, 0.4), np.full(5, 0.9)])
+    outs = []
+    for table_lanes in (None, 32):
+        S._TABLE_LANES = table_lanes
+        outs.append(S.deform_template(rest_v, bends, length_m=1.45, table_samples=129))
+    S._TABLE_LANES = None
+    assert torch.equal(outs[0][0], outs[1][0]) and torch.equal(outs[0][1], outs[1][1])
+    assert (outs[0][0] - rest_v).abs().max() > 1e-3  # bent
     print("lanes ok")
 ''')
 
 
 def test_lanes_on_cpu_blocks_match_the_references(device, tmp_path):
-    """The bend fit with 32 lanes a block (normal equations, accept test; 16 its step's Cholesky)
-    against the torch reference over warm-started frames, the Cholesky solves of the bend fit's and
+    """The bend fit with 32 lanes a block (normal equations, accept test, the integral's and the
+    foot points' tables in shared memory; 16 its step's Cholesky) against the torch reference over
+    warm-started frames and bit-equal to the same layout reading its tables from global memory, the Cholesky solves of the bend fit's and
     the surface fit's steps by 16 lanes bit-equal to one thread's, refine_visible's step summed over
     64 blocks of rows equal to the rows in order to rounding, the surface fit's normal equations in 3 parts of 32 lanes
     against numpy (a lane that skipped its points or a tile sum over the wrong lanes moves them by
