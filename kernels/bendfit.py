@@ -346,6 +346,51 @@ def bendfit_tangents(
             tangents[k, q, i] = Bq * local_tangent(theta, k, q, fd_h, cs, wr, s_table[i], r)
 
 
+@wp.func
+def integrate_run(table: Any, i0: int, i1: int, h2: wp.float64, p0: wp.vec3d, lane: int,
+                  points: wp.array3d(dtype=wp.vec3d), k: int, q: int):
+    """One lane's run of the centreline ``p0 + trapezoidal integral of the tangents`` (``table``:
+    the set's tangents, a 1-D array or a shared-memory tile): the sum of the increments before
+    sample ``i0`` in the sequential order from the butt (the bits of one thread's integral), then
+    samples ``i0 .. i1 - 1`` stored (lane 0 also the butt point). The sum reads eight samples at a
+    time with no store in between: all in flight together (one at a time, each waited for the
+    last: 26 us a launch on the H100 from global memory)."""
+    acc = wp.vec3d(F64_0, F64_0, F64_0)
+    prev = table[0]
+    i = int(1)
+    while i + 8 <= i0:
+        t0 = table[i]
+        t1 = table[i + 1]
+        t2 = table[i + 2]
+        t3 = table[i + 3]
+        t4 = table[i + 4]
+        t5 = table[i + 5]
+        t6 = table[i + 6]
+        t7 = table[i + 7]
+        acc = acc + h2 * (t0 + prev)
+        acc = acc + h2 * (t1 + t0)
+        acc = acc + h2 * (t2 + t1)
+        acc = acc + h2 * (t3 + t2)
+        acc = acc + h2 * (t4 + t3)
+        acc = acc + h2 * (t5 + t4)
+        acc = acc + h2 * (t6 + t5)
+        acc = acc + h2 * (t7 + t6)
+        prev = t7
+        i += 8
+    while i < i0:
+        t = table[i]
+        acc = acc + h2 * (t + prev)
+        prev = t
+        i += 1
+    if lane == 0:
+        points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
+    for ii in range(i0, i1):
+        t = table[ii]
+        acc = acc + h2 * (t + prev)
+        points[k, q, ii] = acc + p0
+        prev = t
+
+
 @wp.kernel
 def bendfit_prefix(
     theta: wp.array2d(dtype=wp.float64),
@@ -387,82 +432,17 @@ def bendfit_prefix(
         return
     p0 = wp.vec3d(param(theta, k, q, 0, fd_h), param(theta, k, q, 1, fd_h), param(theta, k, q, 2, fd_h))
     h2 = F64_HALF * (s_table[1] - s_table[0])
-    acc = wp.vec3d(F64_0, F64_0, F64_0)
     last = n_samples - 1
     per = (last + lanes - 1) // lanes
     i0 = wp.min(1 + lane * per, n_samples)
     i1 = wp.min(i0 + per, n_samples)
-    prev = tangents[k, q, 0]
-    i = int(1)
     if tiled != 0:
-        # CUDA: the set's table in shared memory, loaded by the block at once; each lane's sum
-        # before its run reads it there (the same values in the same order)
-        tt = wp.tile_load(tangents[k, q], shape=BENDFIT_TILE, storage="shared")
-        while i + 8 <= i0:
-            t0 = tt[i]
-            t1 = tt[i + 1]
-            t2 = tt[i + 2]
-            t3 = tt[i + 3]
-            t4 = tt[i + 4]
-            t5 = tt[i + 5]
-            t6 = tt[i + 6]
-            t7 = tt[i + 7]
-            acc = acc + h2 * (t0 + prev)
-            acc = acc + h2 * (t1 + t0)
-            acc = acc + h2 * (t2 + t1)
-            acc = acc + h2 * (t3 + t2)
-            acc = acc + h2 * (t4 + t3)
-            acc = acc + h2 * (t5 + t4)
-            acc = acc + h2 * (t6 + t5)
-            acc = acc + h2 * (t7 + t6)
-            prev = t7
-            i += 8
-        while i < i0:
-            t = tt[i]
-            acc = acc + h2 * (t + prev)
-            prev = t
-            i += 1
-        if lane == 0:
-            points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
-        for ii in range(i0, i1):
-            t = tt[ii]
-            acc = acc + h2 * (t + prev)
-            points[k, q, ii] = acc + p0
-            prev = t
+        # CUDA: the set's table in shared memory, loaded by the block at once; the lanes read it
+        # there (the same values in the same order)
+        integrate_run(wp.tile_load(tangents[k, q], shape=BENDFIT_TILE, storage="shared"), i0, i1, h2, p0, lane,
+                      points, k, q)
     else:
-        # (not tiled) the sum before this lane's run, eight loads at a time (no stores in between: they
-        # are all in flight together; one at a time, each waited for the last, 26 us a launch on the H100)
-        while i + 8 <= i0:
-            t0 = tangents[k, q, i]
-            t1 = tangents[k, q, i + 1]
-            t2 = tangents[k, q, i + 2]
-            t3 = tangents[k, q, i + 3]
-            t4 = tangents[k, q, i + 4]
-            t5 = tangents[k, q, i + 5]
-            t6 = tangents[k, q, i + 6]
-            t7 = tangents[k, q, i + 7]
-            acc = acc + h2 * (t0 + prev)
-            acc = acc + h2 * (t1 + t0)
-            acc = acc + h2 * (t2 + t1)
-            acc = acc + h2 * (t3 + t2)
-            acc = acc + h2 * (t4 + t3)
-            acc = acc + h2 * (t5 + t4)
-            acc = acc + h2 * (t6 + t5)
-            acc = acc + h2 * (t7 + t6)
-            prev = t7
-            i += 8
-        while i < i0:
-            t = tangents[k, q, i]
-            acc = acc + h2 * (t + prev)
-            prev = t
-            i += 1
-        if lane == 0:
-            points[k, q, 0] = p0 + wp.vec3d(F64_0, F64_0, F64_0)
-        for i in range(i0, i1):
-            t = tangents[k, q, i]
-            acc = acc + h2 * (t + prev)
-            points[k, q, i] = acc + p0
-            prev = t
+        integrate_run(tangents[k, q], i0, i1, h2, p0, lane, points, k, q)
     r = reference_m
     st = param(theta, k, q, 11, fd_h)
     sb = param(theta, k, q, 12, fd_h)
@@ -493,14 +473,15 @@ def bendfit_prefix(
 
 
 @wp.func
-def foot_nearest(points: wp.array3d(dtype=wp.vec3d), k: int, p: wp.vec3d, S: int, s_table: wp.array(dtype=wp.float64)):
-    """Index of candidate ``k``'s table sample nearest ``p`` (exact argmin, first of ties), the scan
-    skipping samples that the step bound ``|c_i - c_m| <= |i - m| ds`` proves farther than the best."""
+def foot_nearest(table: Any, p: wp.vec3d, S: int, s_table: wp.array(dtype=wp.float64)):
+    """Index of the table sample nearest ``p`` (exact argmin, first of ties), the scan skipping
+    samples that the step bound ``|c_i - c_m| <= |i - m| ds`` proves farther than the best so far.
+    ``table``: a candidate's centreline samples, a 1-D array or a shared-memory tile."""
     ds = s_table[1] - s_table[0]
     bound = ds * wp.float64(1.000001)
     # a first guess: the point's position along the chord
-    c_first = points[k, 0, 0]
-    chord = points[k, 0, S - 1] - c_first
+    c_first = table[0]
+    chord = table[S - 1] - c_first
     cc = wp.dot(chord, chord)
     m = int(0)
     if cc > F64_0:
@@ -508,49 +489,13 @@ def foot_nearest(points: wp.array3d(dtype=wp.vec3d), k: int, p: wp.vec3d, S: int
         u = wp.clamp(u, F64_0, wp.float64(S - 1))
         m = int(u + F64_HALF)
         m = wp.clamp(m, 0, S - 1)
-    dm = p - points[k, 0, m]
+    dm = p - table[m]
     best = m
     d2b = wp.dot(dm, dm)
     db = wp.sqrt(d2b)
     i = int(0)
     while i < S:
-        di = p - points[k, 0, i]
-        d2 = wp.dot(di, di)
-        if d2 < d2b or (d2 == d2b and i < best):
-            best = i
-            d2b = d2
-            db = wp.sqrt(d2b)
-        jump = (wp.sqrt(d2) - db) / bound
-        step = int(1)
-        if jump >= wp.float64(S):
-            step = S
-        elif jump > F64_1:
-            step = int(jump)
-        i += step
-    return best
-
-
-@wp.func
-def foot_nearest_tiled(pts: Any, p: wp.vec3d, S: int, s_table: wp.array(dtype=wp.float64)):
-    """:func:`foot_nearest` reading the candidate's table from a shared-memory tile ``pts``."""
-    ds = s_table[1] - s_table[0]
-    bound = ds * wp.float64(1.000001)
-    c_first = pts[0]
-    chord = pts[S - 1] - c_first
-    cc = wp.dot(chord, chord)
-    m = int(0)
-    if cc > F64_0:
-        u = wp.dot(p - c_first, chord) / cc * wp.float64(S - 1)
-        u = wp.clamp(u, F64_0, wp.float64(S - 1))
-        m = int(u + F64_HALF)
-        m = wp.clamp(m, 0, S - 1)
-    dm = p - pts[m]
-    best = m
-    d2b = wp.dot(dm, dm)
-    db = wp.sqrt(d2b)
-    i = int(0)
-    while i < S:
-        di = p - pts[i]
+        di = p - table[i]
         d2 = wp.dot(di, di)
         if d2 < d2b or (d2 == d2b and i < best):
             best = i
@@ -607,7 +552,7 @@ def bendfit_foot(
             mag[k, j] = F64_0
             s_foot[k, j] = F64_0
             return
-        best = foot_nearest_tiled(pts, x[j], S, s_table)
+        best = foot_nearest(pts, x[j], S, s_table)
     else:
         if j >= x.shape[0]:
             return
@@ -616,7 +561,7 @@ def bendfit_foot(
             mag[k, j] = F64_0
             s_foot[k, j] = F64_0
             return
-        best = foot_nearest(points, k, x[j], S, s_table)
+        best = foot_nearest(points[k, 0], x[j], S, s_table)
     p = x[j]
     ds = s_table[1] - s_table[0]
     ck = points[k, 0, best]
@@ -983,6 +928,26 @@ bendfit_mat14d = wp.types.matrix(shape=(N_PARAMS, N_PARAMS), dtype=wp.float64)
 
 
 @wp.func
+def factored_solve(Lm: bendfit_mat14d, g: wp.array2d(dtype=wp.float64), k: int, fi: bendfit_vec14i, n: int):
+    """``x = -A^-1 g`` over the free unknowns ``fi[:n]`` from the Cholesky factor ``Lm`` of their block."""
+    yv = bendfit_vec14d()
+    # forward: L y = -g
+    for i in range(n):
+        v = -g[k, fi[i]]
+        for m in range(i):
+            v = v - Lm[i, m] * yv[m]
+        yv[i] = v / Lm[i, i]
+    # backward: L^T x = y
+    for ii in range(n):
+        i = n - 1 - ii
+        v = yv[i]
+        for m in range(i + 1, n):
+            v = v - Lm[m, i] * yv[m]
+        yv[i] = v / Lm[i, i]
+    return yv
+
+
+@wp.func
 def solve_free(
     A: wp.array3d(dtype=wp.float64),
     g: wp.array2d(dtype=wp.float64),
@@ -998,7 +963,6 @@ def solve_free(
     n = int(0)
     fi = bendfit_vec14i()
     Lm = bendfit_mat14d()
-    yv = bendfit_vec14d()
     for i in range(N_PARAMS):
         delta[k, i] = F64_0
         if ((held >> i) & 1) == 0:
@@ -1019,19 +983,7 @@ def solve_free(
             for m in range(j):
                 v = v - Lm[i, m] * Lm[j, m]
             Lm[i, j] = v / d
-    # forward: L y = -g
-    for i in range(n):
-        v = -g[k, fi[i]]
-        for m in range(i):
-            v = v - Lm[i, m] * yv[m]
-        yv[i] = v / Lm[i, i]
-    # backward: L^T x = y
-    for ii in range(n):
-        i = n - 1 - ii
-        v = yv[i]
-        for m in range(i + 1, n):
-            v = v - Lm[m, i] * yv[m]
-        yv[i] = v / Lm[i, i]
+    yv = factored_solve(Lm, g, k, fi, n)
     for i in range(n):
         delta[k, fi[i]] = yv[i]
 
@@ -1076,20 +1028,7 @@ def solve_free_lanes(
             for m in range(j):
                 v = v - row[m] * rj[m]
             row[j] = v / rj[j]
-    yv = bendfit_vec14d()
-    # forward: L y = -g
-    for i in range(n):
-        v = -g[k, fi[i]]
-        for m in range(i):
-            v = v - Lm[i, m] * yv[m]
-        yv[i] = v / Lm[i, i]
-    # backward: L^T x = y
-    for ii in range(n):
-        i = n - 1 - ii
-        v = yv[i]
-        for m in range(i + 1, n):
-            v = v - Lm[m, i] * yv[m]
-        yv[i] = v / Lm[i, i]
+    yv = factored_solve(Lm, g, k, fi, n)
     delta = bendfit_vec14d()
     for i in range(n):
         delta[fi[i]] = yv[i]

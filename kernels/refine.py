@@ -101,59 +101,20 @@ def refine_pairs_kernel(
 
 
 @wp.func
-def refine_column_total(partial: wp.array2d(dtype=wp.float64), c: int):
-    """Column ``c`` of the blocks' partial sums added in block order, from the first block's (one
-    block: its sum unchanged)."""
-    n = partial.shape[0]
-    acc = partial[0, c]
-    b = int(1)
-    while b + 8 <= n:  # eight loads in flight, added in order
-        p0 = partial[b, c]
-        p1 = partial[b + 1, c]
-        p2 = partial[b + 2, c]
-        p3 = partial[b + 3, c]
-        p4 = partial[b + 4, c]
-        p5 = partial[b + 5, c]
-        p6 = partial[b + 6, c]
-        p7 = partial[b + 7, c]
-        acc = acc + p0
-        acc = acc + p1
-        acc = acc + p2
-        acc = acc + p3
-        acc = acc + p4
-        acc = acc + p5
-        acc = acc + p6
-        acc = acc + p7
-        b += 8
-    while b < n:
-        acc = acc + partial[b, c]
-        b += 1
-    return acc
-
-
-@wp.kernel
-def refine_sums_kernel(rows: wp.array2d(dtype=wp.float64), blocks: int, partial: wp.array2d(dtype=wp.float64)):
-    """Thread ``(b, c)``: column ``c`` of ``rows`` summed over the ``b``-th of ``blocks`` contiguous
-    runs of rows, in row order from zero (CPU: one block, the rows in order: one thread's bits).
-    A warp's threads read neighbouring columns of a row (one transaction), eight rows' loads in
-    flight at a time (one at a time, each waited for the last)."""
-    tid = wp.tid()
-    b = tid // REFINE_ROW
-    c = tid - b * REFINE_ROW
-    n = rows.shape[0]
-    per = (n + blocks - 1) // blocks
-    i = wp.min(b * per, n)
-    i1 = wp.min(i + per, n)
-    acc = wp.float64(0.0)
+def refine_add_column(a: wp.array2d(dtype=wp.float64), c: int, i0: int, i1: int, start: wp.float64):
+    """``start`` plus column ``c`` of rows ``i0 .. i1 - 1`` of ``a``, added in row order, eight
+    rows' loads in flight at a time (one at a time, each waited for the last)."""
+    acc = start
+    i = i0
     while i + 8 <= i1:
-        r0 = rows[i, c]
-        r1 = rows[i + 1, c]
-        r2 = rows[i + 2, c]
-        r3 = rows[i + 3, c]
-        r4 = rows[i + 4, c]
-        r5 = rows[i + 5, c]
-        r6 = rows[i + 6, c]
-        r7 = rows[i + 7, c]
+        r0 = a[i, c]
+        r1 = a[i + 1, c]
+        r2 = a[i + 2, c]
+        r3 = a[i + 3, c]
+        r4 = a[i + 4, c]
+        r5 = a[i + 5, c]
+        r6 = a[i + 6, c]
+        r7 = a[i + 7, c]
         acc = acc + r0
         acc = acc + r1
         acc = acc + r2
@@ -164,9 +125,30 @@ def refine_sums_kernel(rows: wp.array2d(dtype=wp.float64), blocks: int, partial:
         acc = acc + r7
         i += 8
     while i < i1:
-        acc = acc + rows[i, c]
+        acc = acc + a[i, c]
         i += 1
-    partial[b, c] = acc
+    return acc
+
+
+@wp.func
+def refine_column_total(partial: wp.array2d(dtype=wp.float64), c: int):
+    """Column ``c`` of the blocks' partial sums added in block order, from the first block's (one
+    block: its sum unchanged)."""
+    return refine_add_column(partial, c, 1, partial.shape[0], partial[0, c])
+
+
+@wp.kernel
+def refine_sums_kernel(rows: wp.array2d(dtype=wp.float64), blocks: int, partial: wp.array2d(dtype=wp.float64)):
+    """Thread ``(b, c)``: column ``c`` of ``rows`` summed over the ``b``-th of ``blocks`` contiguous
+    runs of rows, in row order from zero (CPU: one block, the rows in order: one thread's bits).
+    A warp's threads read neighbouring columns of a row (one transaction)."""
+    tid = wp.tid()
+    b = tid // REFINE_ROW
+    c = tid - b * REFINE_ROW
+    n = rows.shape[0]
+    per = (n + blocks - 1) // blocks
+    i0 = wp.min(b * per, n)
+    partial[b, c] = refine_add_column(rows, c, i0, wp.min(i0 + per, n), wp.float64(0.0))
 
 
 @wp.kernel
