@@ -384,7 +384,7 @@ def _within(points: torch.Tensor, vertices: torch.Tensor, radius: float, chunk: 
     the refinement's time); it reads the grid's size and the candidates back to the host (two
     synchronisations a call, 3-4 calls a frame)."""
     keep = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
-    if points.shape[0] == 0 or vertices.shape[0] == 0:
+    if points.shape[0] == 0 or vertices.shape[0] == 0 or not radius > 0.0:  # nothing is closer than 0
         return keep
     if points.device.type == "cuda" if _WITHIN_KERNEL is None else _WITHIN_KERNEL:
         return _within_kernel(points, vertices, radius)

@@ -153,6 +153,7 @@ def test_within_radius_paths_agree(monkeypatch, device) -> None:
         assert torch.equal(got[name].cpu(), truth), name
         assert not refine._within(P[:0], V, 0.03, 4096).numel()
         assert not refine._within(P, V[:0], 0.03, 4096).any()
+        assert not refine._within(P, V, 0.0, 4096).any()  # nothing is closer than no distance
     assert 400 < int(truth.sum()) < 5000
 
 
