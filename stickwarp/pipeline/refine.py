@@ -284,7 +284,8 @@ def _refine_visible_kernels(p: torch.Tensor, v0: torch.Tensor, n0: torch.Tensor,
     f64 = wp.float64
     W = {name: wp.from_torch(x, dtype=dtype) for name, x, dtype in (
         ("R", R, wp.mat33d), ("t", t, wp.vec3d), ("a", a, wp.float64), ("inliers", inliers, wp.float64),
-        ("rows", rows, wp.float64), ("partial", partial, wp.float64), ("v0", keep[0], wp.vec3d), ("n0", keep[1], wp.vec3d), ("p", keep[2], wp.vec3d),
+        ("rows", rows, wp.float64), ("partial", partial, wp.float64),
+        ("v0", keep[0], wp.vec3d), ("n0", keep[1], wp.vec3d), ("p", keep[2], wp.vec3d),
         ("m", keep[3], wp.vec3d), ("c", keep[4], wp.vec3d), ("eye", keep[5], wp.vec3d))}
     # a block of 32 per vertex scans the cloud for its nearest point (CUDA; CPU: one thread)
     pair_lanes = 32 if dev.type == "cuda" else 1
