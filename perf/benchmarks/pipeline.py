@@ -315,8 +315,8 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
     On CUDA the curve stage is host-bound (~30 us a torch op on the H200): its op count is its time,
     and this counts it on any machine. ``cuda_paths``: the CUDA defaults' kernel paths forced on a
     CPU run (the surface fit's nearest pairs, normal equations and fused vertex plan, the refine and
-    skin kernels, the crop's hash-grid launch, the table's blocks), so a CPU count is the CUDA
-    path's but for its CUDA graphs: what CUDA replays as
+    skin kernels, the crop's hash-grid launch, the table's blocks, the seen-through count without
+    the CPU's cull), so a CPU count is the CUDA path's but for its CUDA graphs: what CUDA replays as
     one graph (the vertex plan's iterations, the skeleton's) counts its launches here. Returns ``{"frames", "torch_per_frame",
     "warp_calls_per_frame" (launches and recordings), "torch_top", "warp_top": ["calls a frame  where", ...]}``.
     """
@@ -371,6 +371,11 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
         patch(RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True))
         patch(RF, "_WITHIN_KERNEL", True)  # the crop's hash-grid launch
         patch(S, "_TABLE_LANES", 32)  # the centreline table's blocks
+        # CUDA counts the whole cloud's seen-through rays without the CPU's cull
+        from stickwarp.bendfit import visibility as VI
+
+        patch(VI.SeenThrough, "count_cloud",
+              lambda self, points, surfaces, viewpoint, **k: self.count(points, surfaces, viewpoint, **k))
         try:
             SK = importlib.import_module("stickwarp.pipeline.skin")
         except ImportError:
