@@ -511,6 +511,22 @@ def foot_nearest(table: Any, p: wp.vec3d, S: int, s_table: wp.array(dtype=wp.flo
     return best
 
 
+@wp.func
+def foot_skipped(x: wp.array(dtype=wp.vec3d), valid: wp.array(dtype=wp.int32), k: int, j: int,
+                 r0: wp.array2d(dtype=wp.vec3d), mag: wp.array2d(dtype=wp.float64),
+                 s_foot: wp.array2d(dtype=wp.float64)) -> bool:
+    """Whether thread ``j`` has no foot point to find: past the points (a block's padding), or an
+    invalid point, whose residual, magnitude and foot are zeroed (masked everywhere downstream)."""
+    if j >= x.shape[0]:
+        return True
+    if valid[j] == 0:
+        r0[k, j] = wp.vec3d(F64_0, F64_0, F64_0)
+        mag[k, j] = F64_0
+        s_foot[k, j] = F64_0
+        return True
+    return False
+
+
 @wp.kernel
 def bendfit_foot(
     points: wp.array3d(dtype=wp.vec3d),
@@ -543,23 +559,13 @@ def bendfit_foot(
     j = tid - k * lanes
     S = n_samples
     best = int(0)
-    if tiled != 0:
+    if tiled != 0:  # the whole block loads the table before any lane leaves
         pts = wp.tile_load(points[k, 0], shape=BENDFIT_TILE, storage="shared")
-        if j >= x.shape[0]:
-            return
-        if valid[j] == 0:
-            r0[k, j] = wp.vec3d(F64_0, F64_0, F64_0)
-            mag[k, j] = F64_0
-            s_foot[k, j] = F64_0
+        if foot_skipped(x, valid, k, j, r0, mag, s_foot):
             return
         best = foot_nearest(pts, x[j], S, s_table)
     else:
-        if j >= x.shape[0]:
-            return
-        if valid[j] == 0:
-            r0[k, j] = wp.vec3d(F64_0, F64_0, F64_0)
-            mag[k, j] = F64_0
-            s_foot[k, j] = F64_0
+        if foot_skipped(x, valid, k, j, r0, mag, s_foot):
             return
         best = foot_nearest(points[k, 0], x[j], S, s_table)
     p = x[j]
@@ -1035,6 +1041,22 @@ def solve_free_lanes(
     return delta
 
 
+@wp.func
+def knot_holds(theta: wp.array2d(dtype=wp.float64), k: int, step_top: wp.float64, step_bottom: wp.float64,
+               knot_lo: wp.vec2d, knot_hi: wp.vec2d, held: int) -> int:
+    """``held`` plus the knots (unknowns 11, 12) of candidate k that sit at a bound and whose step
+    points outward."""
+    more = held
+    for c in range(2):
+        kn = theta[k, 11 + c]
+        dk = step_top
+        if c == 1:
+            dk = step_bottom
+        if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
+            more = more | (1 << (11 + c))
+    return more
+
+
 @wp.kernel
 def bendfit_solve(
     A: wp.array3d(dtype=wp.float64),
@@ -1059,15 +1081,11 @@ def bendfit_solve(
     tid = wp.tid()
     k = tid // lanes
     held = held_bits
+    # the same hold gives the same step: solve again only when it changed
     if lanes > 1:
         lane = tid - k * lanes
         step = solve_free_lanes(A, g, k, held, lane)
-        more = held
-        for c in range(2):
-            kn = theta[k, 11 + c]
-            dk = step[11 + c]
-            if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
-                more = more | (1 << (11 + c))
+        more = knot_holds(theta, k, step[11], step[12], knot_lo, knot_hi, held)
         if more != held:  # uniform over the block: every lane has the step
             step = solve_free_lanes(A, g, k, more, lane)
         if lane != 0:
@@ -1076,13 +1094,8 @@ def bendfit_solve(
             delta[k, i] = step[i]
     else:
         solve_free(A, g, k, held, delta)
-        more = held
-        for c in range(2):
-            kn = theta[k, 11 + c]
-            dk = delta[k, 11 + c]
-            if (kn <= knot_lo[c] + wp.float64(1.0e-9) and dk < F64_0) or (kn >= knot_hi[c] - wp.float64(1.0e-9) and dk > F64_0):
-                more = more | (1 << (11 + c))
-        if more != held:  # the same hold gives the same step: solve again only when it changed
+        more = knot_holds(theta, k, delta[k, 11], delta[k, 12], knot_lo, knot_hi, held)
+        if more != held:
             solve_free(A, g, k, more, delta)
     for j in range(14):
         t = theta[k, j]

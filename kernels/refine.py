@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .surface import surface_nearest_index_lanes, surface_rotation_vector
+from .surface import surface_column_sum, surface_nearest_index_lanes, surface_rotation_vector
 
 # nothing here is differentiated; the solve's small fixed loops stay loops (build time)
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
@@ -101,40 +101,10 @@ def refine_pairs_kernel(
 
 
 @wp.func
-def refine_add_column(a: wp.array2d(dtype=wp.float64), c: int, i0: int, i1: int, start: wp.float64):
-    """``start`` plus column ``c`` of rows ``i0 .. i1 - 1`` of ``a``, added in row order, eight
-    rows' loads in flight at a time (one at a time, each waited for the last)."""
-    acc = start
-    i = i0
-    while i + 8 <= i1:
-        r0 = a[i, c]
-        r1 = a[i + 1, c]
-        r2 = a[i + 2, c]
-        r3 = a[i + 3, c]
-        r4 = a[i + 4, c]
-        r5 = a[i + 5, c]
-        r6 = a[i + 6, c]
-        r7 = a[i + 7, c]
-        acc = acc + r0
-        acc = acc + r1
-        acc = acc + r2
-        acc = acc + r3
-        acc = acc + r4
-        acc = acc + r5
-        acc = acc + r6
-        acc = acc + r7
-        i += 8
-    while i < i1:
-        acc = acc + a[i, c]
-        i += 1
-    return acc
-
-
-@wp.func
 def refine_column_total(partial: wp.array2d(dtype=wp.float64), c: int):
     """Column ``c`` of the blocks' partial sums added in block order, from the first block's (one
     block: its sum unchanged)."""
-    return refine_add_column(partial, c, 1, partial.shape[0], partial[0, c])
+    return surface_column_sum(partial, c, 1, partial.shape[0], partial[0, c])
 
 
 @wp.kernel
@@ -148,7 +118,7 @@ def refine_sums_kernel(rows: wp.array2d(dtype=wp.float64), blocks: int, partial:
     n = rows.shape[0]
     per = (n + blocks - 1) // blocks
     i0 = wp.min(b * per, n)
-    partial[b, c] = refine_add_column(rows, c, i0, wp.min(i0 + per, n), wp.float64(0.0))
+    partial[b, c] = surface_column_sum(rows, c, i0, wp.min(i0 + per, n), wp.float64(0.0))
 
 
 @wp.kernel

@@ -715,6 +715,36 @@ def surface_normal_equations_kernel(
         partial[part, e] = acc
 
 
+@wp.func
+def surface_column_sum(a: wp.array2d(dtype=wp.float64), c: int, i0: int, i1: int, start: wp.float64):
+    """``start`` plus column ``c`` of rows ``i0 .. i1 - 1`` of ``a``, added in row order, eight
+    rows' loads in flight at a time (one at a time, each waited for the last)."""
+    acc = start
+    i = i0
+    while i + 8 <= i1:
+        r0 = a[i, c]
+        r1 = a[i + 1, c]
+        r2 = a[i + 2, c]
+        r3 = a[i + 3, c]
+        r4 = a[i + 4, c]
+        r5 = a[i + 5, c]
+        r6 = a[i + 6, c]
+        r7 = a[i + 7, c]
+        acc = acc + r0
+        acc = acc + r1
+        acc = acc + r2
+        acc = acc + r3
+        acc = acc + r4
+        acc = acc + r5
+        acc = acc + r6
+        acc = acc + r7
+        i += 8
+    while i < i1:
+        acc = acc + a[i, c]
+        i += 1
+    return acc
+
+
 @wp.kernel
 def surface_normal_equations_sum_kernel(
     partial: wp.array2d(dtype=wp.float64),
@@ -727,9 +757,7 @@ def surface_normal_equations_sum_kernel(
     the blocks added in order, then ``A`` (both triangles), ``g``, ``[sum w]`` and ``stats = [pairs
     with w > 0, sum w r^2]``."""
     e = wp.tid()
-    total = partial[0, e]
-    for k in range(1, partial.shape[0]):
-        total = total + partial[k, e]
+    total = surface_column_sum(partial, e, 1, partial.shape[0], partial[0, e])
     if e < 105:
         ab = surface_upper_entry(e)
         a = ab[0]

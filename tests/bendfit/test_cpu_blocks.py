@@ -50,28 +50,10 @@ _CHECK = textwrap.dedent('''
             assert torch.equal(getattr(lanes, name).cpu(), getattr(untiled, name).cpu()), name
 
     # the surface fit's normal equations: 3 parts of 32 lanes per entry against numpy
+    from test_surface import check_normal_equations_blocks
+    check_normal_equations_blocks("cpu", 32, 3)
     g = np.random.default_rng(5)
-    M = 1000
-    r_jac = g.normal(size=(15, M))
-    w = g.uniform(0.0, 1.0, M)
-    w[::4] = 0.0
-    w[3] = -0.5
-    h = g.uniform(1e-4, 1e-3, 14)
-    J = (r_jac[1:] - r_jac[0]) / h[:, None]
-    A_ref, g_ref = (J * w) @ J.T, (J * w) @ r_jac[0]
     f = lambda x: wp.array(np.ascontiguousarray(x), dtype=wp.float64, device="cpu")
-    parts = 3
-    partial = wp.zeros((parts, 122), dtype=wp.float64, device="cpu")
-    A, gv, ws, stats = (wp.zeros(s, dtype=wp.float64, device="cpu") for s in ((14, 14), 14, 1, 2))
-    wp.launch(KS.surface_normal_equations_kernel, dim=parts * 122 * 32, block_dim=32, device="cpu",
-              inputs=[f(r_jac), f(r_jac[0]), f(w), f(h), 32], outputs=[partial])
-    wp.launch(KS.surface_normal_equations_sum_kernel, dim=122, device="cpu", inputs=[partial],
-              outputs=[A, gv, ws, stats])
-    assert np.abs(A.numpy() - A_ref).max() < 1e-12 * np.abs(A_ref).max()
-    assert np.abs(gv.numpy() - g_ref).max() < 1e-12 * np.abs(g_ref).max()
-    assert abs(ws.numpy()[0] - w.sum()) < 1e-12 * abs(w.sum())
-    assert stats.numpy()[0] == (w > 0).sum()
-    assert abs(stats.numpy()[1] - (w * r_jac[0] ** 2).sum()) < 1e-12 * (w * r_jac[0] ** 2).sum()
 
     # the nearest-point scan of the surface fit's and refine_visible's pairing: 32 lanes a vertex
     @wp.kernel

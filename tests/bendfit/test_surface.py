@@ -459,12 +459,12 @@ def test_deform_kernels_match_the_torch_ops(device):
     assert b.grad is not None and bool(torch.isfinite(b.grad).all())
 
 
-@pytest.mark.parametrize("blocks", [1, 7])
-def test_normal_equations_kernel_blocks_sum_to_the_reference(blocks, device):
-    """``surface_normal_equations_kernel``'s partial sums (a block per entry and part of the pairs;
-    CPU: blocks of one lane; CUDA: of 32) added in order by ``surface_normal_equations_sum_kernel``: ``A = J^T W J``, ``g = J^T W r``,
-    ``sum w``, the pairs with ``w > 0`` and ``sum w r^2`` against float64 numpy, zero weights and a
-    negative one (counted in ``sum w``, not as a pair) among them; and the same figures every run."""
+def check_normal_equations_blocks(device: str, lanes: int, blocks: int) -> None:
+    """``surface_normal_equations_kernel``'s partial sums (a block of ``lanes`` per entry and part of
+    the pairs) added in order by ``surface_normal_equations_sum_kernel``: ``A = J^T W J``,
+    ``g = J^T W r``, ``sum w``, the pairs with ``w > 0`` and ``sum w r^2`` against float64 numpy,
+    zero weights and a negative one (counted in ``sum w``, not as a pair) among them; and the same
+    figures every run. (Also run by test_cpu_blocks.py with 32 lanes on CPU blocks.)"""
     import warp as wp
 
     from stickwarp.kernels import surface as KS
@@ -478,7 +478,6 @@ def test_normal_equations_kernel_blocks_sum_to_the_reference(blocks, device):
     h = g.uniform(1e-4, 1e-3, 14)
     J = (r_jac[1:] - r_jac[0]) / h[:, None]
     A_ref, g_ref = (J * w) @ J.T, (J * w) @ r_jac[0]
-    lanes = 32 if device.startswith("cuda") else 1
     dev = torch.device(device)
     T = lambda x: torch.as_tensor(x, dtype=torch.float64, device=dev).contiguous()  # noqa: E731
     f = lambda x: wp.from_torch(x, dtype=wp.float64)  # noqa: E731
@@ -500,6 +499,13 @@ def test_normal_equations_kernel_blocks_sum_to_the_reference(blocks, device):
     assert float(ws[0]) == pytest.approx(w.sum(), rel=1e-13)
     assert float(stats[0]) == (w > 0).sum()
     assert float(stats[1]) == pytest.approx((w * r_jac[0] ** 2).sum(), rel=1e-13)
+
+
+@pytest.mark.parametrize("blocks", [1, 7])
+def test_normal_equations_kernel_blocks_sum_to_the_reference(blocks, device):
+    """The surface fit's normal equations by blocks (CPU: blocks of one lane; CUDA: of 32) against
+    numpy (:func:`check_normal_equations_blocks`)."""
+    check_normal_equations_blocks(device, 32 if device.startswith("cuda") else 1, blocks)
 
 
 @pytest.mark.parametrize("association, misses", [("nearest", False), ("raycast", False), ("raycast", True),
