@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import warp as wp
 
+from .grid import octant_box, octant_share
+from .surface import surface_nearer
+
 # No FMA contraction: the FPFH bin decisions (pair-feature source choice on exactly equal
 # normals, bin edges) must round as Open3D's double code does, on CPU and CUDA alike.
 wp.set_module_options({"fuse_fp": False})
@@ -713,6 +716,38 @@ ICP_POINT_TO_POINT = wp.constant(0)
 ICP_POINT_TO_PLANE = wp.constant(1)
 
 
+@wp.func
+def icp_nearest(grid: wp.uint64, tgt_points: wp.array[wp.vec3], q: wp.vec3, radius: wp.float32,
+                best: wp.float32, best_j: wp.int32, lane: wp.int32, lanes: wp.int32) -> wp.int32:
+    """The nearest of ``grid``'s points to ``q`` nearer than ``(best, best_j)`` (squared distance,
+    index; ``best_j`` -1: none yet, ``best`` the squared radius) among those within ``radius``:
+    the lower index on equal distances; ``best_j`` when none is nearer.
+
+    By the ``lanes`` threads of a block (every lane calls it; the result on every lane): 1, or a
+    multiple of 8 that splits the box between them (:func:`octant_box`, :func:`octant_share`), a
+    tile reduction then picks the nearest: one thread's pick."""
+    box = octant_box(q, radius, lane, lanes)
+    query = wp.hash_grid_query(grid, wp.vec3(box[0], box[1], box[2]), box[3])
+    near = float(best)
+    near_j = int(best_j)
+    j = int(0)
+    c = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if octant_share(c, lane, lanes):
+            d = tgt_points[j] - q
+            d2 = wp.dot(d, d)
+            if d2 < near or (d2 == near and near_j >= 0 and j < near_j):
+                near = d2
+                near_j = j
+        c += 1
+    if lanes > 1:
+        # a lane without a point nearer than the start reports the start (all lanes share it)
+        pick = wp.tile_reduce(surface_nearer, wp.tile(wp.vec2d(wp.float64(near), wp.float64(near_j)),
+                                                     preserve_type=True))[0]
+        near_j = int(pick[1])
+    return near_j
+
+
 @wp.kernel
 def icp_correspond(
     done: wp.array[wp.int32],
@@ -728,6 +763,7 @@ def icp_correspond(
     src_normals: wp.array[wp.vec3],
     viewpoint: wp.vec3d,
     warm: wp.int32,
+    lanes: wp.int32,
     match: wp.array[wp.int32],
     sums: wp.array2d[wp.float64],
 ):
@@ -744,39 +780,35 @@ def icp_correspond(
     ``grid`` (cells of ``max_distance``): half the distance, then all of it. Every correspondence
     is the same as the rings alone (the run is bit-identical); a search walks ~10x fewer
     candidates once the iterations settle. ``warm`` 0: the rings alone (the reference of the
-    benchmarks)."""
-    i = wp.tid()
+    benchmarks).
+
+    A block of ``lanes`` threads per row (``block_dim = lanes``: 1, or a multiple of 8 that splits
+    each search, see :func:`icp_nearest`); lane 0 writes the row."""
+    tid = wp.tid()
+    i = tid / lanes
+    lane = tid - i * lanes
     if done[0] != 0:
         return
     T = transform[0]
     qd = wp.transform_point(T, wp.vec3d(src_points[i]))
     if cull != 0:
         nq = wp.transform_vector(T, wp.vec3d(src_normals[i]))
-        if wp.dot(nq, viewpoint - qd) <= wp.float64(0.0):
-            for c in range(29):
-                sums[i, c] = wp.float64(0.0)
-            match[i] = -1
+        if wp.dot(nq, viewpoint - qd) <= wp.float64(0.0):  # the whole block
+            if lane == 0:
+                for c in range(29):
+                    sums[i, c] = wp.float64(0.0)
+                match[i] = -1
             return
     q = wp.vec3(qd)
     best_j = int(-1)
-    best = float(0.0)
-    prev = match[i]
+    prev = match[i]  # read by every lane before the first reduction, written by lane 0 after the last
     if prev >= 0 and warm != 0:
         d = tgt_points[prev] - q
         d2 = wp.dot(d, d)
         if d2 < max_distance * max_distance:
-            best = d2
-            best_j = prev
             # padded: a point as near as the match is visited despite the root's rounding
             radius = wp.sqrt(d2) * 1.0001 + 1.0e-7
-            query = wp.hash_grid_query(fine_grid, q, radius)
-            j = int(0)
-            while wp.hash_grid_query_next(query, j):
-                d = tgt_points[j] - q
-                d2 = wp.dot(d, d)
-                if d2 < best or (d2 == best and j < best_j):
-                    best = d2
-                    best_j = j
+            best_j = icp_nearest(fine_grid, tgt_points, q, radius, d2, prev, lane, lanes)
     # two rings: a neighbour found within half the distance is the nearest (every closer point
     # was visited), else search the whole distance
     half = max_distance * 0.5
@@ -785,15 +817,9 @@ def icp_correspond(
             radius = half
             if ring == 1:
                 radius = max_distance
-            best = radius * radius
-            query = wp.hash_grid_query(grid, q, radius)
-            j = int(0)
-            while wp.hash_grid_query_next(query, j):
-                d = tgt_points[j] - q
-                d2 = wp.dot(d, d)
-                if d2 < best or (d2 == best and best_j >= 0 and j < best_j):
-                    best = d2
-                    best_j = j
+            best_j = icp_nearest(grid, tgt_points, q, radius, radius * radius, -1, lane, lanes)
+    if lane != 0:
+        return
     match[i] = best_j
     for c in range(29):
         sums[i, c] = wp.float64(0.0)

@@ -24,6 +24,7 @@ __all__ = ["ICP", "ICPResult", "icp"]
 # candidates, made it slower on the H200: 4.4 -> 5.9 ms a 30-iteration run; the grid walk they all
 # repeat is the cost, 2026-12-21.)
 ICP_SOLVE_LANES = 256
+ICP_SEARCH_LANES = 8  # threads per correspondence search on CUDA (see kernels.align.icp_nearest)
 
 _METHODS = {"point_to_point": K.ICP_POINT_TO_POINT, "point_to_plane": K.ICP_POINT_TO_PLANE}
 
@@ -62,12 +63,16 @@ class ICP:
             correspondences whatever they are (see :meth:`run`), only the cost of a query changes.
         warm_search: bound each search by the last iteration's match (``False``: the coarse grid's
             rings alone; the same correspondences, for comparison).
+        search_lanes: threads per source point's search (1, or a multiple of 8: each queries an
+            octant of the search's box; the same correspondences); ``None``: ``ICP_SEARCH_LANES``
+            on CUDA, 1 on CPU (whose blocks are one thread unless ``wp.config.enable_cpu_blocks``).
     """
 
     def __init__(self, n_source: int, *, max_distance_m: float, method: str = "point_to_point",
                  max_iteration: int = 30, relative_fitness: float = 1e-6, relative_rmse: float = 1e-6,
                  target_capacity: int = 1 << 14, device: str = "cpu", use_graph: bool = True,
-                 cell_fraction: float = 1.0, fine_cell_fraction: float = 0.5, warm_search: bool = True) -> None:
+                 cell_fraction: float = 1.0, fine_cell_fraction: float = 0.5, warm_search: bool = True,
+                 search_lanes: int | None = None) -> None:
         if method not in _METHODS:
             raise ValueError(f"method: expected one of {sorted(_METHODS)}, got {method!r}")
         if n_source < 1:
@@ -102,6 +107,11 @@ class ICP:
         # threads of the solve (see the kernel); 1 on CPU, where a block's tile reductions do not
         # span its threads
         self.solve_lanes = ICP_SOLVE_LANES if wp.get_device(d).is_cuda else 1
+        if search_lanes is None:
+            search_lanes = ICP_SEARCH_LANES if wp.get_device(d).is_cuda else 1
+        if not (search_lanes == 1 or (search_lanes >= 8 and search_lanes % 8 == 0 and search_lanes <= 256)):
+            raise ValueError(f"search_lanes: expected 1 or a multiple of 8 up to 256, got {search_lanes!r}")
+        self.search_lanes = int(search_lanes)
         self.match = wp.full(self.n_source, -1, dtype=wp.int32, device=d)  # each point's last match (-1: none)
         self._graph = None
         self._alloc_target(int(target_capacity))
@@ -127,10 +137,11 @@ class ICP:
         method = int(_METHODS[self.method])
         vl = self.solve_lanes
         for k in range(self.max_iteration + 1):
-            wp.launch(K.icp_correspond, dim=self.n_source,
+            sl = self.search_lanes
+            wp.launch(K.icp_correspond, dim=self.n_source * sl, block_dim=sl if sl > 1 else None,
                       inputs=[self.done, self.transform, self.source, self.grid.id, self.fine_grid.id, self.target,
                               self.target_normals, self.max_distance_m, method, int(self._cull),
-                              self.source_normals, self.viewpoint, int(self.warm_search)],
+                              self.source_normals, self.viewpoint, int(self.warm_search), sl],
                       outputs=[self.match, self.sums], device=d)
             wp.launch(K.icp_partial, dim=(self.n_parts, 29), inputs=[self.done, self.sums], outputs=[self.partial], device=d)
             wp.launch(K.icp_solve, dim=vl, block_dim=vl if vl > 1 else None,
