@@ -220,9 +220,11 @@ def bench_success(ctx: Context):
 def bench_icp_kernels(ctx: Context) -> list[tuple[str, Value]]:
     """CUDA only: where ``align.icp``'s time goes (:func:`harness.warp_kernel_profile`, the launches
     run directly), for the default search (each bounded by the last iteration's match on the fine
-    grid, cells of a quarter of the max distance), a fine grid of half of it, and the coarse grid's
-    rings alone (no warm search, the search before 2026-12-21): the same correspondences, a
-    different number of candidates per query."""
+    grid, cells of half the max distance, split between ``ICP_SEARCH_LANES`` lanes a point), the
+    same with one thread a point (the layout before 2026-12-25) and with 32 lanes, a fine
+    grid of a quarter of the distance, and the coarse grid's rings alone (no warm search, the search
+    before 2026-12-21): the same correspondences, a different number of candidates per query and
+    thread. ``graph_median_ms``: the whole run replayed as a CUDA graph (``align.icp``'s figure)."""
     if not ctx.device.startswith("cuda"):
         return []
     import warp as wp
@@ -235,8 +237,12 @@ def bench_icp_kernels(ctx: Context) -> list[tuple[str, Value]]:
     wv = wp.array(V, dtype=wp.vec3, device=ctx.device)
     wc = wp.array(cloud, dtype=wp.vec3, device=ctx.device)
     rows = []
-    for label, kw in (("warm search, fine cells 0.25 x max distance", {}),
-                      ("warm search, fine cells 0.5 x max distance", {"fine_cell_fraction": 0.5}),
+    from stickwarp.align.icp import ICP_SEARCH_LANES
+
+    for label, kw in ((f"warm search, fine cells 0.5 x max distance, {ICP_SEARCH_LANES} lanes a point", {}),
+                      ("warm search, fine cells 0.5 x max distance, one thread a point", {"search_lanes": 1}),
+                      ("warm search, fine cells 0.5 x max distance, 32 lanes a point", {"search_lanes": 32}),
+                      ("warm search, fine cells 0.25 x max distance", {"fine_cell_fraction": 0.25}),
                       ("rings alone (cells of the max distance)", {"warm_search": False})):
         solver = ICP(len(V), max_distance_m=0.05, max_iteration=30, relative_fitness=0.0, relative_rmse=0.0,
                      target_capacity=len(cloud), device=ctx.device, use_graph=False, **kw)

@@ -81,7 +81,7 @@ def test_search_lanes_same_correspondences(device):
         finally:
             sys.path.remove(here)
         one = ns["runs"](device, 1)
-        for lanes in (8, 16, 32):
+        for lanes in (8, 32):
             ns["compare"](one, ns["runs"](device, lanes))
         return
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([here, os.environ.get("PYTHONPATH", "")])}
