@@ -724,16 +724,20 @@ def icp_nearest(grid: wp.uint64, tgt_points: wp.array[wp.vec3], q: wp.vec3, radi
     the lower index on equal distances; ``best_j`` when none is nearer.
 
     By the ``lanes`` threads of a block (every lane calls it; the result on every lane): 1, or a
-    multiple of 8 that splits the box between them (:func:`octant_box`, :func:`octant_share`), a
-    tile reduction then picks the nearest: one thread's pick."""
-    box = octant_box(q, radius, lane, lanes)
+    multiple of 8 that splits the box into octants (:func:`octant_box`) and, with more than 8, each
+    octant's candidates (:func:`octant_share`); a tile reduction then picks the nearest: one
+    thread's pick."""
+    octants = int(1)
+    if lanes >= 8:
+        octants = 8
+    box = octant_box(q, radius, lane, octants)
     query = wp.hash_grid_query(grid, wp.vec3(box[0], box[1], box[2]), box[3])
     near = float(best)
     near_j = int(best_j)
     j = int(0)
     c = int(0)
     while wp.hash_grid_query_next(query, j):
-        if octant_share(c, lane, lanes):
+        if octant_share(c, lane, lanes, octants):
             d = tgt_points[j] - q
             d2 = wp.dot(d, d)
             if d2 < near or (d2 == near and near_j >= 0 and j < near_j):

@@ -3,8 +3,9 @@
 One thread per query walks its cells and their points one load after the other: with ~10-300
 candidates a query, the warp waits on its longest walk (ICP's search: ~75 us a launch on the H100
 for 2,700 queries; the skeleton's pruning and re-centring ~72 us for 2,000). Split between 8
-lanes, each lane walks one octant of the query's box (and with 16 or more lanes, a share of its
-candidates); the caller then combines the lanes with a tile reduction whose result does not
+lanes, each lane walks one octant of the query's box, or every lane the whole box and tests one
+candidate in 8 (a box within a cell or two, whose octants would share their cells), or both with
+more lanes; the caller then combines the lanes with a tile reduction whose result does not
 depend on the order of the candidates (a nearest with ties to the lower index, an any), so the
 lanes find what one thread finds.
 """
@@ -15,12 +16,12 @@ import warp as wp
 
 
 @wp.func
-def octant_box(q: wp.vec3, radius: wp.float32, lane: wp.int32, lanes: wp.int32) -> wp.vec4:
-    """The cubic box (centre xyz, half side) that lane ``lane`` of ``lanes`` queries for a search of
-    ``radius`` around ``q``: the whole box (``lanes`` < 8), else octant ``lane % 8`` of it, padded
+def octant_box(q: wp.vec3, radius: wp.float32, lane: wp.int32, octants: wp.int32) -> wp.vec4:
+    """The cubic box (centre xyz, half side) that lane ``lane`` queries for a search of ``radius``
+    around ``q``: the whole box (``octants`` 1), or octant ``lane % 8`` of it (``octants`` 8), padded
     so that the octants' cells cover the whole box's despite rounding (a point within ``radius``
     lies in some lane's cells; points near the octants' planes lie in two)."""
-    if lanes < 8:
+    if octants < 8:
         return wp.vec4(q[0], q[1], q[2], radius)
     h = radius * wp.float32(0.5)
     # the octants' ends round differently from the box's: pad by far more than an ulp of q
@@ -34,9 +35,11 @@ def octant_box(q: wp.vec3, radius: wp.float32, lane: wp.int32, lanes: wp.int32) 
 
 
 @wp.func
-def octant_share(c: wp.int32, lane: wp.int32, lanes: wp.int32) -> wp.bool:
-    """Whether candidate ``c`` (0, 1, ... in the walk of this lane's octant box) is this lane's to
-    test: all of them with up to 8 lanes (or 15), else one in ``lanes // 8``."""
-    if lanes < 16:
+def octant_share(c: wp.int32, lane: wp.int32, lanes: wp.int32, octants: wp.int32) -> wp.bool:
+    """Whether candidate ``c`` (0, 1, ... in the walk of this lane's box) is this lane's to test:
+    the ``lanes // octants`` lanes that walk the same box take one candidate in ``lanes // octants``
+    each."""
+    split = lanes / octants
+    if split <= 1:
         return True
-    return c % (lanes / 8) == lane / 8
+    return c % split == lane / octants

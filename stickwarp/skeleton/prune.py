@@ -184,6 +184,12 @@ class ProximityPruner:
         outward = np.einsum("ij,ij->", rest_n, v - v.mean(axis=0))
         self.normal_sign = 1.0 if outward >= 0 else -1.0
         self.view = wp.zeros(1, dtype=wp.vec4, device=device)
+        # CUDA: a block of 8 lanes per point for the pruning's and the re-centring's searches (the
+        # same points kept and moved), the launch's 4,096 blocks taking the points in rounds; CPU:
+        # a thread per point (its blocks are one thread unless wp.config.enable_cpu_blocks). Set
+        # before the first launch to choose.
+        self.lanes = 8 if wp.get_device(device).is_cuda else 1
+        self.slots = min(self.capacity, 4096)
 
     def set_view_origin(self, origin: np.ndarray | None) -> None:
         """The camera centre (3,) world metres whose cloud this is (the left camera of the stereo
@@ -234,8 +240,16 @@ class ProximityPruner:
         if n == 0:
             return
         d = self.device
-        wp.launch(K.prune_proximity, dim=n, inputs=[points, self.n_points, self.grid.id, vertices, cfg.radius_m],
-                  outputs=[self.keep, self.counters], device=d)
+        lanes = int(self.lanes)
+        if lanes > 1:
+            self.keep.zero_()
+            self.skeleton_input.zero_()
+            wp.launch(K.prune_proximity_lanes, dim=self.slots * lanes, block_dim=lanes,
+                      inputs=[points, self.n_points, self.grid.id, vertices, cfg.radius_m, lanes, self.slots],
+                      outputs=[self.keep, self.counters], device=d)
+        else:
+            wp.launch(K.prune_proximity, dim=n, inputs=[points, self.n_points, self.grid.id, vertices, cfg.radius_m],
+                      outputs=[self.keep, self.counters], device=d)
         wp.copy(self.registered, vertices)
         grid = self.grid
         if cfg.recentre:
@@ -261,10 +275,19 @@ class ProximityPruner:
                 outputs=[self.skeleton_input, self.recentred, self.counters], device=d,
             )
             return
+        radius = cfg.recentre_radius_m if cfg.recentre else 0.0
+        if lanes > 1:
+            wp.launch(
+                K.recentre_points_lanes, dim=self.slots * lanes, block_dim=lanes,
+                inputs=[points, self.keep, self.n_points, grid.id, self.registered, self.normals, self.shift,
+                        self.station_all, radius, self.view, int(cfg.recentre and cfg.gate), lanes, self.slots],
+                outputs=[self.skeleton_input, self.recentred, self.counters], device=d,
+            )
+            return
         wp.launch(
             K.recentre_points, dim=n,
             inputs=[points, self.keep, grid.id, self.registered, self.normals, self.shift, self.station_all,
-                    cfg.recentre_radius_m if cfg.recentre else 0.0, self.view, int(cfg.recentre and cfg.gate)],
+                    radius, self.view, int(cfg.recentre and cfg.gate)],
             outputs=[self.skeleton_input, self.recentred, self.counters], device=d,
         )
 
