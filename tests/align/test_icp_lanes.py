@@ -8,14 +8,12 @@ in their own process (about a minute, most of it compiling the alignment kernels
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pytest
+from cpu_blocks import run_on_cpu_blocks
 
 _RUNS = textwrap.dedent('''
     import numpy as np
@@ -57,37 +55,25 @@ _RUNS = textwrap.dedent('''
                 assert np.array_equal(x, y)
 ''')
 
-_CPU_BLOCKS = textwrap.dedent('''
-    import sys
-    import numpy as np, warp as wp
-    wp.config.log_level = wp.LOG_ERROR
-    wp.config.enable_cpu_blocks = True
-    sys.path.insert(0, sys.argv[1])
-    exec(sys.argv[2])
-    one = runs("cpu", 1)
-    for lanes in (8, 16):
-        compare(one, runs("cpu", lanes))
-    print("ok")
-''')
-
-
-def test_search_lanes_same_correspondences(device):
-    here = str(Path(__file__).parent)
+def test_search_lanes_same_correspondences(device, tmp_path):
+    here = Path(__file__).resolve().parent
     if device.startswith("cuda"):
         ns: dict = {}
-        sys.path.insert(0, here)
+        sys.path.insert(0, str(here))
         try:
             exec(_RUNS, ns)
         finally:
-            sys.path.remove(here)
+            sys.path.remove(str(here))
         one = ns["runs"](device, 1)
         for lanes in (8, 32):
             ns["compare"](one, ns["runs"](device, lanes))
         return
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([here, os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", _CPU_BLOCKS, here, _RUNS], capture_output=True, text=True,
-                          timeout=600, env=env)
-    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stdout[-2000:] + done.stderr[-4000:]
+    run_on_cpu_blocks(_RUNS + textwrap.dedent('''
+        one = runs("cpu", 1)
+        for lanes in (8, 16):
+            compare(one, runs("cpu", lanes))
+        print("ok")
+    '''), tmp_path, paths=(here,))
 
 
 def test_search_lanes_validated():

@@ -4,24 +4,18 @@ On CUDA the bend fit's normal equations and accept test, the surface fit's norma
 the nearest-point scans of its pairing and of ``refine_visible``'s split their work over the points
 between 32 lanes of a block. On CPU Warp runs a block as one
 thread unless ``wp.config.enable_cpu_blocks`` is on; that flag changes how every module is built,
-so these checks run in their own process (about 30 s, most of it compiling)."""
+so these checks run in their own process (about 30 s, most of it compiling; ``cpu_blocks``)."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import pytest
+from cpu_blocks import run_on_cpu_blocks
 
 _CHECK = textwrap.dedent('''
-    import sys
-    import numpy as np, torch, warp as wp
-    wp.config.log_level = wp.LOG_ERROR
-    wp.config.enable_cpu_blocks = True
-    sys.path.insert(0, sys.argv[1])
+    import numpy as np, torch
     from test_bendfit import _assert_same_fit, _noisy_bins
     from stickwarp.bendfit import BendFitConfig, PhysicalBendFitter
     from stickwarp.kernels import surface as KS
@@ -186,10 +180,4 @@ def test_lanes_on_cpu_blocks_match_the_references(device, tmp_path):
     argmin, exact ties and an empty cloud among them."""
     if device != "cpu":
         pytest.skip("CPU blocks only (on CUDA the lanes are the default layout)")
-    here = Path(__file__).resolve().parent
-    env = {**os.environ, "WARP_CACHE_PATH": str(tmp_path / "kernels")}
-    script = tmp_path / "check_lanes.py"  # a file: Warp reads a kernel's source
-    script.write_text(_CHECK)
-    done = subprocess.run([sys.executable, str(script), str(here)], capture_output=True, text=True, env=env,
-                          cwd=here.parents[1], timeout=900)
-    assert done.returncode == 0 and "lanes ok" in done.stdout, done.stdout[-2000:] + done.stderr[-4000:]
+    run_on_cpu_blocks(_CHECK, tmp_path, paths=(Path(__file__).resolve().parent,), marker="lanes ok")

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pytest
 import warp as wp
+from cpu_blocks import run_on_cpu_blocks
 
 from stickwarp.skeleton import ProximityPruner, PruneConfig, proximity_prune, template_support
 
@@ -157,22 +156,7 @@ _LANES_RUNS = textwrap.dedent('''
                 assert np.array_equal(u, v)
 ''')
 
-_LANES_CPU_BLOCKS = textwrap.dedent('''
-    import sys
-    import warp as wp
-    wp.config.log_level = wp.LOG_ERROR
-    wp.config.enable_cpu_blocks = True
-    exec(sys.argv[1])
-    one = runs("cpu", 1)
-    for lanes in (8, 16):
-        compare(one, runs("cpu", lanes))
-        for x, y in zip(ties("cpu", 1), ties("cpu", lanes)):
-            assert np.array_equal(x, y)
-    print("ok")
-''')
-
-
-def test_lanes_prune_and_recentre_as_one_thread(device):
+def test_lanes_prune_and_recentre_as_one_thread(device, tmp_path):
     """CUDA's layout (a block of 8 lanes per point, the points in rounds) keeps and moves the same
     points as one thread a point, ties included; on CPU through CPU blocks in a process of its own
     (the flag changes how modules are built)."""
@@ -185,6 +169,11 @@ def test_lanes_prune_and_recentre_as_one_thread(device):
             for x, y in zip(ns["ties"](device, 1), ns["ties"](device, lanes)):
                 assert np.array_equal(x, y)
         return
-    done = subprocess.run([sys.executable, "-c", _LANES_CPU_BLOCKS, _LANES_RUNS], capture_output=True, text=True,
-                          timeout=600)
-    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stdout[-2000:] + done.stderr[-4000:]
+    run_on_cpu_blocks(_LANES_RUNS + textwrap.dedent('''
+        one = runs("cpu", 1)
+        for lanes in (8, 16):
+            compare(one, runs("cpu", lanes))
+            for x, y in zip(ties("cpu", 1), ties("cpu", lanes)):
+                assert np.array_equal(x, y)
+        print("ok")
+    '''), tmp_path)
