@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from .grid import octant_box, octant_share
-
 # state_i (int32)
 SI_COUNT = wp.constant(0)  # input points (kept by the mask) of this frame
 SI_NSAMPLES = wp.constant(1)  # samples in use, min(I, count)
@@ -45,20 +43,24 @@ vec8 = wp.types.vector(length=8, dtype=float)
 
 
 @wp.kernel
-def template_normals_accumulate(
+def template_normals_gather(
     vertices: wp.array(dtype=wp.vec3),
     faces: wp.array(dtype=wp.int32, ndim=2),
+    vertex_face_start: wp.array(dtype=wp.int32),
+    vertex_faces: wp.array(dtype=wp.int32),
     normals: wp.array(dtype=wp.vec3),
 ):
-    """Area-weighted face normals summed into the vertex normals (zeroed by the caller)."""
-    f = wp.tid()
-    a = faces[f, 0]
-    b = faces[f, 1]
-    c = faces[f, 2]
-    n = wp.cross(vertices[b] - vertices[a], vertices[c] - vertices[a])
-    wp.atomic_add(normals, a, n)
-    wp.atomic_add(normals, b, n)
-    wp.atomic_add(normals, c, n)
+    """Per vertex, the area-weighted normals of its faces (``vertex_faces[vertex_face_start[v]:
+    vertex_face_start[v + 1]]``, in increasing face order) summed in that order: the same sum on
+    every run and device layout (float atomics from the faces summed in the order the threads
+    ran: on CUDA the re-centred points differed in their last bits between two runs)."""
+    v = wp.tid()
+    n = wp.vec3(0.0)
+    for k in range(vertex_face_start[v], vertex_face_start[v + 1]):
+        f = vertex_faces[k]
+        a = faces[f, 0]
+        n += wp.cross(vertices[faces[f, 1]] - vertices[a], vertices[faces[f, 2]] - vertices[a])
+    normals[v] = n
 
 
 @wp.kernel
@@ -106,17 +108,6 @@ def prune_proximity(
 
 
 @wp.func
-def skeleton_nearer(a: wp.vec2, b: wp.vec2) -> wp.vec2:
-    """Of two ``(squared distance, index)`` candidates the nearer (index -1: none); equal distances:
-    the lower index of two found ones."""
-    if b[1] < 0.0:
-        return a
-    if a[1] < 0.0 or b[0] < a[0] or (b[0] == a[0] and b[1] < a[1]):
-        return b
-    return a
-
-
-@wp.func
 def facing_candidate(
     p: wp.vec3, v: int, vertices: wp.array(dtype=wp.vec3), normals: wp.array(dtype=wp.vec3), best: float, best_v: int,
     view: wp.vec4, station: wp.array(dtype=wp.int32), shaft_only: int,
@@ -141,7 +132,7 @@ def nearest_facing_vertex(
 ):
     """Nearest vertex within ``radius`` that faces the viewer (view = (origin, normal sign); w = 0:
     any vertex), optionally only shaft vertices (station >= 0); -1 if none. Equal distances: the
-    lower index (whatever order the grid gives the candidates in: the laned search's pick too)."""
+    lower index (whatever order the grid gives the candidates in)."""
     best = radius * radius
     best_v = int(-1)
     query = wp.hash_grid_query(grid, p, radius)
@@ -242,107 +233,6 @@ def recentre_points(
     if k >= 0 or gate == 0:
         skeleton_input[j] = 1
         wp.atomic_add(counters, 1, 1)
-
-
-@wp.kernel
-def prune_proximity_lanes(
-    points: wp.array(dtype=wp.vec3),
-    n_points: wp.array(dtype=wp.int32),
-    grid: wp.uint64,
-    vertices: wp.array(dtype=wp.vec3),
-    radius: float,
-    lanes: int,
-    slots: int,
-    keep: wp.array(dtype=wp.int32),
-    counters: wp.array(dtype=wp.int32),
-):
-    """:func:`prune_proximity` by a block of ``lanes`` (8) per point: lane ``l`` searches octant
-    ``l`` of the search's box (:func:`octant_box`), a tile maximum joins their finds: the same
-    points kept. The launch's ``slots`` blocks take the first ``n_points[0]`` points in rounds (a
-    launch of the buffer's capacity in blocks of 8 would start ~200,000 blocks); ``keep`` past
-    them is the caller's to zero."""
-    tid = wp.tid()
-    slot = tid / lanes
-    lane = tid - slot * lanes
-    n = n_points[0]
-    r2 = radius * radius
-    for rd in range((n + slots - 1) / slots):
-        j = rd * slots + slot
-        if j < n:  # the whole block
-            p = points[j]
-            box = octant_box(p, radius, lane, 8)
-            query = wp.hash_grid_query(grid, wp.vec3(box[0], box[1], box[2]), box[3])
-            found = int(0)
-            v = int(0)
-            c = int(0)
-            while wp.hash_grid_query_next(query, v):
-                if octant_share(c, lane, lanes, 8):
-                    if wp.length_sq(p - vertices[v]) <= r2:
-                        found = 1
-                        break
-                c += 1
-            found = wp.tile_max(wp.tile(found))[0]
-            if lane == 0:
-                keep[j] = found
-                if found != 0:
-                    wp.atomic_add(counters, 0, 1)
-
-
-@wp.kernel
-def recentre_points_lanes(
-    points: wp.array(dtype=wp.vec3),
-    keep: wp.array(dtype=wp.int32),
-    n_points: wp.array(dtype=wp.int32),
-    grid: wp.uint64,
-    vertices: wp.array(dtype=wp.vec3),
-    normals: wp.array(dtype=wp.vec3),
-    shift: wp.array(dtype=wp.vec3),
-    station: wp.array(dtype=wp.int32),
-    recentre_radius: float,
-    view: wp.array(dtype=wp.vec4),
-    gate: int,
-    lanes: int,
-    slots: int,
-    skeleton_input: wp.array(dtype=wp.int32),
-    recentred: wp.array(dtype=wp.vec3),
-    counters: wp.array(dtype=wp.int32),
-):
-    """:func:`recentre_points` by a block of ``lanes`` per point, in rounds as
-    :func:`prune_proximity_lanes`: every lane walks the whole (small) search box and tests one
-    candidate in ``lanes`` (:func:`octant_share`), a tile reduction picks the nearest facing vertex
-    (ties: the lower index): the same vertex. Points past ``n_points[0]`` are the caller's (zeroed
-    ``skeleton_input``)."""
-    tid = wp.tid()
-    slot = tid / lanes
-    lane = tid - slot * lanes
-    n = n_points[0]
-    for rd in range((n + slots - 1) / slots):
-        j = rd * slots + slot
-        if j < n:  # the whole block
-            p = points[j]
-            k = int(-1)
-            if keep[j] != 0 and recentre_radius > 0.0:
-                best = recentre_radius * recentre_radius
-                query = wp.hash_grid_query(grid, p, recentre_radius)
-                v = int(0)
-                c = int(0)
-                while wp.hash_grid_query_next(query, v):
-                    if octant_share(c, lane, lanes, 1):
-                        if facing_candidate(p, v, vertices, normals, best, k, view[0], station, 0):
-                            best = wp.length_sq(p - vertices[v])
-                            k = v
-                    c += 1
-                pick = wp.tile_reduce(skeleton_nearer, wp.tile(wp.vec2(best, float(k)), preserve_type=True))[0]
-                k = int(pick[1])
-            if lane == 0:
-                recentred[j] = p
-                skeleton_input[j] = 0
-                if keep[j] != 0:
-                    if k >= 0:
-                        recentred[j] = p + shift[k]
-                    if k >= 0 or gate == 0:
-                        skeleton_input[j] = 1
-                        wp.atomic_add(counters, 1, 1)
 
 
 @wp.kernel

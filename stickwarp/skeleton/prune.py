@@ -170,6 +170,13 @@ class ProximityPruner:
         self.ring_vertices = wp.array(ring_vertices, dtype=wp.int32, device=device)
         self.section_offset = wp.zeros(max(len(ring_start) - 1, 1), dtype=wp.vec3, device=device)
         self.faces = wp.array(f, dtype=wp.int32, device=device)
+        # each vertex's faces in increasing order (the normals' gather: a fixed summation order)
+        corner = f.reshape(-1).astype(np.int64)
+        order = np.argsort(corner, kind="stable")  # stable: a vertex's faces stay in face order
+        self.vertex_faces = wp.array((order // 3).astype(np.int32), dtype=wp.int32, device=device)
+        start = np.zeros(len(v) + 1, np.int64)
+        np.cumsum(np.bincount(corner, minlength=len(v)), out=start[1:])
+        self.vertex_face_start = wp.array(start.astype(np.int32), dtype=wp.int32, device=device)
         self.support = wp.array(support, dtype=float, device=device)
         self.normals = wp.zeros(len(v), dtype=wp.vec3, device=device)
         self.shift = wp.zeros(len(v), dtype=wp.vec3, device=device)
@@ -184,12 +191,6 @@ class ProximityPruner:
         outward = np.einsum("ij,ij->", rest_n, v - v.mean(axis=0))
         self.normal_sign = 1.0 if outward >= 0 else -1.0
         self.view = wp.zeros(1, dtype=wp.vec4, device=device)
-        # CUDA: a block of 8 lanes per point for the pruning's and the re-centring's searches (the
-        # same points kept and moved), the launch's 4,096 blocks taking the points in rounds; CPU:
-        # a thread per point (its blocks are one thread unless wp.config.enable_cpu_blocks). Set
-        # before the first launch to choose.
-        self.lanes = 8 if wp.get_device(device).is_cuda else 1
-        self.slots = min(self.capacity, 4096)
 
     def set_view_origin(self, origin: np.ndarray | None) -> None:
         """The camera centre (3,) world metres whose cloud this is (the left camera of the stereo
@@ -233,23 +234,16 @@ class ProximityPruner:
         cfg = self.config
         if build_grid:
             self.build_grid(vertices)
-        self.normals.zero_()
         self.counters.zero_()
-        wp.launch(K.template_normals_accumulate, dim=self.faces.shape[0], inputs=[vertices, self.faces, self.normals], device=self.device)
+        wp.launch(K.template_normals_gather, dim=self.n_vertices,
+                  inputs=[vertices, self.faces, self.vertex_face_start, self.vertex_faces], outputs=[self.normals],
+                  device=self.device)
         wp.launch(K.template_axis_shift, dim=self.n_vertices, inputs=[self.normals, self.support, self.shift], device=self.device)
         if n == 0:
             return
         d = self.device
-        lanes = int(self.lanes)
-        if lanes > 1:
-            self.keep.zero_()
-            self.skeleton_input.zero_()
-            wp.launch(K.prune_proximity_lanes, dim=self.slots * lanes, block_dim=lanes,
-                      inputs=[points, self.n_points, self.grid.id, vertices, cfg.radius_m, lanes, self.slots],
-                      outputs=[self.keep, self.counters], device=d)
-        else:
-            wp.launch(K.prune_proximity, dim=n, inputs=[points, self.n_points, self.grid.id, vertices, cfg.radius_m],
-                      outputs=[self.keep, self.counters], device=d)
+        wp.launch(K.prune_proximity, dim=n, inputs=[points, self.n_points, self.grid.id, vertices, cfg.radius_m],
+                  outputs=[self.keep, self.counters], device=d)
         wp.copy(self.registered, vertices)
         grid = self.grid
         if cfg.recentre:
@@ -276,14 +270,6 @@ class ProximityPruner:
             )
             return
         radius = cfg.recentre_radius_m if cfg.recentre else 0.0
-        if lanes > 1:
-            wp.launch(
-                K.recentre_points_lanes, dim=self.slots * lanes, block_dim=lanes,
-                inputs=[points, self.keep, self.n_points, grid.id, self.registered, self.normals, self.shift,
-                        self.station_all, radius, self.view, int(cfg.recentre and cfg.gate), lanes, self.slots],
-                outputs=[self.skeleton_input, self.recentred, self.counters], device=d,
-            )
-            return
         wp.launch(
             K.recentre_points, dim=n,
             inputs=[points, self.keep, grid.id, self.registered, self.normals, self.shift, self.station_all,

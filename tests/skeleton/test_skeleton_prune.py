@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import textwrap
-
 import numpy as np
 import pytest
 import warp as wp
-from cpu_blocks import run_on_cpu_blocks
 
 from stickwarp.skeleton import ProximityPruner, PruneConfig, proximity_prune, template_support
 
@@ -80,100 +77,61 @@ def test_recentring_moves_face_points_onto_the_axis(stick, device):
     np.testing.assert_allclose(out[:, 2], pts[:, 2], atol=2e-3)
 
 
-_LANES_RUNS = textwrap.dedent('''
-    import numpy as np
-    import warp as wp
-    from stickwarp.skeleton import ProximityPruner, PruneConfig
-    from stickwarp.template import make_stick
+def test_recentring_ties_go_to_the_lower_index(device):
+    """Among exactly equidistant vertices (every vertex twice, a shift of its own each) a point is
+    moved by the lower index's shift, whatever order the grid walks them in."""
+    from stickwarp.kernels import skeleton as K
 
-    def runs(device, lanes):
-        """keep, skeleton input, re-centred points and counters of two prunings through one padded
-        buffer (the second with fewer points), one thread a point (lanes 1) or a block of lanes,
-        with exact ties: some vertices moved onto others (a point as near to both; the lower index)."""
-        stick = make_stick()
-        verts = np.asarray(stick.surface_vertices, np.float32).copy()
-        faces = np.asarray(stick.surface_faces, np.int32)
-        rng = np.random.default_rng(7)
-        base = verts[rng.integers(0, len(verts), 3000)]
-        pts = np.concatenate([base + rng.normal(0.0, 0.02, base.shape),
-                              rng.uniform([-0.5, -0.5, -0.2], [0.5, 0.5, 1.8], (1000, 3))]).astype(np.float32)
-        moved = verts.copy()
-        a = rng.choice(len(verts), 200, replace=False)
-        moved[a[100:]] = moved[a[:100]]  # exact duplicates: ties
-        pr = ProximityPruner(verts, faces, np.asarray(stick.heel), capacity=len(pts), config=PruneConfig(),
-                             device=device)
-        pr.lanes = lanes
-        pr.slots = 512  # several rounds
-        pr.set_view_origin(np.array([1.0, 3.0, 0.6]))
-        out = []
-        for n in (len(pts), 2500):
-            pr(wp.array(pts, dtype=wp.vec3, device=device), wp.array(moved, dtype=wp.vec3, device=device), n)
-            si = pr.skeleton_input.numpy().copy()  # (CPU arrays' numpy() is a view)
-            out.append((pr.keep.numpy().copy(), si, np.where(si[:, None] != 0, pr.recentred.numpy(), 0.0),
-                        pr.counters.numpy().copy()))
-        return out
+    rng = np.random.default_rng(9)
+    v = rng.uniform(0.0, 0.1, (300, 3)).astype(np.float32)
+    verts = np.concatenate([v, v])
+    n = len(verts)
+    shift = np.zeros((n, 3), np.float32)
+    shift[:, 0] = np.arange(n) * 1e-3
+    pts = (v[rng.integers(0, 300, 500)] + rng.normal(0.0, 0.003, (500, 3))).astype(np.float32)
 
-    def ties(device, lanes):
-        """The re-centring kernel's pick among exactly equidistant vertices (every vertex twice, a
-        shift of its own each): the lower index, by one thread or a block of lanes."""
-        from stickwarp.kernels import skeleton as K
+    def f(x, t=wp.vec3):
+        return wp.array(x, dtype=t, device=device)
 
-        rng = np.random.default_rng(9)
-        v = rng.uniform(0.0, 0.1, (300, 3)).astype(np.float32)
-        verts = np.concatenate([v, v])
-        n = len(verts)
-        shift = np.zeros((n, 3), np.float32)
-        shift[:, 0] = np.arange(n) * 1e-3
-        pts = (v[rng.integers(0, 300, 500)] + rng.normal(0.0, 0.003, (500, 3))).astype(np.float32)
-        f = lambda x, t=wp.vec3: wp.array(x, dtype=t, device=device)
-        grid = wp.HashGrid(16, 16, 16, device=device)
-        grid.build(f(verts), 0.05)
-        keep = wp.full(len(pts), 1, dtype=wp.int32, device=device)
-        count = wp.array([len(pts)], dtype=wp.int32, device=device)
-        station = wp.zeros(n, dtype=wp.int32, device=device)
-        view = wp.zeros(1, dtype=wp.vec4, device=device)  # any vertex faces
-        si = wp.zeros(len(pts), dtype=wp.int32, device=device)
-        out = wp.zeros(len(pts), dtype=wp.vec3, device=device)
-        counters = wp.zeros(2, dtype=wp.int32, device=device)
-        common = [f(pts), keep]
-        rest = [grid.id, f(verts), f(np.ones((n, 3), np.float32)), f(shift), station, 0.015, view, 1]
-        if lanes == 1:
-            wp.launch(K.recentre_points, dim=len(pts), inputs=common + rest, outputs=[si, out, counters], device=device)
-        else:
-            wp.launch(K.recentre_points_lanes, dim=128 * lanes, block_dim=lanes, inputs=common + [count] + rest + [lanes, 128],
-                      outputs=[si, out, counters], device=device)
-        k = np.rint((out.numpy()[:, 0] - pts[:, 0]) / 1e-3).astype(np.int64)
-        moved = si.numpy() != 0
-        assert moved.sum() > 400
-        assert (k[moved] < 300).all(), "a tie went to the higher index"
-        return [si.numpy().copy(), out.numpy().copy()]
+    grid = wp.HashGrid(16, 16, 16, device=device)
+    grid.build(f(verts), 0.05)
+    si = wp.zeros(len(pts), dtype=wp.int32, device=device)
+    out = wp.zeros(len(pts), dtype=wp.vec3, device=device)
+    wp.launch(K.recentre_points, dim=len(pts), device=device,
+              inputs=[f(pts), wp.full(len(pts), 1, dtype=wp.int32, device=device), grid.id, f(verts),
+                      f(np.ones((n, 3), np.float32)), f(shift), wp.zeros(n, dtype=wp.int32, device=device), 0.015,
+                      wp.zeros(1, dtype=wp.vec4, device=device), 1],  # view w = 0: every vertex faces
+              outputs=[si, out, wp.zeros(2, dtype=wp.int32, device=device)])
+    k = np.rint((out.numpy()[:, 0] - pts[:, 0]) / 1e-3).astype(np.int64)
+    moved = si.numpy() != 0
+    assert moved.sum() > 400
+    assert (k[moved] < 300).all()
+    # the pick is the nearest of the lower copies (float32 distances, as the kernel)
+    d2 = ((pts[:, None, :] - v[None]) ** 2).sum(-1)
+    assert (d2[np.arange(len(pts)), k][moved] <= d2[moved].min(1) + 1e-9).all()
 
-    def compare(one, other):
-        assert one[0][3][0] > 1000 and one[0][3][1] > 500 and one[1][3][0] < one[0][3][0]
-        assert not one[1][0][2500:].any() and not one[1][1][2500:].any()
-        for x, y in zip(one, other):
-            for u, v in zip(x, y):
-                assert np.array_equal(u, v)
-''')
 
-def test_lanes_prune_and_recentre_as_one_thread(device, tmp_path):
-    """CUDA's layout (a block of 8 lanes per point, the points in rounds) keeps and moves the same
-    points as one thread a point, ties included; on CPU through CPU blocks in a process of its own
-    (the flag changes how modules are built)."""
-    if device.startswith("cuda"):
-        ns: dict = {}
-        exec(_LANES_RUNS, ns)
-        one = ns["runs"](device, 1)
-        for lanes in (8, 32):
-            ns["compare"](one, ns["runs"](device, lanes))
-            for x, y in zip(ns["ties"](device, 1), ns["ties"](device, lanes)):
-                assert np.array_equal(x, y)
-        return
-    run_on_cpu_blocks(_LANES_RUNS + textwrap.dedent('''
-        one = runs("cpu", 1)
-        for lanes in (8, 16):
-            compare(one, runs("cpu", lanes))
-            for x, y in zip(ties("cpu", 1), ties("cpu", lanes)):
-                assert np.array_equal(x, y)
-        print("ok")
-    '''), tmp_path)
+def test_pruning_is_the_same_on_every_run(stick, device):
+    """The template's vertex normals (the re-centring's shifts) are summed per vertex in face order:
+    two runs re-centre the same points to the last bit (CUDA's float atomics did not), and the
+    normals are the faces' area-weighted sums."""
+    verts = np.asarray(stick.surface_vertices, np.float32)
+    faces = np.asarray(stick.surface_faces, np.int32)
+    rng = np.random.default_rng(7)
+    base = verts[rng.integers(0, len(verts), 3000)]
+    pts = (base + rng.normal(0.0, 0.01, base.shape)).astype(np.float32)
+    pr = ProximityPruner(verts, faces, np.asarray(stick.heel), capacity=len(pts), config=PruneConfig(), device=device)
+    pr.set_view_origin(np.array([1.0, 3.0, 0.6]))
+    runs = []
+    for _ in range(2):
+        pr(wp.array(pts, dtype=wp.vec3, device=device), wp.array(verts, dtype=wp.vec3, device=device))
+        runs.append([pr.recentred.numpy().copy(), pr.skeleton_input.numpy().copy(), pr.normals.numpy().copy()])
+    for x, y in zip(*runs):
+        assert np.array_equal(x, y)
+    assert runs[0][1].sum() > 1000
+    ref = np.zeros((len(verts), 3))
+    v64 = verts.astype(np.float64)
+    fn = np.cross(v64[faces[:, 1]] - v64[faces[:, 0]], v64[faces[:, 2]] - v64[faces[:, 0]])
+    for c in range(3):
+        np.add.at(ref, faces[:, c], fn)
+    np.testing.assert_allclose(runs[0][2], ref, rtol=1e-4, atol=1e-7)
