@@ -27,7 +27,7 @@ SI_SIZE = 8
 SF_H = wp.constant(0)  # current support radius h, metres
 SF_H0 = wp.constant(1)  # initial support radius h0, metres
 SF_DBB = wp.constant(2)  # bounding-box diagonal of the input, metres
-SF_MOVE_ACC = wp.constant(3)  # sum of sample moves of the current iteration, metres
+SF_MOVE_ACC = wp.constant(3)  # unused (the iteration's moves are summed by l1_commit), kept at 0
 SF_MEAN_MOVE = wp.constant(4)  # mean move of the last iteration, metres
 SF_LO = wp.constant(5)  # bounding box min (5, 6, 7) and max (8, 9, 10)
 SF_HI = wp.constant(8)
@@ -490,6 +490,7 @@ def l1_step(
     mu: float,
     x_new: wp.array(dtype=wp.vec3),
     sigma: wp.array(dtype=float),
+    moves: wp.array(dtype=float),
 ):
     """The fixed-point step of sample i (Huang et al. 2013, eq. 4):
     x_i <- sum_j q_j alpha_ij / sum_j alpha_ij + mu sigma_i sum_i' (x_i - x_i') beta_ii' / sum_i' beta_ii',
@@ -555,6 +556,7 @@ def l1_step(
         return
     if not moving:
         x_new[i] = xi
+        moves[i] = 0.0
         return
     s = directionality(cov)
     sigma[i] = s
@@ -564,22 +566,37 @@ def l1_step(
     if sb > 0.0:
         xn = xn + (mu * s / sb) * sx
     x_new[i] = xn
-    wp.atomic_add(state_f, SF_MOVE_ACC, wp.length(xn - xi))
+    moves[i] = wp.length(xn - xi)  # summed by l1_commit in a fixed order
 
 
 @wp.kernel
 def l1_commit(
     x: wp.array(dtype=wp.vec3),
     x_new: wp.array(dtype=wp.vec3),
+    moves: wp.array(dtype=float),
     state_i: wp.array(dtype=wp.int32),
     state_f: wp.array(dtype=float),
     tolerance: float,
     max_iterations: int,
+    lanes: int,
     cond: wp.array(dtype=wp.int32),
 ):
-    """x <- x_new; thread 0 closes the iteration: mean move, the stage's loop condition."""
+    """x <- x_new; the iteration closed: the mean move (the samples' moves summed in a fixed order:
+    one thread in sample order, or the first block's ``lanes`` threads each its stride and a tile
+    sum; float atomics summed them in the order the threads ran, and a mean at the tolerance could
+    end a stage on one run and not on the next), the stage's loop condition. The launch covers
+    at least one block of ``lanes``."""
     i = wp.tid()
-    x[i] = x_new[i]
+    n = x.shape[0]
+    if i < n:
+        x[i] = x_new[i]
+    if i >= lanes:  # not the first block (every thread of it reaches the tile sum)
+        return
+    total = float(0.0)
+    for k in range(i, n, lanes):
+        total += moves[k]
+    if lanes > 1:
+        total = wp.tile_sum(wp.tile(total))[0]
     if i == 0:
         it = state_i[SI_ITER] + 1
         state_i[SI_ITER] = it
@@ -587,7 +604,7 @@ def l1_commit(
             state_i[SI_STAGES] = state_i[SI_STAGES] + 1
         state_i[SI_TOTAL_ITER] = state_i[SI_TOTAL_ITER] + 1
         nm = wp.max(state_i[SI_NMOVING], 1)
-        mean = state_f[SF_MOVE_ACC] / float(nm)
+        mean = total / float(nm)
         state_f[SF_MEAN_MOVE] = mean
         state_f[SF_MOVE_ACC] = 0.0
         if mean > tolerance and it < max_iterations:

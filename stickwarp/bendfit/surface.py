@@ -585,13 +585,41 @@ def _kabsch_onto(rest: torch.Tensor, target: torch.Tensor, moved_bend: torch.Ten
     return R, cb - R @ ca, moved
 
 
+#: :func:`surface_normals`' vertex -> corner tables on CUDA, by the faces' identity
+_CORNER_TABLES: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _corner_table(faces: torch.Tensor, n_vertices: int) -> torch.Tensor:
+    """(V, K) long: each vertex's corners (index ``k * F + f`` of corner k of face f, in that order:
+    the CPU's ``index_add_`` passes), padded with ``3 F`` (a zero row)."""
+    def make() -> tuple[torch.Tensor, torch.Tensor]:
+        F = faces.shape[0]
+        vert = faces.t().reshape(-1)  # corner k * F + f -> its vertex
+        order = torch.sort(vert, stable=True).indices  # by vertex, corners in increasing order
+        count = torch.bincount(vert, minlength=n_vertices)
+        start = torch.cumsum(count, 0) - count
+        rank = torch.arange(3 * F, device=faces.device) - start[vert[order]]
+        table = torch.full((n_vertices, max(int(count.max()), 1)), 3 * F, dtype=torch.long, device=faces.device)
+        table[vert[order], rank] = order
+        return faces, table
+
+    return _cached(_CORNER_TABLES, (_tensor_key(faces), n_vertices), make, 8)[1]
+
+
 def surface_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """Area-weighted unit vertex normals (V, 3) of a triangle mesh (faces (F, 3) long)."""
+    """Area-weighted unit vertex normals (V, 3) of a triangle mesh (faces (F, 3) long).
+
+    On CUDA each vertex gathers its faces' normals and sums them (a fixed order: the same normals
+    on every run; ``index_add_``'s float atomics summed them in the order the threads ran)."""
     v = vertices
     fn = torch.linalg.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]], dim=-1)
-    n = torch.zeros_like(v)
-    for k in range(3):
-        n.index_add_(0, faces[:, k], fn)
+    if v.is_cuda:
+        corners = torch.cat([fn, fn, fn, fn.new_zeros(1, 3)])
+        n = corners[_corner_table(faces, v.shape[0])].sum(dim=1)
+    else:
+        n = torch.zeros_like(v)
+        for k in range(3):
+            n.index_add_(0, faces[:, k], fn)
     return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)
 
 

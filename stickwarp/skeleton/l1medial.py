@@ -83,6 +83,7 @@ class L1MedialSolver:
         self.branch = wp.zeros(ns, dtype=wp.int32, device=device)
         self.branch_next = wp.zeros(ns, dtype=wp.int32, device=device)
         self.sigma = wp.zeros(ns, dtype=float, device=device)
+        self.moves = wp.zeros(ns, dtype=float, device=device)  # each sample's move in the last iteration
         self.sigma_smooth = wp.zeros(ns, dtype=float, device=device)
         self.state_i = wp.zeros(K.SI_SIZE, dtype=wp.int32, device=device)
         self.state_f = wp.zeros(K.SF_SIZE, dtype=float, device=device)
@@ -100,13 +101,17 @@ class L1MedialSolver:
             block_dim=self.lanes if self.lanes > 1 else None,
             inputs=[self.x, self.active, self.branch, self.sorted_points, self.keys, self._axis, self.state_i,
                     self.state_f, self.lanes, cfg.min_distance_m, cfg.mu],
-            outputs=[self.x_new, self.sigma],
+            outputs=[self.x_new, self.sigma, self.moves],
             device=d,
         )
+        # CUDA: a block of 256 sums the moves (a tile sum); CPU: one thread, in sample order
+        sum_lanes = 1 if wp.get_device(d).is_cpu else 256
         wp.launch(
             K.l1_commit,
-            dim=self.n_samples,
-            inputs=[self.x, self.x_new, self.state_i, self.state_f, cfg.move_tolerance_m, cfg.max_iterations],
+            dim=-(-max(self.n_samples, sum_lanes) // sum_lanes) * sum_lanes,
+            block_dim=sum_lanes if sum_lanes > 1 else None,
+            inputs=[self.x, self.x_new, self.moves, self.state_i, self.state_f, cfg.move_tolerance_m,
+                    cfg.max_iterations, sum_lanes],
             outputs=[self.cond],
             device=d,
         )

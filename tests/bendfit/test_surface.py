@@ -123,6 +123,32 @@ def test_fit_to_a_noisy_one_sided_cloud_with_clutter(device):
     assert float(fit.residual_rms_m) < 0.004
 
 
+def test_surface_normals_against_numpy_and_the_same_on_every_call(device):
+    """Area-weighted vertex normals against numpy's corner sums; on CUDA each vertex gathers its
+    faces' normals in a fixed order (no float atomics): two calls give the same bits. The gather's
+    table lists every vertex's corners in order, padded."""
+    from stickwarp.template import make_stick
+
+    st = make_stick()
+    v = torch.as_tensor(st.surface_vertices, dtype=torch.float64, device=device)
+    f = torch.as_tensor(st.surface_faces, dtype=torch.long, device=device)
+    vn, fn_ = v.cpu().numpy(), f.cpu().numpy()
+    fn = np.cross(vn[fn_[:, 1]] - vn[fn_[:, 0]], vn[fn_[:, 2]] - vn[fn_[:, 0]])
+    ref = np.zeros_like(vn)
+    for k in range(3):
+        np.add.at(ref, fn_[:, k], fn)
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    a, b = S.surface_normals(v, f), S.surface_normals(v, f)
+    assert torch.equal(a, b)
+    np.testing.assert_allclose(a.cpu().numpy(), ref, atol=1e-12)
+    table = S._corner_table(f, v.shape[0]).cpu().numpy()
+    F = len(fn_)
+    for vert in (0, 17, len(vn) - 1):
+        row = table[vert][table[vert] < 3 * F]
+        assert np.array_equal(row, np.flatnonzero(fn_.T.reshape(-1) == vert))
+        assert (table[vert][len(row):] == 3 * F).all()
+
+
 def test_shape_errors_name_the_argument():
     z = torch.zeros(8, dtype=torch.float64)
     with pytest.raises(ValueError, match=r"\(N, 3\) points"):
