@@ -1,0 +1,57 @@
+"""Two runs of the pipeline on the same generated shot and device: do their bend.csv rows agree to
+the last digit (#7: "two runs with the same inputs and seed on the same device give identical
+bend.csv")? Prints one JSON line: rows equal, the first differing frame, the largest angle
+difference (deg) and the status rows that differ.
+    python perf/device/determinism_check.py [--device cuda] [--frames 16] [--shot slap] [--seed 0]"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.pipeline import _generated, _quiet_config  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--device", default="cuda")
+    ap.add_argument("--frames", type=int, default=16)
+    ap.add_argument("--shot", default="slap")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--root", type=Path, default=None)
+    args = ap.parse_args()
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_ERROR
+    from stickwarp.pipeline import run_shot
+
+    root = args.root or Path(tempfile.mkdtemp())
+    _, shot_dir, _ = _generated(args.shot, args.seed, args.frames, args.device, root)
+    rows = []
+    for k in range(2):
+        out = root / f"determinism_run{k}"
+        run_shot(shot_dir, out, device=args.device, config=_quiet_config())
+        with open(out / "bend.csv", newline="") as fh:
+            rows.append(list(csv.DictReader(fh)))
+    a, b = rows
+    differ = [i for i, (x, y) in enumerate(zip(a, b)) if x != y]
+    worst = 0.0
+    for x, y in zip(a, b):
+        for key in ("angle_A_B_deg", "angle_A_C_deg"):
+            try:
+                worst = max(worst, abs(float(x[key]) - float(y[key])))
+            except ValueError:
+                pass
+    print(json.dumps({"device": args.device, "frames": len(a), "rows_equal": len(a) - len(differ),
+                      "first_differing_frame": differ[0] if differ else None, "max_angle_diff_deg": worst,
+                      "status_differs": [i for i in differ if a[i]["status"] != b[i]["status"]]}))
+
+
+if __name__ == "__main__":
+    main()
