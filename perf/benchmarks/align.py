@@ -48,18 +48,19 @@ def _blob(n: int, radius_m: float, seed: int = 0) -> np.ndarray:
 
 def _stick_view(n_points: int, seed: int = 0):
     """The default template (vertices, outward normals) and a one-sided, noisy, posed view of it."""
-    import open3d as o3d
     from scipy.spatial.transform import Rotation
 
     from stickwarp.template import make_stick
 
     tpl = make_stick()
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(tpl.surface_vertices, np.float64)),
-                                     o3d.utility.Vector3iVector(np.asarray(tpl.surface_faces, np.int32)))
-    mesh.compute_vertex_normals()
     rng = np.random.default_rng(seed)
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    v, f = np.asarray(tpl.surface_vertices, np.float64), np.asarray(tpl.surface_faces, np.int64)
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    # area-weighted vertex normals (as Open3D's compute_vertex_normals; no Open3D needed here)
+    vertex_normals = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(vertex_normals, f[:, c], cross)
+    vertex_normals /= np.linalg.norm(vertex_normals, axis=1, keepdims=True)
     area = np.linalg.norm(cross, axis=1)
     pick = rng.choice(len(f), 20 * n_points, p=area / area.sum())
     w = rng.dirichlet([1.0, 1.0, 1.0], len(pick))
@@ -74,9 +75,7 @@ def _stick_view(n_points: int, seed: int = 0):
     T[:3, 3] = [0.5, 1.0, 0.3]
     cloud = (p @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
     viewpoint = T[:3, :3] @ viewpoint_template + T[:3, 3]
-    V = np.asarray(mesh.vertices, np.float32)
-    VN = np.asarray(mesh.vertex_normals, np.float32)
-    return V, VN, cloud, viewpoint
+    return v.astype(np.float32), vertex_normals.astype(np.float32), cloud, viewpoint
 
 
 @benchmark("align.fpfh")
