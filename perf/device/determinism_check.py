@@ -1,12 +1,15 @@
 """Two runs of the pipeline on the same generated shot and device: do their bend.csv rows agree to
 the last digit (#7: "two runs with the same inputs and seed on the same device give identical
 bend.csv")? Prints one JSON line: rows equal, the first differing frame, the largest angle
-difference (deg) and the status rows that differ.
-    python perf/device/determinism_check.py [--device cuda] [--frames 16] [--shot slap] [--seed 0]"""
+difference (deg) and the status rows that differ; with ``--stage-data`` the runs write each frame's
+stage arrays and the line also names, for the first frames, the arrays that differ (largest absolute
+difference): where the two runs part.
+    python perf/device/determinism_check.py [--device cuda] [--frames 16] [--shot slap] [--seed 0] [--stage-data]"""
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import sys
 import tempfile
@@ -25,6 +28,7 @@ def main() -> None:
     ap.add_argument("--shot", default="slap")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--root", type=Path, default=None)
+    ap.add_argument("--stage-data", action="store_true", help="write and compare the frames' stage arrays")
     args = ap.parse_args()
     import warp as wp
 
@@ -36,7 +40,10 @@ def main() -> None:
     rows = []
     for k in range(2):
         out = root / f"determinism_run{k}"
-        run_shot(shot_dir, out, device=args.device, config=_quiet_config())
+        cfg = _quiet_config()
+        if args.stage_data:
+            cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, write_stage_data=True))
+        run_shot(shot_dir, out, device=args.device, config=cfg)
         with open(out / "bend.csv", newline="") as fh:
             rows.append(list(csv.DictReader(fh)))
     a, b = rows
@@ -48,9 +55,21 @@ def main() -> None:
                 worst = max(worst, abs(float(x[key]) - float(y[key])))
             except ValueError:
                 pass
-    print(json.dumps({"device": args.device, "frames": len(a), "rows_equal": len(a) - len(differ),
-                      "first_differing_frame": differ[0] if differ else None, "max_angle_diff_deg": worst,
-                      "status_differs": [i for i in differ if a[i]["status"] != b[i]["status"]]}))
+    report = {"device": args.device, "frames": len(a), "rows_equal": len(a) - len(differ),
+              "first_differing_frame": differ[0] if differ else None, "max_angle_diff_deg": worst,
+              "status_differs": [i for i in differ if a[i]["status"] != b[i]["status"]]}
+    if args.stage_data:
+        import numpy as np
+
+        arrays = {}
+        for i in range(min(3, len(a))):
+            name = f"{i:06d}.npz"
+            x, y = np.load(root / "determinism_run0" / "frames" / name), np.load(root / "determinism_run1" / "frames" / name)
+            arrays[i] = {k: (float(np.abs(x[k].astype(float) - y[k].astype(float)).max()) if x[k].shape == y[k].shape
+                             else "shape " + str(x[k].shape) + " " + str(y[k].shape))
+                         for k in x.files if not np.array_equal(x[k], y[k])}
+        report["differing_arrays"] = arrays
+    print(json.dumps(report))
 
 
 if __name__ == "__main__":
