@@ -29,6 +29,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--root", type=Path, default=None)
     ap.add_argument("--stage-data", action="store_true", help="write and compare the frames' stage arrays")
+    ap.add_argument("--inside", action="store_true",
+                    help="also record every tensor of the frame's data after each stage of the first frames and "
+                         "name, per stage, those that differ between the runs (where they part, inside a frame)")
     args = ap.parse_args()
     import warp as wp
 
@@ -38,7 +41,27 @@ def main() -> None:
     root = args.root or Path(tempfile.mkdtemp())
     _, shot_dir, _ = _generated(args.shot, args.seed, args.frames, args.device, root)
     rows = []
+    records: list[dict] = []
+    if args.inside:
+        import torch
+
+        from stickwarp.pipeline import stages as ST
+
+        def wrap(name):
+            inner = getattr(ST.Pipeline, name)
+
+            def run(self, frame, *a, **k):
+                inner(self, frame, *a, **k)
+                if frame.index < 3:
+                    records[-1][(frame.index, name)] = {
+                        key: v.detach().to("cpu", copy=True) for key, v in frame.data.items()
+                        if isinstance(v, torch.Tensor)}
+            setattr(ST.Pipeline, name, run)
+
+        for name in ("_motion", "_align", "_skeleton", "_curve", "_fem", "_measure"):
+            wrap(name)
     for k in range(2):
+        records.append({})
         out = root / f"determinism_run{k}"
         cfg = _quiet_config()
         if args.stage_data:
@@ -69,6 +92,19 @@ def main() -> None:
                              else "shape " + str(x[k].shape) + " " + str(y[k].shape))
                          for k in x.files if not np.array_equal(x[k], y[k])}
         report["differing_arrays"] = arrays
+    if args.inside:
+        inside = {}
+        for key in records[0]:
+            x, y = records[0][key], records[1].get(key, {})
+            bad = {}
+            for name, t in x.items():
+                u = y.get(name)
+                if u is None or u.shape != t.shape:
+                    bad[name] = "missing or shape"
+                elif not torch.equal(t, u):
+                    bad[name] = float((t.double() - u.double()).abs().max())
+            inside[f"frame {key[0]} after {key[1]}"] = bad
+        report["inside"] = inside
     print(json.dumps(report))
 
 
