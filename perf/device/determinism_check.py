@@ -45,23 +45,65 @@ def main() -> None:
     if args.inside:
         import torch
 
+        from stickwarp.bendfit.stage import BendFitStage
+        from stickwarp.pipeline import refine as RF
         from stickwarp.pipeline import stages as ST
+        from stickwarp.skeleton.stage import SkeletonStage
 
-        def wrap(name):
-            inner = getattr(ST.Pipeline, name)
+        calls = {"n": 0}
 
-            def run(self, frame, *a, **k):
-                inner(self, frame, *a, **k)
-                if frame.index < 3:
-                    records[-1][(frame.index, name)] = {
-                        key: v.detach().to("cpu", copy=True) for key, v in frame.data.items()
-                        if isinstance(v, torch.Tensor)}
-            setattr(ST.Pipeline, name, run)
+        def grab(x, out, prefix, depth=0):
+            """Copies of the tensors (and Warp arrays) in x: a tensor, a sequence, or an object's
+            attributes (two levels)."""
+            if isinstance(x, torch.Tensor):
+                out[prefix] = x.detach().to("cpu", copy=True)
+            elif isinstance(x, wp.array):
+                out[prefix] = torch.from_numpy(x.numpy().copy())
+            elif isinstance(x, (tuple, list)) and depth < 3:
+                for i, v in enumerate(x):
+                    grab(v, out, f"{prefix}[{i}]", depth + 1)
+            elif hasattr(x, "__dict__") and depth < 2 and type(x).__module__.startswith("stickwarp"):
+                for key, v in vars(x).items():
+                    grab(v, out, f"{prefix}.{key}", depth + 1)
 
-        for name in ("_motion", "_align", "_skeleton", "_curve", "_fem", "_measure"):
-            wrap(name)
+        def wrap(owner, name, label, frame_arg):
+            inner = getattr(owner, name)
+
+            def run(*a, **k):
+                result = inner(*a, **k)
+                frame = a[1] if frame_arg else None
+                index = frame.index if frame is not None else current["frame"]
+                if index < 3:
+                    rec = {}
+                    if frame is not None:
+                        for key, v in frame.data.items():
+                            grab(v, rec, f"data.{key}")
+                    else:
+                        grab(result, rec, "out")
+                    calls["n"] += 1
+                    records[-1][(index, calls["n"], label)] = rec
+                return result
+            setattr(owner, name, run)
+
+        current = {"frame": 0}
+        stage_names = ("_motion", "_align", "_skeleton", "_curve", "_fem", "_measure")
+        for name in stage_names:
+            inner_stage = getattr(ST.Pipeline, name)
+
+            def staged(self, frame, *a, _inner=inner_stage, **k):
+                current["frame"] = frame.index
+                return _inner(self, frame, *a, **k)
+            setattr(ST.Pipeline, name, staged)
+            wrap(ST.Pipeline, name, "after " + name, True)
+        # the calls inside the stages, in order
+        wrap(SkeletonStage, "run", "skeleton.run", False)
+        wrap(BendFitStage, "run", "curve.run", False)
+        wrap(ST.Pipeline, "skin", "skin", False)
+        wrap(RF, "refine_visible", "refine_visible", False)
     for k in range(2):
         records.append({})
+        if args.inside:
+            calls["n"] = 0
         out = root / f"determinism_run{k}"
         cfg = _quiet_config()
         if args.stage_data:
@@ -93,18 +135,22 @@ def main() -> None:
                          for k in x.files if not np.array_equal(x[k], y[k])}
         report["differing_arrays"] = arrays
     if args.inside:
+        # the first record (frame, call, label) whose tensors differ, and what differs there
         inside = {}
-        for key in records[0]:
+        for key in sorted(records[0]):
             x, y = records[0][key], records[1].get(key, {})
             bad = {}
             for name, t in x.items():
                 u = y.get(name)
-                if u is None or u.shape != t.shape:
+                if u is None or u.shape != t.shape or u.dtype != t.dtype:
                     bad[name] = "missing or shape"
-                elif not torch.equal(t, u):
+                elif not torch.equal(t, u) and not (t.is_floating_point() and torch.equal(t.isnan(), u.isnan())
+                                                   and torch.equal(t.nan_to_num(), u.nan_to_num())):
                     bad[name] = float((t.double() - u.double()).abs().max())
-            inside[f"frame {key[0]} after {key[1]}"] = bad
-        report["inside"] = inside
+            inside[f"frame {key[0]} call {key[1]} {key[2]}"] = bad
+        first = next((k for k, v in inside.items() if v), None)
+        report["inside_first_differing"] = first
+        report["inside"] = {k: dict(list(v.items())[:12]) for k, v in inside.items()}
     print(json.dumps(report))
 
 
