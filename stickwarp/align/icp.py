@@ -20,11 +20,14 @@ from stickwarp.kernels import align as K
 
 __all__ = ["ICP", "ICPResult", "icp"]
 
-# CUDA block size of the solve. (32 threads a source point's search, each testing a share of the
-# candidates, made it slower on the H200: 4.4 -> 5.9 ms a 30-iteration run; the grid walk they all
-# repeat is the cost, 2026-12-21.)
+# CUDA block size of the solve.
 ICP_SOLVE_LANES = 256
-ICP_SEARCH_LANES = 8  # threads per correspondence search on CUDA (see kernels.align.icp_nearest)
+# Threads per correspondence search on CUDA (see kernels.align.icp_nearest): 8, an octant of the
+# search's box each, which splits the grid walk itself. (32 threads each testing a share of the
+# candidates of one walk made it slower on the H200, 4.4 -> 5.9 ms a 30-iteration run, 2026-12-21;
+# the octants: the pipeline's icp_correspond 77 -> 36 us a launch on the H100, 8 octants x 4 shares
+# slower again, 2026-12-25.)
+ICP_SEARCH_LANES = 8
 
 _METHODS = {"point_to_point": K.ICP_POINT_TO_POINT, "point_to_plane": K.ICP_POINT_TO_PLANE}
 
