@@ -1,13 +1,12 @@
 """Hash-grid queries split between the lanes of a block (device functions only).
 
-One thread per query walks its cells and their points one load after the other: with ~10-300
-candidates a query, the warp waits on its longest walk (ICP's search: ~75 us a launch on the H100
-for 2,700 queries; the skeleton's pruning and re-centring ~72 us for 2,000). Split between 8
-lanes, each lane walks one octant of the query's box, or every lane the whole box and tests one
-candidate in 8 (a box within a cell or two, whose octants would share their cells), or both with
-more lanes; the caller then combines the lanes with a tile reduction whose result does not
-depend on the order of the candidates (a nearest with ties to the lower index, an any), so the
-lanes find what one thread finds.
+One thread per query walks its cells and their points one load after the other, and a warp waits
+on its longest walk (ICP's search: ~75 us a launch on the H100 for 2,700 queries). Split between 8
+lanes, each lane walks one octant of the query's box (and with more lanes each tests a share of its
+octant's candidates); the caller combines the lanes with a tile reduction whose result does not
+depend on the order of the candidates (a nearest with ties to the lower index), so the lanes find
+what one thread finds. (The skeleton's pruning and re-centring searches, so split, gained nothing
+on the H100, 2026-12-25: they stay one thread a point.)
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ SI_SIZE = 8
 SF_H = wp.constant(0)  # current support radius h, metres
 SF_H0 = wp.constant(1)  # initial support radius h0, metres
 SF_DBB = wp.constant(2)  # bounding-box diagonal of the input, metres
-SF_MOVE_ACC = wp.constant(3)  # unused (the iteration's moves are summed by l1_commit), kept at 0
+# slot 3: free (it held the iteration's summed moves, now summed by l1_commit from moves[])
 SF_MEAN_MOVE = wp.constant(4)  # mean move of the last iteration, metres
 SF_LO = wp.constant(5)  # bounding box min (5, 6, 7) and max (8, 9, 10)
 SF_HI = wp.constant(8)
@@ -403,7 +403,6 @@ def l1_params(
     state_f[SF_DBB] = dbb
     state_f[SF_H0] = h0
     state_f[SF_H] = h0
-    state_f[SF_MOVE_ACC] = 0.0
     state_f[SF_MEAN_MOVE] = 0.0
     ns = wp.min(n_samples_max, n)
     if n < min_points:
@@ -606,7 +605,6 @@ def l1_commit(
         nm = wp.max(state_i[SI_NMOVING], 1)
         mean = total / float(nm)
         state_f[SF_MEAN_MOVE] = mean
-        state_f[SF_MOVE_ACC] = 0.0
         if mean > tolerance and it < max_iterations:
             cond[0] = 1
         else:
@@ -711,7 +709,6 @@ def l1_stage_begin(
         state_i[SI_NMOVING] = nm
         state_i[SI_NMOVING_NEXT] = 0
         state_i[SI_ITER] = 0
-        state_f[SF_MOVE_ACC] = 0.0
         if nm > 0:
             state_f[SF_H] = state_f[SF_H] + h_step_fraction * state_f[SF_H0]
             cond[0] = 1

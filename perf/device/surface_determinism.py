@@ -50,8 +50,6 @@ def main() -> None:
 
         def wrapped(*a, _inner=inner, _name=name, **k):
             result = _inner(*a, **k)
-            if isinstance(result, (list, tuple)) and result and not isinstance(result[0], torch.Tensor):
-                result = list(result)  # a generator's items
             rec = {}
             _tensors(result, rec, _name)
             calls.append((_name, rec))
