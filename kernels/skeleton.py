@@ -755,15 +755,15 @@ def polyline_bins(
     heel_margin: float,
     max_lateral: float,
     n_bins: int,
-    bin_sum: wp.array(dtype=wp.vec3),
-    bin_u: wp.array(dtype=float),
-    bin_count: wp.array(dtype=wp.int32),
     sample_bin: wp.array(dtype=wp.int32),
+    sample_u: wp.array(dtype=float),
 ):
-    """Orders the shaft's skeleton samples along the butt -> heel chord: bin b of n_bins over
-    u = (x - butt).d / L in [0, (L - heel_margin) / L]; the blade (beyond) and far samples are left out."""
+    """Orders the shaft's skeleton samples along the butt -> heel chord: each sample's bin b of
+    n_bins over u = (x - butt).d / L in [0, (L - heel_margin) / L] (-1: the blade beyond, or far) and
+    its u; :func:`polyline_bin_sums` sums the bins."""
     i = wp.tid()
     sample_bin[i] = -1
+    sample_u[i] = 0.0
     if active[i] == 0:
         return
     if branch_only != 0 and fixed[i] == 0:
@@ -781,39 +781,69 @@ def polyline_bins(
     u = along / length
     if u < 0.0 or u >= umax or lateral > max_lateral:
         return
-    b = wp.min(int(u / umax * float(n_bins)), n_bins - 1)
-    sample_bin[i] = b
-    wp.atomic_add(bin_sum, b, x[i])
-    wp.atomic_add(bin_u, b, u)
-    wp.atomic_add(bin_count, b, 1)
+    sample_bin[i] = wp.min(int(u / umax * float(n_bins)), n_bins - 1)
+    sample_u[i] = u
 
 
 @wp.kernel
-def polyline_spread(
+def polyline_bin_sums(
     x: wp.array(dtype=wp.vec3),
     sample_bin: wp.array(dtype=wp.int32),
-    bin_sum: wp.array(dtype=wp.vec3),
-    bin_count: wp.array(dtype=wp.int32),
+    sample_u: wp.array(dtype=float),
     anchors: wp.array(dtype=wp.vec3),
-    spread: wp.array(dtype=float),
+    lanes: int,
+    bin_sum: wp.array(dtype=wp.vec3),
+    bin_u: wp.array(dtype=float),
+    bin_count: wp.array(dtype=wp.int32),
+    bin_spread: wp.array(dtype=wp.vec2),
 ):
-    """Sum of squared distances of the binned samples to their bin's mean across the chord (the
-    skeleton residual: how thin the skeleton is; the spread along the chord inside a bin is left out)."""
-    i = wp.tid()
-    b = sample_bin[i]
-    if b < 0:
-        return
+    """Bin b's sums of positions and chord parameters, its count, and the squared distances of its
+    samples to its mean across the chord (the skeleton residual's parts), summed in a fixed order:
+    a block of ``lanes`` threads a bin, each its stride of the samples, and tile sums (one thread
+    a bin: sample order). Float atomics summed them in the order the threads ran, so two CUDA runs
+    parted in the last bits here."""
+    t = wp.tid()
+    b = t / lanes
+    lane = t - b * lanes
+    n = x.shape[0]
+    s = wp.vec4(0.0)
+    cnt = int(0)
+    for k in range(lane, n, lanes):
+        if sample_bin[k] == b:
+            p = x[k]
+            s += wp.vec4(p[0], p[1], p[2], sample_u[k])
+            cnt += 1
+    if lanes > 1:
+        s = wp.tile_sum(wp.tile(s, preserve_type=True))[0]
+        cnt = wp.tile_sum(wp.tile(cnt))[0]
+    total = wp.vec3(s[0], s[1], s[2])
     d = wp.normalize(anchors[1] - anchors[0])
-    dv = x[i] - bin_sum[b] / float(bin_count[b])
-    dv = dv - wp.dot(dv, d) * d
-    wp.atomic_add(spread, 0, wp.length_sq(dv))
-    wp.atomic_add(spread, 1, 1.0)
+    spread = float(0.0)
+    if cnt > 0:
+        mean = total / float(cnt)
+        for k in range(lane, n, lanes):
+            if sample_bin[k] == b:
+                dv = x[k] - mean
+                dv = dv - wp.dot(dv, d) * d
+                spread += wp.length_sq(dv)
+    if lanes > 1:
+        spread = wp.tile_sum(wp.tile(spread))[0]
+    if lane == 0:
+        bin_sum[b] = total
+        bin_u[b] = s[3]
+        bin_count[b] = cnt
+        bin_spread[b] = wp.vec2(spread, float(cnt))
 
 
 @wp.kernel
-def polyline_residual(spread: wp.array(dtype=float)):
-    """spread[2] = sqrt(spread[0] / spread[1]): the RMS of :func:`polyline_spread`."""
-    spread[2] = wp.sqrt(spread[0] / wp.max(spread[1], 1.0))
+def polyline_residual(bin_spread: wp.array(dtype=wp.vec2), spread: wp.array(dtype=float)):
+    """spread = (sum of squares, count, RMS) over the bins' :func:`polyline_bin_sums` parts, in bin order."""
+    total = wp.vec2(0.0)
+    for b in range(bin_spread.shape[0]):
+        total += bin_spread[b]
+    spread[0] = total[0]
+    spread[1] = total[1]
+    spread[2] = wp.sqrt(total[0] / wp.max(total[1], 1.0))
 
 
 @wp.func

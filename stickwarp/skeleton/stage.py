@@ -129,6 +129,10 @@ class SkeletonStage:
         self.bin_u = wp.zeros(nb, dtype=float, device=device)
         self.bin_count = wp.zeros(nb, dtype=wp.int32, device=device)
         self.sample_bin = wp.zeros(cfg.l1.n_samples, dtype=wp.int32, device=device)
+        self.sample_u = wp.zeros(cfg.l1.n_samples, dtype=float, device=device)
+        self.bin_spread = wp.zeros(nb, dtype=wp.vec2, device=device)
+        # CUDA: a block of 64 threads sums a bin (tile sums); CPU: one thread a bin, in sample order
+        self.bin_lanes = 1 if wp.get_device(device).is_cpu else 64
         self.spread = wp.zeros(3, dtype=float, device=device)
         self._make_views()
 
@@ -224,21 +228,18 @@ class SkeletonStage:
         wp.launch(K.anchor_points, dim=2, inputs=[vertices, self.anchor_index, self.anchor_weight], outputs=[self.anchors, self.axis], device=d)
         self.pruner.launch(self.points_buf, vertices, build_grid=build_grid)
         self.solver(self.pruner.recentred, self.pruner.skeleton_input, self.axis)
-        self.bin_sum.zero_()
-        self.bin_u.zero_()
-        self.bin_count.zero_()
-        self.spread.zero_()
         pl = cfg.polyline
         wp.launch(
             K.polyline_bins, dim=cfg.l1.n_samples,
             inputs=[self.solver.x, self.solver.active, self.solver.branch, self.anchors, int(pl.branch_only),
                     pl.heel_margin_m, pl.max_lateral_m, pl.n_bins],
-            outputs=[self.bin_sum, self.bin_u, self.bin_count, self.sample_bin], device=d,
+            outputs=[self.sample_bin, self.sample_u], device=d,
         )
-        wp.launch(K.polyline_spread, dim=cfg.l1.n_samples,
-                  inputs=[self.solver.x, self.sample_bin, self.bin_sum, self.bin_count, self.anchors],
-                  outputs=[self.spread], device=d)
-        wp.launch(K.polyline_residual, dim=1, inputs=[self.spread], device=d)
+        lanes = self.bin_lanes
+        wp.launch(K.polyline_bin_sums, dim=pl.n_bins * lanes, block_dim=lanes if lanes > 1 else None,
+                  inputs=[self.solver.x, self.sample_bin, self.sample_u, self.anchors, lanes],
+                  outputs=[self.bin_sum, self.bin_u, self.bin_count, self.bin_spread], device=d)
+        wp.launch(K.polyline_residual, dim=1, inputs=[self.bin_spread], outputs=[self.spread], device=d)
 
     def __call__(self, frame: Any) -> Any:
         """Fills ``frame.pruned``, ``frame.skeleton`` and ``frame.quality`` from ``frame.cloud`` and
