@@ -172,10 +172,16 @@ def fem_element_forces_kernel(
     rotation: wp.array(dtype=wp.mat33),
     rhs: wp.array(dtype=wp.vec3),
     diag: wp.array(dtype=wp.mat33),
+    ordered: int,
+    rhs_parts: wp.array(dtype=wp.vec3),
+    diag_parts: wp.array(dtype=wp.mat33),
 ):
     """Per element at ``x``: ``R = polar(F)`` (stored), the elastic force
     ``-R K_e (R^T x_e - X_e) = -V R sigma(R^T F - I) g_a`` added to ``rhs`` (the Newton-form
-    residual), and the diagonal blocks ``R K_aa R^T`` added to ``diag`` (block-Jacobi)."""
+    residual), and the diagonal blocks ``R K_aa R^T`` added to ``diag`` (block-Jacobi).
+    ``ordered``: stored per corner in ``rhs_parts[4 e + a]``, ``diag_parts[4 e + a]`` instead, for
+    :func:`fem_node_terms_kernel` to sum per node in a fixed order (float atomics on CUDA sum in
+    the order the threads run: two runs differ in the last bits)."""
     e = wp.tid()
     t = tets[e]
     Di = Dm_inv[e]
@@ -191,9 +197,13 @@ def fem_element_forces_kernel(
     P = R * element_stress(Rt * F - I3, mu, lam)
     for a in range(4):
         ga = shape_gradient(Di, a)
-        wp.atomic_add(rhs, t[a], -V * (P * ga))
         Kaa = V * (mu * wp.dot(ga, ga) * I3 + mu * wp.outer(ga, ga) + lam * wp.outer(ga, ga))
-        wp.atomic_add(diag, t[a], R * Kaa * Rt)
+        if ordered != 0:
+            rhs_parts[4 * e + a] = -V * (P * ga)
+            diag_parts[4 * e + a] = R * Kaa * Rt
+        else:
+            wp.atomic_add(rhs, t[a], -V * (P * ga))
+            wp.atomic_add(diag, t[a], R * Kaa * Rt)
 
 
 @wp.kernel
@@ -285,10 +295,14 @@ def fem_constraint_forces_kernel(
     targets: wp.array(dtype=wp.vec3),
     rhs: wp.array(dtype=wp.vec3),
     diag: wp.array(dtype=wp.mat33),
+    ordered: int,
+    part_base: int,
+    rhs_parts: wp.array(dtype=wp.vec3),
+    diag_parts: wp.array(dtype=wp.mat33),
 ):
     """Penalty ``k/2 (p - t)^T P (p - t)`` of one embedded point ``p = sum_a w_a x_a`` (``P = I``
     for a point, ``n n^T`` for a constraint along one direction only): force ``-k w_a P (p - t)``,
-    diagonal blocks ``k w_a^2 P``."""
+    diagonal blocks ``k w_a^2 P``; ``ordered``: stored at ``part_base + 4 s + a`` (as the elements')."""
     s = wp.tid()
     n = con_nodes[s]
     w = con_bary[s]
@@ -296,20 +310,40 @@ def fem_constraint_forces_kernel(
     P = con_proj[s]
     d = P * wp.vec3(embed_d(x, n, w) - wp.vec3d(targets[s]))
     for a in range(4):
-        wp.atomic_add(rhs, n[a], -(k * w[a]) * d)
-        wp.atomic_add(diag, n[a], (k * w[a] * w[a]) * P)
+        if ordered != 0:
+            rhs_parts[part_base + 4 * s + a] = -(k * w[a]) * d
+            diag_parts[part_base + 4 * s + a] = (k * w[a] * w[a]) * P
+        else:
+            wp.atomic_add(rhs, n[a], -(k * w[a]) * d)
+            wp.atomic_add(diag, n[a], (k * w[a] * w[a]) * P)
 
 
 @wp.kernel
 def fem_node_terms_kernel(
     proximal: wp.array(dtype=float),
     f_ext: wp.array(dtype=wp.vec3),
+    ordered: int,
+    gather_start: wp.array(dtype=int),
+    gather_slot: wp.array(dtype=int),
+    rhs_parts: wp.array(dtype=wp.vec3),
+    diag_parts: wp.array(dtype=wp.mat33),
     rhs: wp.array(dtype=wp.vec3),
     diag: wp.array(dtype=wp.mat33),
 ):
     """Proximal term ``alpha/2 |x - x_k|^2`` (no force at ``x_k``: no bias at the solution) and the
-    external loads."""
+    external loads; ``ordered``: first node ``i``'s element and constraint parts summed in the
+    order ``gather_slot[gather_start[i]:gather_start[i + 1]]`` (the elements', then the
+    constraints', each in index order: the order of the CPU's atomics, hence its bits)."""
     i = wp.tid()
+    if ordered != 0:
+        f = wp.vec3(0.0)
+        D = wp.mat33(0.0)
+        for m in range(gather_start[i], gather_start[i + 1]):
+            j = gather_slot[m]
+            f = f + rhs_parts[j]
+            D = D + diag_parts[j]
+        rhs[i] = f
+        diag[i] = D
     diag[i] = diag[i] + proximal[i] * wp.identity(n=3, dtype=float)  # diag is not differentiated
     wp.atomic_add(rhs, i, f_ext[i])
 
@@ -795,9 +829,13 @@ def fem_coarse_element_kernel(
     offset: wp.array(dtype=wp.vec3d),
     coarse_diag: wp.array(dtype=mat66d),
     coarse_off: wp.array(dtype=mat66d),
+    ordered: int,
+    parts: wp.array(dtype=mat66d),
 ):
     """Element ``e``'s part of ``P^T (R K_e R^T) P``: with ``eps_m`` the rotated strain of coarse mode
-    ``m``, the bilinear form is ``V eps_m^T W eps_n`` (the same as ``fem_element_matvec_kernel``)."""
+    ``m``, the bilinear form is ``V eps_m^T W eps_n`` (the same as ``fem_element_matvec_kernel``).
+    ``ordered``: its three blocks (diagonal of its first slice, of the next, off-diagonal) stored
+    in ``parts[3 e + 0..2]`` for :func:`fem_coarse_gather_kernel` instead of float atomics."""
     e = wp.tid()
     t = tets[e]
     Di = Dm_inv[e]
@@ -823,11 +861,18 @@ def fem_coarse_element_kernel(
     Rt = wp.transpose(wp.mat33d(rotation[e]))
     E0 = rigid_strains(Rt, s0, M0)
     WE0 = W * wp.transpose(E0)
-    wp.atomic_add(coarse_diag, j0, E0 * WE0)
+    if ordered != 0:
+        parts[3 * e] = E0 * WE0
+    else:
+        wp.atomic_add(coarse_diag, j0, E0 * WE0)
     if spans == 1:
         E1 = rigid_strains(Rt, s1, M1)
-        wp.atomic_add(coarse_diag, j0 + 1, E1 * (W * wp.transpose(E1)))
-        wp.atomic_add(coarse_off, j0, E1 * WE0)
+        if ordered != 0:
+            parts[3 * e + 1] = E1 * (W * wp.transpose(E1))
+            parts[3 * e + 2] = E1 * WE0
+        else:
+            wp.atomic_add(coarse_diag, j0 + 1, E1 * (W * wp.transpose(E1)))
+            wp.atomic_add(coarse_off, j0, E1 * WE0)
 
 
 @wp.kernel
@@ -840,8 +885,12 @@ def fem_coarse_constraint_kernel(
     offset: wp.array(dtype=wp.vec3d),
     coarse_diag: wp.array(dtype=mat66d),
     coarse_off: wp.array(dtype=mat66d),
+    ordered: int,
+    part_base: int,
+    parts: wp.array(dtype=mat66d),
 ):
-    """Penalty part ``k psi_J^T P psi_J'`` with ``psi_J = sum_{a in J} w_a Phi_a``."""
+    """Penalty part ``k psi_J^T P psi_J'`` with ``psi_J = sum_{a in J} w_a Phi_a`` (``ordered``: in
+    ``parts[part_base + 3 s + 0..2]``, as the elements')."""
     s = wp.tid()
     n = con_nodes[s]
     w = con_bary[s]
@@ -858,10 +907,17 @@ def fem_coarse_constraint_kernel(
             spans = 1
     P = wp.float64(con_stiffness[s]) * wp.mat33d(con_proj[s])
     Ppsi0 = P * psi0
-    wp.atomic_add(coarse_diag, j0, wp.transpose(psi0) * Ppsi0)
+    if ordered != 0:
+        parts[part_base + 3 * s] = wp.transpose(psi0) * Ppsi0
+    else:
+        wp.atomic_add(coarse_diag, j0, wp.transpose(psi0) * Ppsi0)
     if spans == 1:
-        wp.atomic_add(coarse_diag, j0 + 1, wp.transpose(psi1) * (P * psi1))
-        wp.atomic_add(coarse_off, j0, wp.transpose(psi1) * Ppsi0)
+        if ordered != 0:
+            parts[part_base + 3 * s + 1] = wp.transpose(psi1) * (P * psi1)
+            parts[part_base + 3 * s + 2] = wp.transpose(psi1) * Ppsi0
+        else:
+            wp.atomic_add(coarse_diag, j0 + 1, wp.transpose(psi1) * (P * psi1))
+            wp.atomic_add(coarse_off, j0, wp.transpose(psi1) * Ppsi0)
 
 
 @wp.kernel
@@ -870,13 +926,49 @@ def fem_coarse_node_kernel(
     aggregate: wp.array(dtype=int),
     offset: wp.array(dtype=wp.vec3d),
     coarse_diag: wp.array(dtype=mat66d),
+    ordered: int,
+    part_base: int,
+    parts: wp.array(dtype=mat66d),
 ):
-    """Proximal part ``alpha_i Phi_i^T Phi_i``."""
+    """Proximal part ``alpha_i Phi_i^T Phi_i`` (``ordered``: in ``parts[part_base + i]``)."""
     i = wp.tid()
     a = proximal[i]
     if a != 0.0:
         Phi = rigid_basis(offset[i])
-        wp.atomic_add(coarse_diag, aggregate[i], wp.float64(a) * (wp.transpose(Phi) * Phi))
+        if ordered != 0:
+            parts[part_base + i] = wp.float64(a) * (wp.transpose(Phi) * Phi)
+        else:
+            wp.atomic_add(coarse_diag, aggregate[i], wp.float64(a) * (wp.transpose(Phi) * Phi))
+
+
+@wp.kernel
+def fem_coarse_gather_kernel(
+    parts: wp.array(dtype=mat66d),
+    start: wp.array(dtype=int),
+    slot: wp.array(dtype=int),
+    num_slices: int,
+    lanes: int,
+    coarse_diag: wp.array(dtype=mat66d),
+    coarse_off: wp.array(dtype=mat66d),
+):
+    """The coarse matrix's blocks from the element, penalty and proximal kernels' ``parts`` in a fixed
+    order: block ``b`` (diagonal block ``b``; from ``num_slices`` on, off-diagonal block
+    ``b - num_slices``) sums the parts ``slot[start[b]:start[b + 1]]`` by a block of ``lanes`` threads
+    (each its stride, then a tile sum) or one thread (the list's order: the CPU atomics', hence its
+    bits)."""
+    t = wp.tid()
+    b = t / lanes
+    lane = t - b * lanes
+    acc = mat66d()
+    for m in range(start[b] + lane, start[b + 1], lanes):
+        acc = acc + parts[slot[m]]
+    if lanes > 1:
+        acc = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
+    if lane == 0:
+        if b >= num_slices:
+            coarse_off[b - num_slices] = acc
+        else:
+            coarse_diag[b] = acc
 
 
 @wp.func
@@ -1059,7 +1151,7 @@ def fem_two_level_apply_kernel(
 
 
 # ---------------------------------------------------------------------------------------------
-# Fused preconditioned CG (the solver's CG loop; three launches per iteration, no host sync).
+# Fused preconditioned CG (the solver's CG loop; three or four launches per iteration, no host sync).
 #
 # Iteration k is ``fem_cg_matvec_kernel`` (``q = A p'`` and ``p'^T A p'`` with the new search
 # direction ``p' = z + beta p`` formed on the fly), ``fem_cg_update_kernel`` (``p = p'``,
@@ -1084,14 +1176,49 @@ CG_RR_LAST = wp.constant(13)  # r.r at the last test
 CG_SCALARS = 16  # float64 slots ahead of the coarse right-hand side in the solver's work buffer
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    __threadfence();
+#endif
+""")
+def thread_fence():
+    """``__threadfence()`` on CUDA (this thread's global writes seen by every block before its
+    later ones); nothing on CPU."""
+    ...
+
+
 @wp.func
-def block_add(out: wp.array(dtype=wp.float64), slot: int, v: wp.float64, block: int):
-    """``out[slot] += v`` summed over the block first (one atomic a block on CUDA); ``block`` is the
-    launch's block size (1 on CPU, where a plain atomic is cheapest). Every thread must reach it."""
+def block_add(out: wp.array(dtype=wp.float64), slot: int, v: wp.float64, block: int, t: int,
+              parts: wp.array2d(dtype=wp.float64), counts: wp.array(dtype=wp.int32), nblocks: int):
+    """``out[slot] += v`` over the launch's threads; ``block`` is the launch's block size (1 on CPU:
+    a plain atomic, in thread order), ``t`` the thread index. CUDA: summed over the block (a tile
+    sum), then ``nblocks = 0``: one float atomic a block (the blocks' order varies run to run, so
+    do the last bits); ``nblocks > 0`` (the launch's block count): each block stores its sum in
+    ``parts[slot, block index]`` and counts itself in ``counts[slot]``, and the block that counts
+    last sums the parts in index order (the same bits on every run) and resets the count.
+    Every thread of the launch must reach it."""
     if block == 1:
         wp.atomic_add(out, slot, v)
-    else:
+    elif nblocks == 0:
         wp.tile_atomic_add(out, wp.tile_sum(wp.tile(v)), offset=slot)
+    else:
+        s = wp.tile_sum(wp.tile(v))[0]
+        b = t / block
+        lane = t - b * block
+        last = int(0)
+        if lane == 0:
+            parts[slot, b] = s
+            thread_fence()  # the part is visible before the count says so
+            if wp.atomic_add(counts, slot, 1) == nblocks - 1:
+                last = 1
+        if wp.tile_max(wp.tile(last))[0] != 0:
+            acc = wp.float64(0.0)
+            for m in range(lane, nblocks, block):
+                acc += parts[slot, m]
+            total = wp.tile_sum(wp.tile(acc))[0]
+            if lane == 0:
+                out[slot] = out[slot] + total
+                counts[slot] = 0
 
 
 @wp.func
@@ -1199,9 +1326,15 @@ def fem_cg_setup_kernel(
     coarse_rhs: wp.array(dtype=wp.float64),
     scalars: wp.array(dtype=wp.float64),
     state: wp.array(dtype=wp.int32),
+    ordered: int,
+    parts: wp.array2d(dtype=wp.float64),
+    counts: wp.array(dtype=wp.int32),
+    nblocks: int,
 ):
     """CG from ``x = 0``: ``r = b``, ``zj = D^-1 r``, ``r.r`` and ``r.zj`` into slot 0, ``P^T r``
-    (``scalars`` and ``coarse_rhs`` cleared before)."""
+    (``scalars`` and ``coarse_rhs`` cleared before; ``ordered``: ``P^T r`` is left to
+    :func:`fem_cg_restrict_kernel`). ``ordered``, ``parts``, ``counts``, ``nblocks``: as in
+    :func:`fem_cg_update_kernel`."""
     i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
     rr = wp.float64(0.0)
     rz = wp.float64(0.0)
@@ -1215,14 +1348,14 @@ def fem_cg_setup_kernel(
         q[i] = wp.vec3(0.0)
         rr = wp.float64(wp.dot(ri, ri))
         rz = wp.float64(wp.dot(ri, zi))
-        if use_coarse != 0:
+        if use_coarse != 0 and ordered == 0:
             cg_restrict(i, ri, aggregate, offset, coarse_rhs)
     if i == 0:
         state[0] = 0
         state[1] = -1
         state[2] = 1
-    block_add(scalars, CG_RR, rr, block)
-    block_add(scalars, CG_RZJ, rz, block)
+    block_add(scalars, CG_RR, rr, block, i, parts, counts, nblocks)
+    block_add(scalars, CG_RZJ, rz, block, i, parts, counts, nblocks)
 
 
 @wp.kernel
@@ -1252,8 +1385,16 @@ def fem_cg_matvec_kernel(
     coarse_rhs: wp.array(dtype=wp.float64),
     scalars: wp.array(dtype=wp.float64),
     state: wp.array(dtype=wp.int32),
+    ordered: int,
+    q_parts: wp.array(dtype=wp.vec3),
+    parts: wp.array2d(dtype=wp.float64),
+    counts: wp.array(dtype=wp.int32),
+    nblocks: int,
 ):
-    """``q += A p'`` (elements, penalties and the proximal term in one launch over
+    """``ordered``: the element and penalty parts of ``A p'`` stored per corner in ``q_parts``
+    (``4 e + a``, then ``4 T + 4 s + a``) for :func:`fem_cg_update_kernel` to sum per node in a
+    fixed order, the proximal part left to it; otherwise:
+    ``q += A p'`` (elements, penalties and the proximal term in one launch over
     ``max(T, S, V, len(coarse_rhs))`` threads) and ``p'^T A p'`` (summed per element as
     ``V sigma : eps``, non-negative by construction) for ``p' = z + beta p``; clears
     ``coarse_rhs`` (read by the last coarse solve) and the scalar slots of iteration k + 1."""
@@ -1285,7 +1426,10 @@ def fem_cg_matvec_kernel(
             V = volume[i]
             P = R * sigma
             for a in range(4):
-                wp.atomic_add(q, t[a], V * (P * shape_gradient(Di, a)))
+                if ordered != 0:
+                    q_parts[4 * i + a] = V * (P * shape_gradient(Di, a))
+                else:
+                    wp.atomic_add(q, t[a], V * (P * shape_gradient(Di, a)))
             energy += wp.float64(V * wp.ddot(sigma, 0.5 * (G + wp.transpose(G))))
         if i < num_constraints:
             n = con_nodes[i]
@@ -1296,15 +1440,19 @@ def fem_cg_matvec_kernel(
                  + w[3] * cg_search(n[3], stored, z, p, beta, coarse, aggregate, offset, use_coarse))
             f = con_stiffness[i] * (con_proj[i] * u)
             for a in range(4):
-                wp.atomic_add(q, n[a], w[a] * f)
+                if ordered != 0:
+                    q_parts[4 * num_tets + 4 * i + a] = w[a] * f
+                else:
+                    wp.atomic_add(q, n[a], w[a] * f)
             energy += wp.float64(wp.dot(u, f))
         if i < num_nodes:
             alpha = proximal[i]
             if alpha != 0.0:
                 pi = cg_search(i, stored, z, p, beta, coarse, aggregate, offset, use_coarse)
-                wp.atomic_add(q, i, alpha * pi)
+                if ordered == 0:
+                    wp.atomic_add(q, i, alpha * pi)
                 energy += wp.float64(alpha * wp.dot(pi, pi))
-    block_add(scalars, CG_PAP + k % 3, energy, block)
+    block_add(scalars, CG_PAP + k % 3, energy, block, i, parts, counts, nblocks)
 
 
 @wp.kernel
@@ -1325,9 +1473,24 @@ def fem_cg_update_kernel(
     coarse_rhs: wp.array(dtype=wp.float64),
     scalars: wp.array(dtype=wp.float64),
     state: wp.array(dtype=wp.int32),
+    ordered: int,
+    gather_start: wp.array(dtype=int),
+    gather_slot: wp.array(dtype=int),
+    q_parts: wp.array(dtype=wp.vec3),
+    proximal: wp.array(dtype=float),
+    parts: wp.array2d(dtype=wp.float64),
+    counts: wp.array(dtype=wp.int32),
+    nblocks: int,
 ):
     """``p = p'``, ``alpha = rz / p^T A p``, ``x += alpha p``, ``r -= alpha q`` (then ``q = 0``),
-    ``zj = D^-1 r``; ``r.r``, ``r.zj`` into slot k + 1 and ``P^T r`` into ``coarse_rhs``."""
+    ``zj = D^-1 r``; ``r.r``, ``r.zj`` into slot k + 1 and ``P^T r`` into ``coarse_rhs``.
+
+    ``ordered`` (CUDA's default: two runs give the same bits): ``q_i`` is summed here from the
+    matvec's ``q_parts`` in the order ``gather_slot[gather_start[i]:gather_start[i + 1]]`` (by
+    matvec thread, then element / penalty / proximal: the order of the CPU's atomics, so the
+    same bits there), a slot of -1 being the proximal part ``proximal_i p'_i``; ``P^T r`` is
+    left to :func:`fem_cg_restrict_kernel`; ``parts``, ``counts``, ``nblocks``: the block sums'
+    fixed order (:func:`block_add`)."""
     i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
     k = state[0]
     rr = wp.float64(0.0)
@@ -1341,18 +1504,64 @@ def fem_cg_update_kernel(
         pi = cg_search(i, stored, z, p, beta, coarse, aggregate, offset, use_coarse)
         p[i] = pi
         x[i] = x[i] + alpha * pi
-        ri = r[i] - alpha * q[i]
-        q[i] = wp.vec3(0.0)
+        qi = wp.vec3(0.0)
+        if ordered != 0:
+            for m in range(gather_start[i], gather_start[i + 1]):
+                slot = gather_slot[m]
+                if slot >= 0:
+                    qi = qi + q_parts[slot]
+                elif proximal[i] != 0.0:
+                    qi = qi + proximal[i] * pi
+        else:
+            qi = q[i]
+            q[i] = wp.vec3(0.0)
+        ri = r[i] - alpha * qi
         r[i] = ri
         zi = inv_diag[i] * ri
         z[i] = zi
         rr = wp.float64(wp.dot(ri, ri))
         rz = wp.float64(wp.dot(ri, zi))
-        if use_coarse != 0:
+        if use_coarse != 0 and ordered == 0:
             cg_restrict(i, ri, aggregate, offset, coarse_rhs)
     j = (k + 1) % 3
-    block_add(scalars, CG_RR + j, rr, block)
-    block_add(scalars, CG_RZJ + j, rz, block)
+    block_add(scalars, CG_RR + j, rr, block, i, parts, counts, nblocks)
+    block_add(scalars, CG_RZJ + j, rz, block, i, parts, counts, nblocks)
+
+
+@wp.kernel
+def fem_cg_restrict_kernel(
+    r: wp.array(dtype=wp.vec3),
+    agg_offsets: wp.array(dtype=int),
+    agg_nodes: wp.array(dtype=int),
+    offset: wp.array(dtype=wp.vec3d),
+    lanes: int,
+    state: wp.array(dtype=wp.int32),
+    coarse_rhs: wp.array(dtype=wp.float64),
+):
+    """The restriction ``P^T r`` of the ordered CG (after the setup and each update): slice j's
+    force ``sum r_i`` and moment ``sum rho_i x r_i`` over its nodes
+    ``agg_nodes[agg_offsets[j]:agg_offsets[j + 1]]``, by a block of ``lanes`` threads (each its
+    stride, then tile sums: a fixed order) or one thread (node order: the CPU atomics' bits).
+    A no-op once the condition is 0."""
+    t = wp.tid()
+    j = t / lanes
+    lane = t - j * lanes
+    if state[2] == 0:
+        return  # the condition is the same for every thread of the block
+    f = wp.vec3d(0.0)
+    q = wp.vec3d(0.0)
+    for m in range(agg_offsets[j] + lane, agg_offsets[j + 1], lanes):
+        i = agg_nodes[m]
+        fi = wp.vec3d(r[i])
+        f = f + fi
+        q = q + wp.cross(offset[i], fi)
+    if lanes > 1:
+        f = wp.tile_sum(wp.tile(f, preserve_type=True))[0]
+        q = wp.tile_sum(wp.tile(q, preserve_type=True))[0]
+    if lane == 0:
+        for c in range(3):
+            coarse_rhs[6 * j + c] = f[c]
+            coarse_rhs[6 * j + 3 + c] = q[c]
 
 
 @wp.func
@@ -1391,6 +1600,9 @@ def fem_cg_coarse_dense_kernel(
     scalars: wp.array(dtype=wp.float64),
     state: wp.array(dtype=wp.int32),
     iterations: wp.array(dtype=int),
+    parts: wp.array2d(dtype=wp.float64),
+    counts: wp.array(dtype=wp.int32),
+    nblocks: int,
 ):
     """``yc = Ac^-1 (P^T r)`` with the explicit inverse, ``(P^T r).yc`` into slot k + 1, and the
     convergence test (thread 0). One block of ``lanes`` threads a row: lane ``l`` sums the entries
@@ -1412,7 +1624,7 @@ def fem_cg_coarse_dense_kernel(
     if lane == 0:
         coarse[i] = y
         v = coarse_rhs[i] * y
-    block_add(scalars, CG_RZC + (k + 1) % 3, v, lanes)
+    block_add(scalars, CG_RZC + (k + 1) % 3, v, lanes, t, parts, counts, nblocks)
     if t == 0 and state[2] != 0:
         cg_test(scalars, state, k, tol_rel_sq, tol_abs_sq, max_iterations, iterations, outer)
 

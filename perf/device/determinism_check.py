@@ -46,6 +46,7 @@ def main() -> None:
         import torch
 
         from stickwarp.bendfit.stage import BendFitStage
+        from stickwarp.fem.fit import TemplateBender
         from stickwarp.pipeline import refine as RF
         from stickwarp.pipeline import stages as ST
         from stickwarp.skeleton.stage import SkeletonStage
@@ -100,6 +101,7 @@ def main() -> None:
         wrap(BendFitStage, "run", "curve.run", False)
         wrap(ST.Pipeline, "skin", "skin", False)
         wrap(RF, "refine_visible", "refine_visible", False)
+        wrap(TemplateBender, "bend", "fem.bend", False)
     for k in range(2):
         records.append({})
         if args.inside:
@@ -150,7 +152,7 @@ def main() -> None:
             inside[f"frame {key[0]} call {key[1]} {key[2]}"] = bad
         first = next((k for k, v in inside.items() if v), None)
         report["inside_first_differing"] = first
-        report["inside"] = {k: dict(list(v.items())[:12]) for k, v in inside.items()}
+        report["inside"] = {k: dict(list(v.items())[:40]) for k, v in inside.items()}
     print(json.dumps(report))
 
 

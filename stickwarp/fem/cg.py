@@ -1,5 +1,5 @@
-"""The FEM's preconditioned CG, fused: three launches per iteration on CUDA (four on CPU) and no
-host sync.
+"""The FEM's preconditioned CG, fused: four launches per iteration on CUDA (three without the
+ordered sums; four on CPU) and no host sync.
 
 Per iteration (kernels in :mod:`stickwarp.kernels.fem`, "Fused preconditioned CG"):
 
@@ -8,14 +8,19 @@ Per iteration (kernels in :mod:`stickwarp.kernels.fem`, "Fused preconditioned CG
    read (``z = D^-1 r + P yc``: the block-Jacobi part stored, the coarse part from ``yc``);
 2. ``fem_cg_update_kernel``: ``p = p'``, ``x += alpha p``, ``r -= alpha q``, the block-Jacobi part of
    ``z``, ``r.r``, ``r.z`` and the coarse restriction ``P^T r`` (block Jacobi folded in);
+2b. with the ordered sums (``FemSolver.ordered_sums``, CUDA's default) ``fem_cg_restrict_kernel``:
+   ``P^T r`` per slice in a fixed order (the update's float atomics summed in the order the threads
+   ran, so two CUDA runs parted in the last bits), and the update sums each node's ``q`` from the
+   matvec's per-corner parts (a gather in the CPU atomics' order) instead of atomics;
 3. the coarse kernel: ``yc = Ac^-1 P^T r`` (on CUDA the product with the explicit inverse, 6n
    threads; on CPU one thread's sweeps; block Jacobi alone: none), ``(P^T r).yc`` (the coarse part
    of ``r.z``), and in its thread 0 the convergence test, which sets the loop's condition.
 
 On CPU a per-node launch stores ``p'`` ahead of the matvec instead (forming it four times a node
 in the matvec cost more than the matvec; on CUDA the arithmetic is free and a launch is not).
-Dot products are float64, summed per block (one atomic a block on CUDA), in rotating slots so that
-nothing is cleared or copied between iterations. A solve is one memset and two launches (the setup:
+Dot products are float64, summed per block (on CUDA one atomic a block, or with the ordered sums
+each block's sum kept and the last block to finish adding them in block order), in rotating slots
+so that nothing is cleared or copied between iterations. A solve is one memset and two launches (the setup:
 ``r = b``, ``x = 0``; the first coarse solve and test), then the loop: ``wp.capture_while`` on the
 condition, i.e. a conditional while node when captured in a CUDA graph (plus Warp's one
 condition-setting kernel per trip, and a trip is 4 iterations on CUDA) and a host loop that
@@ -39,6 +44,15 @@ from stickwarp.kernels import fem as K
 
 __all__ = ["FusedCG", "CgWorkspace"]
 
+#: Tests only: lay the CG and the preconditioner out as on CUDA (blocks of lanes, tile sums, the
+#: block sums' fixed order, the explicit coarse inverse) on a CPU device run with Warp's CPU blocks.
+CUDA_LAYOUT_ON_CPU = False
+
+
+def cuda_layout(device) -> bool:
+    """Whether the FEM's kernels on ``device`` take CUDA's layout (see :data:`CUDA_LAYOUT_ON_CPU`)."""
+    return device.is_cuda or CUDA_LAYOUT_ON_CPU
+
 
 class CgWorkspace:
     """The buffers that the solver's fused CG solves share (allocated once per solver)."""
@@ -48,9 +62,10 @@ class CgWorkspace:
         dev = s.device
         V = s.num_nodes
         self.device = dev
-        self.block = 256 if dev.is_cuda else 1  # CPU "blocks" hold one thread (plain atomics)
+        gpu = cuda_layout(dev)
+        self.block = 256 if gpu else 1  # CPU "blocks" hold one thread (plain atomics)
         # threads per row of the dense coarse product (a warp pair: the rows are ~1k long)
-        self.coarse_lanes = 64 if dev.is_cuda else 1
+        self.coarse_lanes = 64 if gpu else 1
         # CPU: p' = z + beta p stored by a per-node launch before the matvec (forming it per element,
         # four times a node, made the matvec 2.2x slower: 2.4 against 1.1 ms at 25.9k tets); CUDA:
         # formed per element (one launch fewer per iteration; the arithmetic is hidden by latency)
@@ -77,6 +92,19 @@ class CgWorkspace:
             self.aggregate = wp.zeros(1, dtype=int, device=dev)
             self.offset = wp.zeros(1, dtype=wp.vec3d, device=dev)
         self.conditional = dev.is_cuda and wp.is_conditional_graph_supported()
+        # ordered sums (solver.ordered_sums): the matvec's per-corner parts, summed per node by the
+        # update; the dot products' block sums kept per block and summed in block order by the
+        # block that finishes last (CUDA; CPU's one-thread blocks add in thread order)
+        self.ordered = int(s.ordered_sums)
+        T, S = s.num_tets, s.num_constraints
+        self.q_parts = wp.zeros(4 * T + 4 * S if self.ordered else 1, dtype=wp.vec3, device=dev)
+        rows = 6 * pc.num_slices if pc is not None and pc.explicit_inverse else 0
+        max_blocks = max(-(-max(V, T, S, m) // self.block), rows)
+        self.sum_ordered = bool(self.ordered and gpu)
+        self.parts = wp.zeros((K.CG_SCALARS, max_blocks if self.sum_ordered else 1), dtype=wp.float64, device=dev)
+        self.counts = wp.zeros(K.CG_SCALARS, dtype=wp.int32, device=dev)
+        # the ordered restriction P^T r: a block of 32 threads a slice (~70 nodes) on CUDA
+        self.restrict_lanes = 32 if gpu else 1
 
 
 class FusedCG:
@@ -105,13 +133,15 @@ class FusedCG:
 
         def tiled(kernel, n, inputs):
             # 1-D over whole blocks (a 2-D launch_tiled grid cost the CPU ~11 ns a thread: 0.3 ms a
-            # matvec at 25.9k tets)
-            return wp.launch(kernel, dim=(n + B - 1) // B * B, block_dim=B, device=dev, inputs=inputs,
+            # matvec at 25.9k tets); the block sums' fixed order needs the launch's block count
+            blocks = (n + B - 1) // B
+            return wp.launch(kernel, dim=blocks * B, block_dim=B, device=dev,
+                             inputs=[*inputs, w.parts, w.counts, blocks if w.sum_ordered else 0],
                              record_cmd=True, record_tape=False)
 
         self._setup = tiled(K.fem_cg_setup_kernel, V,
                             [b, s.inv_diag, w.aggregate, w.offset, w.use_coarse, V, B,
-                             x, w.r, w.z, w.p, w.q, w.coarse_rhs, w.scalars, w.state])
+                             x, w.r, w.z, w.p, w.q, w.coarse_rhs, w.scalars, w.state, w.ordered])
         self._direction = (wp.launch(K.fem_cg_direction_kernel, dim=V, device=dev,
                                      inputs=[w.coarse, w.aggregate, w.offset, w.use_coarse, w.z, w.p, w.scalars,
                                              w.state], record_cmd=True, record_tape=False)
@@ -120,18 +150,27 @@ class FusedCG:
                              [w.z, w.p, w.coarse, w.aggregate, w.offset, w.use_coarse, w.stored_direction,
                               s.tets, s.Dm_inv, s.volume, s.material, rotation, T,
                               s.con_nodes, s.con_bary, s.constraint_stiffness, s.constraint_projection, S,
-                              s.proximal, V, B, w.q, w.coarse_rhs, w.scalars, w.state])
+                              s.proximal, V, B, w.q, w.coarse_rhs, w.scalars, w.state, w.ordered, w.q_parts])
         self._update = tiled(K.fem_cg_update_kernel, V,
                              [s.inv_diag, w.coarse, w.aggregate, w.offset, w.use_coarse, w.stored_direction, V, B,
-                              x, w.r, w.z, w.p, w.q, w.coarse_rhs, w.scalars, w.state])
-        test = [wp.float64(tol * tol), wp.float64(atol * atol), self.max_iterations, int(outer)]
+                              x, w.r, w.z, w.p, w.q, w.coarse_rhs, w.scalars, w.state, w.ordered,
+                              s.matvec_start, s.matvec_slot, w.q_parts, s.proximal])
         pc = s._two_level
+        # the ordered restriction, after the setup and each update (else the update's atomics)
+        self._restrict = None
+        if w.ordered and pc is not None:
+            L = w.restrict_lanes
+            self._restrict = wp.launch(K.fem_cg_restrict_kernel, dim=pc.num_slices * L, block_dim=L if L > 1 else None,
+                                       device=dev, inputs=[w.r, pc.agg_offsets, pc.agg_nodes, w.offset, L, w.state],
+                                       outputs=[w.coarse_rhs], record_cmd=True, record_tape=False)
+        test = [wp.float64(tol * tol), wp.float64(atol * atol), self.max_iterations, int(outer)]
         if pc is not None and pc.explicit_inverse:
             n = 6 * pc.num_slices
             lanes = w.coarse_lanes
             self._coarse = wp.launch(K.fem_cg_coarse_dense_kernel, dim=n * lanes, block_dim=lanes, device=dev,
                                      inputs=[pc.inverse, w.coarse_rhs, n, lanes, *test, w.coarse, w.scalars, w.state,
-                                             iterations], record_cmd=True, record_tape=False)
+                                             iterations, w.parts, w.counts, n if w.sum_ordered and lanes > 1 else 0],
+                                     record_cmd=True, record_tape=False)
         else:
             count = pc.num_slices if pc is not None else 0
             fd, fo = (pc.factor_diag, pc.factor_off) if pc is not None else (s._cg_dummy66, s._cg_dummy66)
@@ -144,6 +183,8 @@ class FusedCG:
             self._direction.launch()
         self._matvec.launch()
         self._update.launch()
+        if self._restrict is not None:
+            self._restrict.launch()
         self._coarse.launch()
 
     def _body(self) -> None:
@@ -155,6 +196,8 @@ class FusedCG:
         w = self.work
         w.work.zero_()
         self._setup.launch()
+        if self._restrict is not None:
+            self._restrict.launch()
         self._coarse.launch()
         dev = w.device
         if dev.is_cpu:

@@ -73,8 +73,45 @@ class TwoLevelPreconditioner:
         self.factor_off = wp.zeros(n, dtype=K.mat66d, device=dev)
         self.coarse_rhs = wp.zeros(6 * n, dtype=wp.float64, device=dev)
         self.coarse_sol = wp.zeros(6 * n, dtype=wp.float64, device=dev)
-        self.explicit_inverse = dev.is_cuda if explicit_inverse is None else bool(explicit_inverse)
+        from stickwarp.fem.cg import cuda_layout
+
+        self.explicit_inverse = cuda_layout(dev) if explicit_inverse is None else bool(explicit_inverse)
         self.inverse = wp.zeros(36 * n * n if self.explicit_inverse else 1, dtype=wp.float64, device=dev)
+        # ordered sums (the solver's ordered_sums): the kernels store their blocks' parts, and
+        # fem_coarse_gather_kernel sums each block's in the order of the CPU's atomics
+        self.ordered = int(s.ordered_sums)
+        self.gather_lanes = 32 if cuda_layout(dev) else 1
+        T, S, V = s.num_tets, s.num_constraints, s.num_nodes
+        self.parts = wp.zeros(3 * T + 3 * S + V if self.ordered else 1, dtype=K.mat66d, device=dev)
+        start, slot = self._gather_lists() if self.ordered else ([0], [0])
+        self.gather_start = wp.array(start, dtype=int, device=dev)
+        self.gather_slot = wp.array(slot, dtype=int, device=dev)
+
+    def _gather_lists(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each coarse block's parts (diagonal blocks 0..n-1, then the off-diagonal ones), in the
+        order the CPU's atomics add them: the element kernel's, the penalties', the proximal terms'."""
+        from stickwarp.fem.solver import node_gather
+
+        s, n, agg = self.solver, self.num_slices, self.aggregate_np
+        T, S = s.num_tets, s.num_constraints
+        blocks, slots, keys = [], [], []
+
+        def add(kind, base, nodes):
+            ag = agg[nodes]
+            j0 = ag.min(axis=1)
+            spans = (ag != j0[:, None]).any(axis=1)
+            idx = np.arange(len(nodes))
+            sp = idx[spans]
+            for block, slot, key in ((j0, base + 3 * idx, idx * 3), (j0[sp] + 1, base + 3 * sp + 1, sp * 3 + 1),
+                                     (n + j0[sp], base + 3 * sp + 2, sp * 3 + 2)):
+                blocks.append(block), slots.append(slot), keys.append(kind * 10**9 + key)
+
+        add(0, 0, s.tets.numpy())
+        if S:
+            add(1, 3 * T, s.constraint_nodes_np)
+        prox = np.flatnonzero(s.proximal.numpy() != 0.0)
+        blocks.append(agg[prox]), slots.append(3 * T + 3 * S + prox), keys.append(2 * 10**9 + prox)
+        return node_gather(2 * n, np.concatenate(blocks), np.concatenate(slots), np.concatenate(keys))
 
     def update(self, x: wp.array, rotation: wp.array) -> None:
         """Rebuilds the coarse matrix and its factor at positions ``x`` (V,) vec3d with the element
@@ -88,15 +125,23 @@ class TwoLevelPreconditioner:
                   outputs=[self.centroid, self.coarse_diag, self.coarse_off, self.coarse_rhs], record_tape=False)
         wp.launch(K.fem_coarse_offset_kernel, dim=s.num_nodes, device=dev,
                   inputs=[x, self.aggregate, self.centroid], outputs=[self.offset], record_tape=False)
-        wp.launch(K.fem_coarse_element_kernel, dim=s.num_tets, device=dev,
+        T, S, o = s.num_tets, s.num_constraints, self.ordered
+        wp.launch(K.fem_coarse_element_kernel, dim=T, device=dev,
                   inputs=[s.tets, s.Dm_inv, s.volume, s.material, rotation, self.aggregate, self.offset],
-                  outputs=[self.coarse_diag, self.coarse_off], record_tape=False)
-        if s.num_constraints:
-            wp.launch(K.fem_coarse_constraint_kernel, dim=s.num_constraints, device=dev,
+                  outputs=[self.coarse_diag, self.coarse_off, o, self.parts], record_tape=False)
+        if S:
+            wp.launch(K.fem_coarse_constraint_kernel, dim=S, device=dev,
                       inputs=[s.con_nodes, s.con_bary, s.constraint_stiffness, s.constraint_projection, self.aggregate,
-                              self.offset], outputs=[self.coarse_diag, self.coarse_off], record_tape=False)
+                              self.offset], outputs=[self.coarse_diag, self.coarse_off, o, 3 * T, self.parts],
+                      record_tape=False)
         wp.launch(K.fem_coarse_node_kernel, dim=s.num_nodes, device=dev,
-                  inputs=[s.proximal, self.aggregate, self.offset], outputs=[self.coarse_diag], record_tape=False)
+                  inputs=[s.proximal, self.aggregate, self.offset],
+                  outputs=[self.coarse_diag, o, 3 * T + 3 * S, self.parts], record_tape=False)
+        if o:
+            L = self.gather_lanes
+            wp.launch(K.fem_coarse_gather_kernel, dim=2 * n * L, block_dim=L if L > 1 else None, device=dev,
+                      inputs=[self.parts, self.gather_start, self.gather_slot, n, L],
+                      outputs=[self.coarse_diag, self.coarse_off], record_tape=False)
         wp.launch(K.fem_coarse_factor_kernel, dim=1, device=dev, inputs=[self.coarse_diag, self.coarse_off, n],
                   outputs=[self.factor_diag, self.factor_off], record_tape=False)
         if self.explicit_inverse:

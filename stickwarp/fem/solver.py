@@ -21,10 +21,16 @@ and runs ``outer_iterations`` co-rotational iterations:
    across the mesh (:mod:`stickwarp.fem.precond`), rebuilt from ``x_k`` and the rotations every
    outer iteration by kernels (no host work); block Jacobi alone is the other choice.
 
+On CUDA every sum is taken in a fixed order (``ordered_sums``): the nodes' forces, diagonal blocks
+and matrix-vector products gathered per node from per-corner parts, the coarse matrix and the
+restriction per slice, the dot products per block and then in block order, so that two runs of a
+shot give the same bits (float atomics summed in whatever order the threads ran). The CPU, whose
+atomics run in thread order, gives the same bits both ways.
+
 The fixed point of this iteration is the exact equilibrium of the co-rotated energy plus penalties
 (stiffness warping, Müller & Gross 2004, with the Newton-form residual). ``__init__`` allocates
 everything; ``step`` allocates nothing and on CUDA replays one CUDA graph. The CG is the solver's
-own (:mod:`stickwarp.fem.cg`, ``config.cg_solver = "fused"``): three launches per iteration on
+own (:mod:`stickwarp.fem.cg`, ``config.cg_solver = "fused"``): four launches per iteration on
 CUDA (four on CPU), its convergence test on the device (a conditional while node in the graph; on
 CPU a host loop reading the device-side condition in place), the same code on both. The earlier
 CG (``"warp"``: Warp's ``cg`` on CUDA, ~14 graph nodes per iteration; a host CG on zero-copy numpy
@@ -57,6 +63,19 @@ from stickwarp.kernels import fem as K
 __all__ = ["FemSolver", "fem_bend_torch"]
 
 
+def node_gather(num_nodes: int, nodes: np.ndarray, slots: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR of each node's contribution slots in a fixed order: ``(start (V + 1,), slot (K,))``, node
+    ``i``'s slots being ``slot[start[i]:start[i + 1]]`` sorted by ``keys`` (contribution ``k`` goes
+    to ``nodes[k]`` from ``slots[k]``). Summing them in that order replaces float atomics, whose
+    order on CUDA changes from run to run; with the keys in the order of the CPU's launch (thread
+    index, then the order inside a thread) the CPU's sums keep their bits."""
+    nodes = np.asarray(nodes, np.int64).ravel()
+    order = np.lexsort((np.asarray(keys, np.int64).ravel(), nodes))
+    start = np.zeros(num_nodes + 1, np.int32)
+    np.cumsum(np.bincount(nodes, minlength=num_nodes), out=start[1:])
+    return start, np.asarray(slots, np.int32).ravel()[order]
+
+
 def _as_points(name: str, a, n: int | None = None) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or (n is not None and a.shape[0] != n):
@@ -77,6 +96,11 @@ class FemSolver:
         config: :class:`FemConfig`.
         device: ``"cpu"`` or ``"cuda:N"``.
         requires_grad: keep per-iteration buffers for :meth:`solve_with_tape`.
+        ordered_sums: sum every node's and every dot product's parts in a fixed order, so that two
+            runs give the same bits (default on CUDA, where float atomics sum in the order the
+            threads run; off in differentiable mode, whose tape records the atomic assembly). The CPU
+            runs its threads in order: there the atomics are already deterministic, and the
+            ordered sums give the same bits (``True`` forces them, for tests).
         constraint_stiffness: (S,) N/m per constraint (default ``config.constraint_stiffness_n_per_m``).
         external_forces: (V, 3) N nodal loads (default none).
 
@@ -106,10 +130,12 @@ class FemSolver:
         requires_grad: bool = False,
         constraint_stiffness: np.ndarray | None = None,
         external_forces: np.ndarray | None = None,
+        ordered_sums: bool | None = None,
     ) -> None:
         self.config = cfg = config or FemConfig()
         self.device = wp.get_device(device)
         self.requires_grad = requires_grad
+        self.ordered_sums = (self.device.is_cuda if ordered_sums is None else bool(ordered_sums)) and not requires_grad
         X = _as_points("rest_vertices", rest_vertices)
         tets = np.asarray(tets)
         if tets.ndim != 2 or tets.shape[1] != 4:
@@ -152,6 +178,26 @@ class FemSolver:
         self.targets = wp.array(self.rest_constraint_points(), dtype=wp.vec3, device=dev, requires_grad=requires_grad)
         f = np.zeros((V, 3)) if external_forces is None else _as_points("external_forces", external_forces, V)
         self.external_forces = wp.array(f, dtype=wp.vec3, device=dev)
+        # the contributions' slots: element e's corner a at 4 e + a, then constraint s's at 4 T + 4 s + a
+        n_parts = 4 * T + 4 * S if self.ordered_sums else 1
+        part_nodes = np.concatenate([tets.ravel(), con_nodes.ravel()]).astype(np.int64)
+        part_slots = np.arange(4 * T + 4 * S)
+        # assembly: the element kernel's atomics, then the constraint kernel's, each in index order
+        start, slot = node_gather(V, part_nodes, part_slots, part_slots) if self.ordered_sums else ([0], [0])
+        self.assembly_start = wp.array(start, dtype=int, device=dev)
+        self.assembly_slot = wp.array(slot, dtype=int, device=dev)
+        self.rhs_parts = wp.zeros(n_parts, dtype=wp.vec3, device=dev)
+        self.diag_parts = wp.zeros(n_parts, dtype=wp.mat33, device=dev)
+        # the CG's matvec: thread i does element i, then constraint i, then node i's proximal part
+        # (slot -1), each corner in order
+        if self.ordered_sums:
+            thread = np.concatenate([np.repeat(np.arange(T), 4), np.repeat(np.arange(S), 4), np.arange(V)])
+            kind = np.concatenate([np.zeros(4 * T, np.int64), np.ones(4 * S, np.int64), np.full(V, 2)])
+            corner = np.concatenate([np.tile(np.arange(4), T + S), np.zeros(V, np.int64)])
+            start, slot = node_gather(V, np.concatenate([part_nodes, np.arange(V)]),
+                                      np.concatenate([part_slots, np.full(V, -1)]), thread * 12 + kind * 4 + corner)
+        self.matvec_start = wp.array(start, dtype=int, device=dev)
+        self.matvec_slot = wp.array(slot, dtype=int, device=dev)
 
         n_it = cfg.outer_iterations if requires_grad else 1
         self._rot = [wp.zeros(T, dtype=wp.mat33, device=dev, requires_grad=requires_grad) for _ in range(n_it)]
@@ -171,7 +217,7 @@ class FemSolver:
             self._rhs[0].zero_()
             wp.launch(K.fem_element_forces_kernel, dim=T, device=dev,
                       inputs=[self.rest, self.tets, self.Dm_inv, self.volume, self.material],
-                      outputs=[self._rot[0], self._rhs[0], self.diag])
+                      outputs=[self._rot[0], self._rhs[0], self.diag, 0, self.rhs_parts, self.diag_parts])
             D = self.diag.numpy()
             self.proximal.assign(cfg.proximal_relative * np.trace(D, axis1=1, axis2=2) / 3.0)
 
@@ -343,18 +389,21 @@ class FemSolver:
     def _assemble(self, x_in: wp.array, rhs: wp.array, rot: wp.array) -> None:
         """Rotations, force residual ``rhs`` and the block diagonal at ``x_in``."""
         dev = self.device
-        rhs.zero_()
-        self.diag.zero_()
+        ordered = int(self.ordered_sums)
+        if not ordered:  # the ordered sums write every node
+            rhs.zero_()
+            self.diag.zero_()
         wp.launch(K.fem_element_forces_kernel, dim=self.num_tets, device=dev,
                   inputs=[x_in, self.tets, self.Dm_inv, self.volume, self.material],
-                  outputs=[rot, rhs, self.diag])
+                  outputs=[rot, rhs, self.diag, ordered, self.rhs_parts, self.diag_parts])
         if self.num_constraints:
             wp.launch(K.fem_constraint_forces_kernel, dim=self.num_constraints, device=dev,
                       inputs=[x_in, self.con_nodes, self.con_bary, self.constraint_stiffness, self.constraint_projection,
                               self.targets],
-                      outputs=[rhs, self.diag])
+                      outputs=[rhs, self.diag, ordered, 4 * self.num_tets, self.rhs_parts, self.diag_parts])
         wp.launch(K.fem_node_terms_kernel, dim=self.num_nodes, device=dev,
-                  inputs=[self.proximal, self.external_forces], outputs=[rhs, self.diag])
+                  inputs=[self.proximal, self.external_forces, ordered, self.assembly_start, self.assembly_slot,
+                          self.rhs_parts, self.diag_parts], outputs=[rhs, self.diag])
 
     def _update_preconditioner(self, k: int, x_in: wp.array, rot: wp.array) -> None:
         wp.launch(K.fem_block_jacobi_kernel, dim=self.num_nodes, device=self.device,
@@ -519,14 +568,15 @@ class FemSolver:
         rot_tmp = self._rot_scratch()
         wp.launch(K.fem_element_forces_kernel, dim=self.num_tets, device=self.device,
                   inputs=[x_in, self.tets, self.Dm_inv, self.volume, self.material],
-                  outputs=[rot_tmp, scratch_rhs, self.diag], record_tape=False)
+                  outputs=[rot_tmp, scratch_rhs, self.diag, 0, self.rhs_parts, self.diag_parts], record_tape=False)
         if self.num_constraints:
             wp.launch(K.fem_constraint_forces_kernel, dim=self.num_constraints, device=self.device,
                       inputs=[x_in, self.con_nodes, self.con_bary, self.constraint_stiffness, self.constraint_projection,
                               self.targets],
-                      outputs=[scratch_rhs, self.diag], record_tape=False)
+                      outputs=[scratch_rhs, self.diag, 0, 0, self.rhs_parts, self.diag_parts], record_tape=False)
         wp.launch(K.fem_node_terms_kernel, dim=self.num_nodes, device=self.device,
-                  inputs=[self.proximal, self.external_forces], outputs=[scratch_rhs, self.diag], record_tape=False)
+                  inputs=[self.proximal, self.external_forces, 0, self.assembly_start, self.assembly_slot,
+                          self.rhs_parts, self.diag_parts], outputs=[scratch_rhs, self.diag], record_tape=False)
         self._update_preconditioner(0, x_in, rot)
 
     def _rot_scratch(self) -> wp.array:

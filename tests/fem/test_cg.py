@@ -172,8 +172,9 @@ def test_launches_per_cg_iteration(device):
         solve._iteration()
     finally:
         wp.Launch.launch = replay
-    # matvec, update, coarse solve + test; on CPU the search direction is a launch of its own
-    assert count[0] == (4 if solver.device.is_cpu else 3)
+    # matvec, update, coarse solve + test; on CPU the search direction is a launch of its own; the
+    # ordered sums (CUDA's default) restrict by a launch of their own
+    assert count[0] == (4 if solver.device.is_cpu else 3) + int(solver.ordered_sums)
 
 
 def test_coarse_solve_paths_agree(device, monkeypatch):
