@@ -192,13 +192,17 @@ class FusedCG:
         for _ in range(self.unroll):
             self._iteration()
 
-    def __call__(self) -> None:
-        w = self.work
-        w.work.zero_()
+    def start(self) -> None:
+        """The solve's set-up: one memset, ``r = b``, ``x = 0``, the first coarse solve and test."""
+        self.work.work.zero_()
         self._setup.launch()
         if self._restrict is not None:
             self._restrict.launch()
         self._coarse.launch()
+
+    def __call__(self) -> None:
+        w = self.work
+        self.start()
         dev = w.device
         if dev.is_cpu:
             wp.capture_while(w.condition, self._body)  # a host loop reading the condition in place

@@ -145,9 +145,7 @@ def test_iterations_past_convergence_are_noops(device):
     same_solve()
     # the same solve with the host test every 7 iterations (as on CUDA outside a graph) agrees
     w = solver._cg_work
-    w.work.zero_()
-    solve._setup.launch()
-    solve._coarse.launch()
+    solve.start()
     done = 0
     while int(w.condition.numpy()[0]) and done < 1000:
         for _ in range(7):
