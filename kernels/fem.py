@@ -1222,6 +1222,37 @@ def block_add(out: wp.array(dtype=wp.float64), slot: int, v: wp.float64, block: 
 
 
 @wp.func
+def block_add2(out: wp.array(dtype=wp.float64), slot_a: int, va: wp.float64, slot_b: int, vb: wp.float64,
+               block: int, t: int, parts: wp.array2d(dtype=wp.float64), counts: wp.array(dtype=wp.int32),
+               nblocks: int):
+    """:func:`block_add` of two sums at once (one tile sum, one count, one fence: the update's
+    ``r.r`` and ``r.z``); the count is ``counts[slot_a]``."""
+    if block == 1 or nblocks == 0:
+        block_add(out, slot_a, va, block, t, parts, counts, nblocks)
+        block_add(out, slot_b, vb, block, t, parts, counts, nblocks)
+    else:
+        s = wp.tile_sum(wp.tile(wp.vec2d(va, vb), preserve_type=True))[0]
+        b = t / block
+        lane = t - b * block
+        last = int(0)
+        if lane == 0:
+            parts[slot_a, b] = s[0]
+            parts[slot_b, b] = s[1]
+            thread_fence()  # the parts are visible before the count says so
+            if wp.atomic_add(counts, slot_a, 1) == nblocks - 1:
+                last = 1
+        if wp.tile_max(wp.tile(last))[0] != 0:
+            acc = wp.vec2d()
+            for m in range(lane, nblocks, block):
+                acc += wp.vec2d(parts[slot_a, m], parts[slot_b, m])
+            total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
+            if lane == 0:
+                out[slot_a] = out[slot_a] + total[0]
+                out[slot_b] = out[slot_b] + total[1]
+                counts[slot_a] = 0
+
+
+@wp.func
 def cg_rz(s: wp.array(dtype=wp.float64), k: int):
     j = k % 3
     return s[CG_RZJ + j] + s[CG_RZC + j]
@@ -1354,8 +1385,7 @@ def fem_cg_setup_kernel(
         state[0] = 0
         state[1] = -1
         state[2] = 1
-    block_add(scalars, CG_RR, rr, block, i, parts, counts, nblocks)
-    block_add(scalars, CG_RZJ, rz, block, i, parts, counts, nblocks)
+    block_add2(scalars, CG_RR, rr, CG_RZJ, rz, block, i, parts, counts, nblocks)
 
 
 @wp.kernel
@@ -1386,14 +1416,15 @@ def fem_cg_matvec_kernel(
     scalars: wp.array(dtype=wp.float64),
     state: wp.array(dtype=wp.int32),
     ordered: int,
+    q_pos: wp.array(dtype=int),
     q_parts: wp.array(dtype=wp.vec3),
     parts: wp.array2d(dtype=wp.float64),
     counts: wp.array(dtype=wp.int32),
     nblocks: int,
 ):
-    """``ordered``: the element and penalty parts of ``A p'`` stored per corner in ``q_parts``
-    (``4 e + a``, then ``4 T + 4 s + a``) for :func:`fem_cg_update_kernel` to sum per node in a
-    fixed order, the proximal part left to it; otherwise:
+    """``ordered``: the element, penalty and proximal parts of ``A p'`` (entries ``4 e + a``,
+    ``4 T + 4 s + a``, ``4 T + 4 S + i``) stored in ``q_parts[q_pos[entry]]``, each node's
+    contiguous and in a fixed order, for :func:`fem_cg_update_kernel` to sum; otherwise:
     ``q += A p'`` (elements, penalties and the proximal term in one launch over
     ``max(T, S, V, len(coarse_rhs))`` threads) and ``p'^T A p'`` (summed per element as
     ``V sigma : eps``, non-negative by construction) for ``p' = z + beta p``; clears
@@ -1427,7 +1458,7 @@ def fem_cg_matvec_kernel(
             P = R * sigma
             for a in range(4):
                 if ordered != 0:
-                    q_parts[4 * i + a] = V * (P * shape_gradient(Di, a))
+                    q_parts[q_pos[4 * i + a]] = V * (P * shape_gradient(Di, a))
                 else:
                     wp.atomic_add(q, t[a], V * (P * shape_gradient(Di, a)))
             energy += wp.float64(V * wp.ddot(sigma, 0.5 * (G + wp.transpose(G))))
@@ -1441,7 +1472,7 @@ def fem_cg_matvec_kernel(
             f = con_stiffness[i] * (con_proj[i] * u)
             for a in range(4):
                 if ordered != 0:
-                    q_parts[4 * num_tets + 4 * i + a] = w[a] * f
+                    q_parts[q_pos[4 * num_tets + 4 * i + a]] = w[a] * f
                 else:
                     wp.atomic_add(q, n[a], w[a] * f)
             energy += wp.float64(wp.dot(u, f))
@@ -1449,7 +1480,11 @@ def fem_cg_matvec_kernel(
             alpha = proximal[i]
             if alpha != 0.0:
                 pi = cg_search(i, stored, z, p, beta, coarse, aggregate, offset, use_coarse)
-                if ordered == 0:
+                if ordered != 0:
+                    j = q_pos[4 * num_tets + 4 * num_constraints + i]
+                    if j >= 0:  # a node whose weight was 0 at construction has no place (the weights are fixed)
+                        q_parts[j] = alpha * pi
+                else:
                     wp.atomic_add(q, i, alpha * pi)
                 energy += wp.float64(alpha * wp.dot(pi, pi))
     block_add(scalars, CG_PAP + k % 3, energy, block, i, parts, counts, nblocks)
@@ -1475,9 +1510,7 @@ def fem_cg_update_kernel(
     state: wp.array(dtype=wp.int32),
     ordered: int,
     gather_start: wp.array(dtype=int),
-    gather_slot: wp.array(dtype=int),
     q_parts: wp.array(dtype=wp.vec3),
-    proximal: wp.array(dtype=float),
     parts: wp.array2d(dtype=wp.float64),
     counts: wp.array(dtype=wp.int32),
     nblocks: int,
@@ -1486,9 +1519,8 @@ def fem_cg_update_kernel(
     ``zj = D^-1 r``; ``r.r``, ``r.zj`` into slot k + 1 and ``P^T r`` into ``coarse_rhs``.
 
     ``ordered`` (CUDA's default: two runs give the same bits): ``q_i`` is summed here from the
-    matvec's ``q_parts`` in the order ``gather_slot[gather_start[i]:gather_start[i + 1]]`` (by
-    matvec thread, then element / penalty / proximal: the order of the CPU's atomics, so the
-    same bits there), a slot of -1 being the proximal part ``proximal_i p'_i``; ``P^T r`` is
+    matvec's ``q_parts[gather_start[i]:gather_start[i + 1]]`` (ordered by matvec thread, then
+    element / penalty / proximal: the order of the CPU's atomics, so the same bits there); ``P^T r`` is
     left to :func:`fem_cg_restrict_kernel`; ``parts``, ``counts``, ``nblocks``: the block sums'
     fixed order (:func:`block_add`)."""
     i = wp.tid()  # launched over a multiple of ``block`` threads (the tile reductions need whole blocks)
@@ -1507,11 +1539,7 @@ def fem_cg_update_kernel(
         qi = wp.vec3(0.0)
         if ordered != 0:
             for m in range(gather_start[i], gather_start[i + 1]):
-                slot = gather_slot[m]
-                if slot >= 0:
-                    qi = qi + q_parts[slot]
-                elif proximal[i] != 0.0:
-                    qi = qi + proximal[i] * pi
+                qi = qi + q_parts[m]
         else:
             qi = q[i]
             q[i] = wp.vec3(0.0)
@@ -1524,8 +1552,7 @@ def fem_cg_update_kernel(
         if use_coarse != 0 and ordered == 0:
             cg_restrict(i, ri, aggregate, offset, coarse_rhs)
     j = (k + 1) % 3
-    block_add(scalars, CG_RR + j, rr, block, i, parts, counts, nblocks)
-    block_add(scalars, CG_RZJ + j, rz, block, i, parts, counts, nblocks)
+    block_add2(scalars, CG_RR + j, rr, CG_RZJ + j, rz, block, i, parts, counts, nblocks)
 
 
 @wp.kernel

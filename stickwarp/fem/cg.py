@@ -97,7 +97,7 @@ class CgWorkspace:
         # block that finishes last (CUDA; CPU's one-thread blocks add in thread order)
         self.ordered = int(s.ordered_sums)
         T, S = s.num_tets, s.num_constraints
-        self.q_parts = wp.zeros(4 * T + 4 * S if self.ordered else 1, dtype=wp.vec3, device=dev)
+        self.q_parts = wp.zeros(s.matvec_parts, dtype=wp.vec3, device=dev)
         rows = 6 * pc.num_slices if pc is not None and pc.explicit_inverse else 0
         max_blocks = max(-(-max(V, T, S, m) // self.block), rows)
         self.sum_ordered = bool(self.ordered and gpu)
@@ -150,11 +150,12 @@ class FusedCG:
                              [w.z, w.p, w.coarse, w.aggregate, w.offset, w.use_coarse, w.stored_direction,
                               s.tets, s.Dm_inv, s.volume, s.material, rotation, T,
                               s.con_nodes, s.con_bary, s.constraint_stiffness, s.constraint_projection, S,
-                              s.proximal, V, B, w.q, w.coarse_rhs, w.scalars, w.state, w.ordered, w.q_parts])
+                              s.proximal, V, B, w.q, w.coarse_rhs, w.scalars, w.state, w.ordered, s.matvec_pos,
+                              w.q_parts])
         self._update = tiled(K.fem_cg_update_kernel, V,
                              [s.inv_diag, w.coarse, w.aggregate, w.offset, w.use_coarse, w.stored_direction, V, B,
                               x, w.r, w.z, w.p, w.q, w.coarse_rhs, w.scalars, w.state, w.ordered,
-                              s.matvec_start, s.matvec_slot, w.q_parts, s.proximal])
+                              s.matvec_start, w.q_parts])
         pc = s._two_level
         # the ordered restriction, after the setup and each update (else the update's atomics)
         self._restrict = None

@@ -188,17 +188,6 @@ class FemSolver:
         self.assembly_slot = wp.array(slot, dtype=int, device=dev)
         self.rhs_parts = wp.zeros(n_parts, dtype=wp.vec3, device=dev)
         self.diag_parts = wp.zeros(n_parts, dtype=wp.mat33, device=dev)
-        # the CG's matvec: thread i does element i, then constraint i, then node i's proximal part
-        # (slot -1), each corner in order
-        if self.ordered_sums:
-            thread = np.concatenate([np.repeat(np.arange(T), 4), np.repeat(np.arange(S), 4), np.arange(V)])
-            kind = np.concatenate([np.zeros(4 * T, np.int64), np.ones(4 * S, np.int64), np.full(V, 2)])
-            corner = np.concatenate([np.tile(np.arange(4), T + S), np.zeros(V, np.int64)])
-            start, slot = node_gather(V, np.concatenate([part_nodes, np.arange(V)]),
-                                      np.concatenate([part_slots, np.full(V, -1)]), thread * 12 + kind * 4 + corner)
-        self.matvec_start = wp.array(start, dtype=int, device=dev)
-        self.matvec_slot = wp.array(slot, dtype=int, device=dev)
-
         n_it = cfg.outer_iterations if requires_grad else 1
         self._rot = [wp.zeros(T, dtype=wp.mat33, device=dev, requires_grad=requires_grad) for _ in range(n_it)]
         self._rhs = [wp.zeros(V, dtype=wp.vec3, device=dev, requires_grad=requires_grad) for _ in range(n_it)]
@@ -220,6 +209,23 @@ class FemSolver:
                       outputs=[self._rot[0], self._rhs[0], self.diag, 0, self.rhs_parts, self.diag_parts])
             D = self.diag.numpy()
             self.proximal.assign(cfg.proximal_relative * np.trace(D, axis1=1, axis2=2) / 3.0)
+
+        # the CG's matvec: thread i does element i, then constraint i, then node i's proximal part
+        # (where the proximal weight is not 0: fixed from here on), each corner in order; each part is
+        # stored at its place in the nodes' lists (matvec_pos), which the update sums contiguously
+        start, pos = [0], [0]
+        if self.ordered_sums:
+            prox = np.flatnonzero(self.proximal.numpy() != 0.0)
+            thread = np.concatenate([np.repeat(np.arange(T), 4), np.repeat(np.arange(S), 4), prox])
+            kind = np.concatenate([np.zeros(4 * T, np.int64), np.ones(4 * S, np.int64), np.full(len(prox), 2)])
+            corner = np.concatenate([np.tile(np.arange(4), T + S), np.zeros(len(prox), np.int64)])
+            entry = np.concatenate([np.arange(4 * T + 4 * S), 4 * T + 4 * S + prox])
+            start, order = node_gather(V, np.concatenate([part_nodes, prox]), entry, thread * 12 + kind * 4 + corner)
+            pos = np.full(4 * T + 4 * S + V, -1, np.int32)
+            pos[order] = np.arange(len(order))
+        self.matvec_start = wp.array(start, dtype=int, device=dev)
+        self.matvec_pos = wp.array(pos, dtype=int, device=dev)
+        self.matvec_parts = int(start[-1]) if self.ordered_sums else 1
 
         # two-level preconditioner (block Jacobi + rigid slices); None: block Jacobi alone
         self._two_level = (TwoLevelPreconditioner(self, cfg.coarse_slice_m) if cfg.preconditioner == "two_level"
