@@ -1210,6 +1210,7 @@ def block_add(out: wp.array(dtype=wp.float64), slot: int, v: wp.float64, block: 
             parts[slot, b] = s
             thread_fence()  # the part is visible before the count says so
             if wp.atomic_add(counts, slot, 1) == nblocks - 1:
+                thread_fence()  # and the others' parts are read after the count
                 last = 1
         if wp.tile_max(wp.tile(last))[0] != 0:
             acc = wp.float64(0.0)
@@ -1240,6 +1241,7 @@ def block_add2(out: wp.array(dtype=wp.float64), slot_a: int, va: wp.float64, slo
             parts[slot_b, b] = s[1]
             thread_fence()  # the parts are visible before the count says so
             if wp.atomic_add(counts, slot_a, 1) == nblocks - 1:
+                thread_fence()  # and the others' parts are read after the count
                 last = 1
         if wp.tile_max(wp.tile(last))[0] != 0:
             acc = wp.vec2d()
