@@ -803,6 +803,18 @@ _NEAREST_PAIRS_KERNEL: bool | None = None
 _NORMAL_EQUATIONS_KERNEL: bool | None = None
 
 
+def _nearest_points(a: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each of ``a`` (F, 3)'s nearest point of ``p`` (N, 3), N > 0: ``(distance (F,), index (F,))``.
+    CPU: a k-d tree of ``p`` (on the pipeline's frames ~1,200 vertices against ~700 points: 0.4
+    against 4.5 ms for torch's full distance matrix, 16 calls a frame); elsewhere the matrix."""
+    if a.device.type == "cpu" and p.shape[0] > 0:
+        from scipy.spatial import cKDTree
+
+        d, j = cKDTree(p.detach().to(torch.float64).numpy()).query(a.detach().to(torch.float64).numpy(), k=1)
+        return torch.from_numpy(d).to(a.dtype), torch.from_numpy(j)
+    return torch.cdist(a, p).min(dim=1)
+
+
 def _nearest_pairs(v: torch.Tensor, n: torch.Tensor, usable: torch.Tensor, p: torch.Tensor, eye: torch.Tensor,
                    radius: float, occluder_m: float) -> tuple:
     """The ``nearest`` pairing of :func:`fit_surface_bend`: each usable camera-facing vertex of ``v``
@@ -815,7 +827,7 @@ def _nearest_pairs(v: torch.Tensor, n: torch.Tensor, usable: torch.Tensor, p: to
     fi = facing.nonzero()[:, 0]
     if fi.numel() == 0:
         return facing, None, None, None, None, None, None
-    dist, j = torch.cdist(v[fi], p).min(dim=1)
+    dist, j = _nearest_points(v[fi], p)
     q = p[j]
     vf, nf, rf = v[fi], n[fi], ray[fi]
     front = ((q - vf) * rf).sum(-1) < -occluder_m
