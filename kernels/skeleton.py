@@ -474,6 +474,42 @@ def directionality(cov: wp.mat33):
     return s
 
 
+#: samples per block of :func:`l1_sample_bounds` (the repulsion's skip test on the CPU)
+L1_BOUND_BLOCK = wp.constant(32)
+
+
+@wp.kernel
+def l1_sample_bounds(x: wp.array(dtype=wp.vec3), axis: wp.array(dtype=wp.vec3), state_i: wp.array(dtype=wp.int32),
+                     bounds: wp.array(dtype=wp.vec2)):
+    """Block b's smallest and largest key ``x_k . axis`` over its samples ``32 b .. 32 b + 31`` (of
+    the ``SI_NSAMPLES`` in use; an empty block gets an empty range): :func:`l1_step` skips a block
+    whose range lies beyond ``h`` of a sample's key, as its samples lie beyond ``h`` of it."""
+    b = wp.tid()
+    ns = state_i[SI_NSAMPLES]
+    lo = float(1.0e30)
+    hi = float(-1.0e30)
+    for k in range(b * L1_BOUND_BLOCK, wp.min(b * L1_BOUND_BLOCK + L1_BOUND_BLOCK, ns)):
+        t = wp.dot(x[k], axis[0])
+        lo = wp.min(lo, t)
+        hi = wp.max(hi, t)
+    bounds[b] = wp.vec2(lo, hi)
+
+
+@wp.func
+def l1_repulsion(xi: wp.vec3, xk: wp.vec3, h2: float, md2: float, inv: float, sb: float, sx: wp.vec3, cov: wp.mat33):
+    """One sample's part of the repulsion sums of :func:`l1_step` (nothing beyond ``h`` or within
+    ``min_dist``)."""
+    d = xi - xk
+    r2 = wp.dot(d, d)
+    if r2 < h2 and r2 > md2:
+        th = wp.exp(-r2 * inv)
+        beta = th / r2
+        sb += beta
+        sx += beta * d
+        cov += th * wp.outer(d, d)
+    return sb, sx, cov
+
+
 @wp.kernel
 def l1_step(
     x: wp.array(dtype=wp.vec3),
@@ -487,6 +523,7 @@ def l1_step(
     lanes: int,
     min_dist: float,
     mu: float,
+    bounds: wp.array(dtype=wp.vec2),
     x_new: wp.array(dtype=wp.vec3),
     sigma: wp.array(dtype=float),
     moves: wp.array(dtype=float),
@@ -501,7 +538,10 @@ def l1_step(
     A block of ``lanes`` threads per sample (CUDA; 1 on the CPU): lane ``l`` takes every
     ``lanes``-th neighbour from its ``l``-th, tile sums join the lanes' sums, lane 0 steps. (The
     lanes' partial sums went through memory to a second kernel before: 1.4 ms of the H200's 5 ms
-    stage, 2026-12-21.)"""
+    stage, 2026-12-21.) With one lane the repulsion skips the blocks of 32 samples whose keys
+    (:func:`l1_sample_bounds`) lie beyond ``h`` of the sample's: the same sums in the same order (a
+    skipped sample adds nothing), a tenth of the pairs at the pipeline's ``h`` (the O(n^2) loop
+    was the CPU's largest kernel cost)."""
     tid = wp.tid()
     i = tid / lanes
     lane = tid - i * lanes
@@ -533,18 +573,19 @@ def l1_step(
                 sa += alpha
                 sq += alpha * d
             j += lanes
-        k = lane
-        while k < ns:
-            if k != i:
-                d = xi - x[k]
-                r2 = wp.dot(d, d)
-                if r2 < h2 and r2 > md2:
-                    th = wp.exp(-r2 * inv)
-                    beta = th / r2
-                    sb += beta
-                    sx += beta * d
-                    cov += th * wp.outer(d, d)
-            k += lanes
+        if lanes == 1:
+            for blk in range((ns + L1_BOUND_BLOCK - 1) / L1_BOUND_BLOCK):
+                bb = bounds[blk]
+                if bb[1] >= t - h - pad and bb[0] <= t + h + pad:
+                    for k in range(blk * L1_BOUND_BLOCK, wp.min(blk * L1_BOUND_BLOCK + L1_BOUND_BLOCK, ns)):
+                        if k != i:
+                            sb, sx, cov = l1_repulsion(xi, x[k], h2, md2, inv, sb, sx, cov)
+        else:
+            k = lane
+            while k < ns:
+                if k != i:
+                    sb, sx, cov = l1_repulsion(xi, x[k], h2, md2, inv, sb, sx, cov)
+                k += lanes
     if lanes > 1:  # every lane of the block gets here: ``moving`` is the sample's
         sq = wp.tile_sum(wp.tile(sq, preserve_type=True))[0]
         sa = wp.tile_sum(wp.tile(sa))[0]

@@ -91,16 +91,21 @@ class L1MedialSolver:
         jitter = np.random.default_rng(cfg.seed).random(ns).astype(np.float32)
         self.jitter = wp.array(np.minimum(jitter, np.float32(0.99999)), dtype=float, device=device)
         self._axis = None
+        # the repulsion's blocks of samples and their key ranges (CPU, one lane: l1_step skips far blocks)
+        self.bounds = wp.zeros(-(-ns // 32), dtype=wp.vec2, device=device)
 
     # -- one fixed-point iteration: the body of the stage's on-device loop
     def _iteration(self) -> None:
         cfg, d = self.config, self.device
+        if self.lanes == 1:
+            wp.launch(K.l1_sample_bounds, dim=self.bounds.shape[0], inputs=[self.x, self._axis, self.state_i],
+                      outputs=[self.bounds], device=d)
         wp.launch(
             K.l1_step,
             dim=self.n_samples * self.lanes,
             block_dim=self.lanes if self.lanes > 1 else None,
             inputs=[self.x, self.active, self.branch, self.sorted_points, self.keys, self._axis, self.state_i,
-                    self.state_f, self.lanes, cfg.min_distance_m, cfg.mu],
+                    self.state_f, self.lanes, cfg.min_distance_m, cfg.mu, self.bounds],
             outputs=[self.x_new, self.sigma, self.moves],
             device=d,
         )

@@ -79,3 +79,23 @@ def test_tube_contracts_onto_its_centreline(device):
     # the tube's radius is 12 mm: every sample has left the surface for the axis
     assert np.sqrt((d**2).mean()) < 1.0e-3
     assert np.percentile(d, 99) < 3.0e-3
+
+
+def test_repulsion_block_skip_keeps_the_bits(monkeypatch):
+    """CPU: the repulsion skips blocks of samples whose keys lie beyond h (l1_sample_bounds): the
+    same samples to the last bit as with every block visited (wide ranges written instead)."""
+    import warp as wp
+
+    from stickwarp.kernels import skeleton as K
+
+    @wp.kernel
+    def every_block(x: wp.array(dtype=wp.vec3), axis: wp.array(dtype=wp.vec3), state_i: wp.array(dtype=wp.int32),
+                    bounds: wp.array(dtype=wp.vec2)):
+        bounds[wp.tid()] = wp.vec2(-1.0e30, 1.0e30)
+
+    tube, _ = bent_tube(3000, seed=2)
+    config = L1MedialConfig(n_samples=400, max_stages=2, max_iterations=10)
+    skipped = l1_medial_skeleton(tube, config=config, device="cpu")
+    monkeypatch.setattr(K, "l1_sample_bounds", every_block)
+    visited = l1_medial_skeleton(tube, config=config, device="cpu")
+    assert np.array_equal(skipped.samples, visited.samples)
