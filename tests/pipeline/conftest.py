@@ -50,9 +50,12 @@ def pipeline_run(generated_shot: tuple[Path, Path], tmp_path_factory: pytest.Tem
 
 def same_results(a: list, b: list, device: str) -> bool:
     """Two runs' ``bend.csv`` rows (text lines, or dicts of strings) are the same: equal on the CPU,
-    where runs are bit-identical; on CUDA the same statuses and angles within 0.1 deg. CUDA's
-    atomics order float sums differently between runs, and the fits carry the difference on
-    (H200, 2026-12-21: 1e-5 deg on frame 0, 0.046 deg on frame 1)."""
+    where runs are bit-identical; on CUDA the same statuses and angles within 0.1 deg. (CUDA's float
+    atomics summed in another order each run until session 20, and the fits carried the difference
+    on: H200, 2026-12-21, 1e-5 deg on frame 0, 0.046 deg on frame 1. Since c8633fd every sum that
+    reaches the results is ordered and two CUDA runs gave identical rows on an H200,
+    perf/device/determinism_check.py; the tolerance goes once this suite has run on CUDA with it
+    exact.)"""
     if not str(device).startswith("cuda"):
         return a == b
     if len(a) != len(b):
