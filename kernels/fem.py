@@ -1188,49 +1188,26 @@ def thread_fence():
 
 
 @wp.func
-def block_add(out: wp.array(dtype=wp.float64), slot: int, v: wp.float64, block: int, t: int,
-              parts: wp.array2d(dtype=wp.float64), counts: wp.array(dtype=wp.int32), nblocks: int):
-    """``out[slot] += v`` over the launch's threads; ``block`` is the launch's block size (1 on CPU:
-    a plain atomic, in thread order), ``t`` the thread index. CUDA: summed over the block (a tile
-    sum), then ``nblocks = 0``: one float atomic a block (the blocks' order varies run to run, so
-    do the last bits); ``nblocks > 0`` (the launch's block count): each block stores its sum in
-    ``parts[slot, block index]`` and counts itself in ``counts[slot]``, and the block that counts
-    last sums the parts in index order (the same bits on every run) and resets the count.
-    Every thread of the launch must reach it."""
-    if block == 1:
-        wp.atomic_add(out, slot, v)
-    elif nblocks == 0:
-        wp.tile_atomic_add(out, wp.tile_sum(wp.tile(v)), offset=slot)
-    else:
-        s = wp.tile_sum(wp.tile(v))[0]
-        b = t / block
-        lane = t - b * block
-        last = int(0)
-        if lane == 0:
-            parts[slot, b] = s
-            thread_fence()  # the part is visible before the count says so
-            if wp.atomic_add(counts, slot, 1) == nblocks - 1:
-                thread_fence()  # and the others' parts are read after the count
-                last = 1
-        if wp.tile_max(wp.tile(last))[0] != 0:
-            acc = wp.float64(0.0)
-            for m in range(lane, nblocks, block):
-                acc += parts[slot, m]
-            total = wp.tile_sum(wp.tile(acc))[0]
-            if lane == 0:
-                out[slot] = out[slot] + total
-                counts[slot] = 0
-
-
-@wp.func
 def block_add2(out: wp.array(dtype=wp.float64), slot_a: int, va: wp.float64, slot_b: int, vb: wp.float64,
                block: int, t: int, parts: wp.array2d(dtype=wp.float64), counts: wp.array(dtype=wp.int32),
                nblocks: int):
-    """:func:`block_add` of two sums at once (one tile sum, one count, one fence: the update's
-    ``r.r`` and ``r.z``); the count is ``counts[slot_a]``."""
-    if block == 1 or nblocks == 0:
-        block_add(out, slot_a, va, block, t, parts, counts, nblocks)
-        block_add(out, slot_b, vb, block, t, parts, counts, nblocks)
+    """``out[slot_a] += va`` and ``out[slot_b] += vb`` (``slot_b < 0``: the first only) over the
+    launch's threads; ``block`` is the launch's block size (1 on CPU: plain atomics, in thread
+    order), ``t`` the thread index. CUDA: summed over the block (a tile sum), then ``nblocks = 0``:
+    one float atomic a block and sum (the blocks' order varies run to run, so do the last bits);
+    ``nblocks > 0`` (the launch's block count): each block stores its sums in ``parts[slot, block
+    index]`` and counts itself in ``counts[slot_a]``, and the block that counts last adds the parts
+    in index order (the same bits on every run) and resets the count. Every thread of the launch
+    must reach it."""
+    two = slot_b >= 0
+    if block == 1:
+        wp.atomic_add(out, slot_a, va)
+        if two:
+            wp.atomic_add(out, slot_b, vb)
+    elif nblocks == 0:
+        wp.tile_atomic_add(out, wp.tile_sum(wp.tile(va)), offset=slot_a)
+        if two:
+            wp.tile_atomic_add(out, wp.tile_sum(wp.tile(vb)), offset=slot_b)
     else:
         s = wp.tile_sum(wp.tile(wp.vec2d(va, vb), preserve_type=True))[0]
         b = t / block
@@ -1238,7 +1215,8 @@ def block_add2(out: wp.array(dtype=wp.float64), slot_a: int, va: wp.float64, slo
         last = int(0)
         if lane == 0:
             parts[slot_a, b] = s[0]
-            parts[slot_b, b] = s[1]
+            if two:
+                parts[slot_b, b] = s[1]
             thread_fence()  # the parts are visible before the count says so
             if wp.atomic_add(counts, slot_a, 1) == nblocks - 1:
                 thread_fence()  # and the others' parts are read after the count
@@ -1246,12 +1224,20 @@ def block_add2(out: wp.array(dtype=wp.float64), slot_a: int, va: wp.float64, slo
         if wp.tile_max(wp.tile(last))[0] != 0:
             acc = wp.vec2d()
             for m in range(lane, nblocks, block):
-                acc += wp.vec2d(parts[slot_a, m], parts[slot_b, m])
+                acc += wp.vec2d(parts[slot_a, m], parts[wp.max(slot_b, 0), m])  # the second unused with one sum
             total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
             if lane == 0:
                 out[slot_a] = out[slot_a] + total[0]
-                out[slot_b] = out[slot_b] + total[1]
+                if two:
+                    out[slot_b] = out[slot_b] + total[1]
                 counts[slot_a] = 0
+
+
+@wp.func
+def block_add(out: wp.array(dtype=wp.float64), slot: int, v: wp.float64, block: int, t: int,
+              parts: wp.array2d(dtype=wp.float64), counts: wp.array(dtype=wp.int32), nblocks: int):
+    """``out[slot] += v`` over the launch's threads: :func:`block_add2` of one sum."""
+    block_add2(out, slot, v, -1, wp.float64(0.0), block, t, parts, counts, nblocks)
 
 
 @wp.func

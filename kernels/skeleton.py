@@ -540,8 +540,8 @@ def l1_step(
     lanes' partial sums went through memory to a second kernel before: 1.4 ms of the H200's 5 ms
     stage, 2026-12-21.) With one lane the repulsion skips the blocks of 32 samples whose keys
     (:func:`l1_sample_bounds`) lie beyond ``h`` of the sample's: the same sums in the same order (a
-    skipped sample adds nothing), a tenth of the pairs at the pipeline's ``h`` (the O(n^2) loop
-    was the CPU's largest kernel cost)."""
+    skipped sample adds nothing); on the 2-core CPU skeleton.l1 189 -> 168 ms, the pipeline's
+    skeleton stage 32-36 -> 28-29 ms (2026-12-25)."""
     tid = wp.tid()
     i = tid / lanes
     lane = tid - i * lanes

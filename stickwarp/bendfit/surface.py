@@ -805,8 +805,9 @@ _NORMAL_EQUATIONS_KERNEL: bool | None = None
 
 def _nearest_points(a: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Each of ``a`` (F, 3)'s nearest point of ``p`` (N, 3), N > 0: ``(distance (F,), index (F,))``.
-    CPU: a k-d tree of ``p`` (on the pipeline's frames ~1,200 vertices against ~700 points: 0.4
-    against 4.5 ms for torch's full distance matrix, 16 calls a frame); elsewhere the matrix."""
+    CPU: a k-d tree of ``p`` (the pipeline's shapes, ~1,200 vertices against ~700 points: 1.1
+    against 12.4 ms a call for torch's full distance matrix on the 2-core VM, the same indices;
+    16 calls a frame); elsewhere the matrix."""
     if a.device.type == "cpu" and p.shape[0] > 0:
         from scipy.spatial import cKDTree
 

@@ -92,7 +92,7 @@ class L1MedialSolver:
         self.jitter = wp.array(np.minimum(jitter, np.float32(0.99999)), dtype=float, device=device)
         self._axis = None
         # the repulsion's blocks of samples and their key ranges (CPU, one lane: l1_step skips far blocks)
-        self.bounds = wp.zeros(-(-ns // 32), dtype=wp.vec2, device=device)
+        self.bounds = wp.zeros(-(-ns // K.L1_BOUND_BLOCK), dtype=wp.vec2, device=device)
 
     # -- one fixed-point iteration: the body of the stage's on-device loop
     def _iteration(self) -> None:
