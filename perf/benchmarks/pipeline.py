@@ -187,10 +187,15 @@ def _generated(shot: str, seed: int, frames: int, device: str, root: Path,
     (``SHOT-seedN``; ``SHOT3p-seedN`` with three-point loading)."""
     from stickwarp.synth import SynthConfig, generate_shot
 
+    import json
+
     name = f"{shot}{'' if load_profile == 'cantilever' else '3p'}-seed{seed}"
     shot_dir, truth_dir = root / name, root / f"{name}_truth"
-    if not (truth_dir / "truth.json").is_file():
-        generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir,
+    truth = truth_dir / "truth.json"
+    # a shot generated earlier with another frame count is generated again (a shorter one left the
+    # profile's steady frames empty)
+    if not truth.is_file() or json.loads(truth.read_text()).get("frames") != frames:
+        generate_shot(shot_dir, shot=shot, seed=seed, frames=frames, device=device, truth_dir=truth_dir, overwrite=True,
                       config=SynthConfig(load_profile=load_profile))
     return name, shot_dir, truth_dir
 
