@@ -6,8 +6,9 @@ Runs generated slap seed 0 on CUDA and, over the steady frames (from ``--from``)
    (``torch.cuda.set_sync_debug_mode``: ``.item()``, ``.tolist()``, boolean indexing, nonzero,
    device-to-host copies) and Warp's (``wp.array.numpy``, ``wp.synchronize*``); a count a frame;
 2. torch.profiler (CPU and CUDA activities) over the same frames: each stage's wall time against the
-   GPU time of every kernel it ran (torch's and Warp's), so the stage's idle GPU share, and the
-   kernels by GPU time.
+   GPU time of every kernel it ran (torch's and Warp's, CUDA graphs' nodes included), so the
+   stage's idle GPU share, and the kernels by GPU time. The profiler's own overhead lengthens the
+   wall times (H100, 2026-12-25: the curve stage 64 ms here against 34-43 ms in pipeline.frame).
 
     python perf/device/sync_sites.py --frames 16 --from 8 > sync.txt
 """
@@ -123,7 +124,8 @@ def main() -> None:
     by_kernel: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     launches = collections.Counter()
     for e in events:
-        if e.device_type != torch.autograd.DeviceType.CUDA:
+        # the stage ranges themselves come back as device events too: not kernels
+        if e.device_type != torch.autograd.DeviceType.CUDA or e.name.startswith("stage."):
             continue
         # the stage's range ends after its closing synchronise: its kernels start inside it
         for name, a, b in ranges:

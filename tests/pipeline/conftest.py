@@ -49,32 +49,12 @@ def pipeline_run(generated_shot: tuple[Path, Path], tmp_path_factory: pytest.Tem
 
 
 def same_results(a: list, b: list, device: str) -> bool:
-    """Two runs' ``bend.csv`` rows (text lines, or dicts of strings) are the same: equal on the CPU,
-    where runs are bit-identical; on CUDA the same statuses and angles within 0.1 deg. (CUDA's float
-    atomics summed in another order each run until session 20, and the fits carried the difference
-    on: H200, 2026-12-21, 1e-5 deg on frame 0, 0.046 deg on frame 1. Since c8633fd every sum that
-    reaches the results is ordered and two CUDA runs gave identical rows on an H200,
-    perf/device/determinism_check.py; the tolerance goes once this suite has run on CUDA with it
-    exact.)"""
-    if not str(device).startswith("cuda"):
-        return a == b
-    if len(a) != len(b):
-        return False
-    for x, y in zip(a, b):
-        xs = list(x.values()) if isinstance(x, dict) else x.split(",")
-        ys = list(y.values()) if isinstance(y, dict) else y.split(",")
-        if len(xs) != len(ys):
-            return False
-        for u, v in zip(xs, ys):
-            try:
-                fu, fv = float(u), float(v)
-            except ValueError:
-                if u != v:
-                    return False
-                continue
-            if not (fu == fv or abs(fu - fv) <= 0.1):
-                return False
-    return True
+    """Two runs' ``bend.csv`` rows (text lines, or dicts of strings) are the same: equal, on the CPU
+    and on CUDA. (CUDA's float atomics summed in another order each run until session 20, and the
+    fits carried the difference on: H200, 2026-12-21, 1e-5 deg on frame 0, 0.046 deg on frame 1.
+    Since c8633fd every sum that reaches the results is ordered: two CUDA runs give identical rows,
+    perf/device/determinism_check.py, and this suite ran on an H100 with it exact, 2026-12-25.)"""
+    return list(a) == list(b)
 
 
 @pytest.fixture
