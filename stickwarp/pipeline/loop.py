@@ -10,6 +10,7 @@ thread's queues.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -295,8 +296,16 @@ def run_shot(
     dev = resolve_device(device)
     # one CUDA stream for torch and Warp: every stage's tensors and kernels (and graph replays) in order
     with shared_stream(dev):
-        return _run_shot(shot_dir, out_dir, config=config, device=dev, frames=frames, resume=resume, progress=progress,
-                         on_frame=on_frame)
+        try:
+            return _run_shot(shot_dir, out_dir, config=config, device=dev, frames=frames, resume=resume,
+                             progress=progress, on_frame=on_frame)
+        finally:
+            # the shot's pipeline (solvers, buffers, CUDA graphs) sits in reference cycles (its stage
+            # list holds its bound methods, among others): refcounts do not free it, a full
+            # collection does, and Python's own comes rarely. Without this a batch grew by each
+            # shot's pipeline: ~230 MB of host memory a shot (2-core CPU, 10 generated shots in one
+            # `stickwarp batch`: 0.8 -> 2.8 GB), and on CUDA its device buffers with it.
+            gc.collect()
 
 
 def _run_shot(

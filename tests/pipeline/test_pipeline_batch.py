@@ -69,3 +69,32 @@ def test_batch_folder_without_shots(tmp_path, bad):
     (tmp_path / bad).mkdir()
     with pytest.raises(ShotFormatError, match="acquisition.json"):
         find_shots([tmp_path / bad])
+
+
+def test_a_finished_shot_frees_its_pipeline(generated_shot, tmp_path, device, monkeypatch):
+    """A batch's memory stays flat: when ``run_shot`` returns, the shot's pipeline (its solvers and
+    buffers, in reference cycles) is gone, with Python's automatic collection off (it comes rarely:
+    a 10-shot batch grew 0.8 -> 2.8 GB before run_shot collected)."""
+    import gc
+    import weakref
+
+    import stickwarp.pipeline.stages as stages
+    from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+
+    built = []
+    init = stages.Pipeline.__init__
+
+    def tracked(self, *a, **k):
+        init(self, *a, **k)
+        built.append(weakref.ref(self))
+
+    monkeypatch.setattr(stages.Pipeline, "__init__", tracked)
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False))
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        run_shot(generated_shot[0], tmp_path / "out", device=device, frames=(0, 2), config=config)
+        assert len(built) == 1 and built[0]() is None, gc.get_referrers(built[0]()) if built and built[0]() else built
+    finally:
+        if enabled:
+            gc.enable()

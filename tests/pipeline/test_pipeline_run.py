@@ -507,8 +507,9 @@ def test_a_jumping_frame_is_tracked_again_from_further_bends(generated_shot, tmp
     # tried last (again if need be, to the same pose): the align stage goes on from it
     assert tries[-1][0] == best[0] and tries[-1][2] == best[2]
     np.testing.assert_allclose(tries[-1][3], best[3], atol=1e-12)
-    assert all(frames[i][0] == "ok" and frames[i][1]["align_global"] == 0.0 for i in (4, 5)), {
-        i: (frames[i][0], {k: v for k, v in frames[i][1].items() if k.startswith(("align", "track"))}) for i in (4, 5)}
+    assert all(frames[i][0] == "ok" and frames[i][1]["align_global"] == 0.0 for i in (4, 5)), (
+        {i: (frames[i][0], {k: v for k, v in frames[i][1].items() if k.startswith(("align", "track"))}) for i in (4, 5)},
+        [(None if t[0] is None else round(math.degrees(t[0][1]), 1), t[1], t[2]) for t in tries])
 
 
 @pytest.mark.parametrize("tiebreak,flipped", [(2, (1,)), (2, (1, 2, 3)), (0, (1,))])

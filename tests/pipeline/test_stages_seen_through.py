@@ -118,7 +118,8 @@ def test_the_output_slide_moves_the_results_and_nothing_else(generated_shot, tmp
             assert np.allclose(b["markers"], a["markers"] + shift, atol=2e-6)
             assert np.allclose(b["pose"][:3, 3], a["pose"][:3, 3] + shift) and np.array_equal(b["pose"][:3, :3], a["pose"][:3, :3])
         moved += slide != 0.0
-    assert moved  # the generated frames' tracking slides by millimetres: some frame moves
+    # the generated frames' tracking slides by millimetres: some frame moves
+    assert moved, [(r["frame"], r["status"], q1[r["frame"]].get("output_seen_slide_m")) for r in rows1]
 
 
 def test_the_written_pose_is_the_butt_frame_of_the_written_surface(generated_shot, tmp_path, device):
