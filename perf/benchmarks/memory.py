@@ -104,6 +104,65 @@ def bench_memory(ctx: Context) -> Value:
                  size=f"slap shot, {base_frames} frames vs {long_frames} looped frames", extra=extra)
 
 
+def _batch_run(shots: list[Path], out: Path, device: str) -> dict:
+    """``run_batch`` over ``shots`` in this process: resident memory (and on CUDA the allocators'
+    live bytes) after each shot."""
+    import torch
+
+    from stickwarp.pipeline import PipelineConfig, RunConfig
+    from stickwarp.pipeline.batch import run_batch
+
+    rss, gpu = [], []
+
+    def on_shot(rec) -> None:
+        rss.append(round(int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20, 1))
+        if device.startswith("cuda"):
+            import warp as wp
+
+            torch.cuda.synchronize(device)
+            gpu.append(round((torch.cuda.memory_allocated(device) + wp.get_mempool_used_mem_current(device)) / 2**20, 1))
+        if rec.status != "ok":
+            raise RuntimeError(f"pipeline.memory.batch: shot {rec.shot} failed: {rec.message}")
+
+    config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False))
+    run_batch(shots, out, config=config, device=device, on_shot=on_shot)
+    return {"rss_mib_after_shot": rss, "gpu_live_mib_after_shot": gpu or None}
+
+
+@benchmark("pipeline.memory.batch")
+def bench_memory_batch(ctx: Context) -> Value:
+    """A batch's memory is flat in its shot count: one process runs the same generated shot as
+    ``shots`` separate shots (each builds and drops its own pipeline); the figure is the resident
+    memory after the last shot over that after the first (before run_shot freed its pipeline's
+    reference cycles, a 10-shot batch on the 2-core CPU grew 0.8 -> 2.8 GB)."""
+    from stickwarp.synth import generate_shot
+
+    shots, frames = (4, 6) if ctx.quick else (8, 20)
+    with tempfile.TemporaryDirectory(prefix="stickwarp-membatch-") as tmp:
+        base = Path(tmp) / "slap-seed0"
+        generate_shot(base, shot="slap", seed=0, frames=frames, device=ctx.device)
+        copies = []
+        for k in range(shots):
+            copies.append(Path(tmp) / "shots" / f"shot{k:02d}")
+            shutil.copytree(base, copies[-1])
+        proc = subprocess.run([sys.executable, __file__, "_batch", str(Path(tmp) / "out"), ctx.device, *map(str, copies)],
+                              capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            raise RuntimeError(f"pipeline.memory.batch: the batch failed:\n{proc.stderr[-3000:]}")
+        figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    rss = figures["rss_mib_after_shot"]
+    extra = {"shots": shots, "frames_a_shot": frames, **figures, "target": "last/first <= 1.10"}
+    gpu = figures.get("gpu_live_mib_after_shot")
+    if gpu:
+        extra["gpu_last_over_first"] = round(gpu[-1] / gpu[0], 4) if gpu[0] else None
+    return Value(value=round(rss[-1] / rss[0], 4), unit="resident memory after the last shot / after the first",
+                 size=f"{shots} copies of a {frames}-frame generated slap shot in one batch", extra=extra)
+
+
+if __name__ == "__main__" and len(sys.argv) >= 4 and sys.argv[1] == "_batch":
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    print(json.dumps(_batch_run([Path(p) for p in sys.argv[4:]], Path(sys.argv[2]), sys.argv[3])))
+
 if __name__ == "__main__" and len(sys.argv) == 5 and sys.argv[1] == "_one":
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     print(json.dumps(_one_run(Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4])))
