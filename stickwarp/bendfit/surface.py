@@ -1182,6 +1182,17 @@ _SURFACE_FIT_GRAPH: bool | None = None
 #: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
 _SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
 _SURFACE_FIT_PLANS_MAX = 4
+
+
+def release_cached_plans() -> None:
+    """Drops every cached per-template plan and constant (the fits' plans, the deform constants,
+    the corner tables, the scaled priors). Their keys are tensors' identities, which no later shot
+    shares: :func:`~stickwarp.pipeline.run_shot` calls this when a shot ends, so that a batch does
+    not keep the last four shots' plans and templates (on an H200 ~36 MB of device memory a shot)."""
+    for cache in (_DEFORM_CONSTANTS, _CORNER_TABLES, _SCALED_PRIORS, _VERTEX_FIT_PLANS, _SURFACE_FIT_PLANS):
+        cache.clear()
+
+
 #: the normal equations' kernel on CUDA: pairs a thread (a block of 32 lanes per entry and part of
 #: the pairs, at most _NE_MAX_BLOCKS parts; their partial sums added in order by a second launch)
 _NE_PAIRS_PER_THREAD = 8

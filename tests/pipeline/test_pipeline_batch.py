@@ -95,6 +95,10 @@ def test_a_finished_shot_frees_its_pipeline(generated_shot, tmp_path, device, mo
     try:
         run_shot(generated_shot[0], tmp_path / "out", device=device, frames=(0, 2), config=config)
         assert len(built) == 1 and built[0]() is None, gc.get_referrers(built[0]()) if built and built[0]() else built
+        from stickwarp.bendfit import surface
+
+        # the surface fit's plans by template: none outlives its shot
+        assert not surface._SURFACE_FIT_PLANS and not surface._VERTEX_FIT_PLANS
     finally:
         if enabled:
             gc.enable()
