@@ -123,6 +123,7 @@ def main() -> None:
     gpu = collections.Counter()
     by_kernel: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     launches = collections.Counter()
+    count: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for e in events:
         # the stage ranges themselves come back as device events too: not kernels
         if e.device_type != torch.autograd.DeviceType.CUDA or e.name.startswith("stage."):
@@ -133,6 +134,7 @@ def main() -> None:
                 gpu[name] += e.time_range.elapsed_us()
                 by_kernel[name][e.name[:60]] += e.time_range.elapsed_us()
                 launches[name] += 1
+                count[name][e.name[:60]] += 1
                 break
     print("\n## stage: wall ms a frame (median), GPU kernel ms a frame, kernels a frame, host syncs a frame")
     for name in wall:
@@ -145,7 +147,10 @@ def main() -> None:
             print(f"  {c / n:6.1f}  {site}")
         print(f"## {name}: kernels by GPU time (ms a frame, launches a frame)")
         for k, us in by_kernel[name].most_common(args.top):
-            print(f"  {us / 1e3 / n:7.3f}  {k}")
+            print(f"  {us / 1e3 / n:7.3f}  {count[name][k] / n:7.1f}  {k}")
+        print(f"## {name}: kernels by count (launches a frame, ms a frame)")
+        for k, c in count[name].most_common(args.top):
+            print(f"  {c / n:7.1f}  {by_kernel[name][k] / 1e3 / n:7.3f}  {k}")
 
 
 if __name__ == "__main__":
