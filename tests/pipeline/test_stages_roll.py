@@ -68,6 +68,6 @@ def test_the_pipeline_takes_the_fits_roll_when_asked(generated_shot, tmp_path, d
     (s1, q1, p1), (s0, q0, p0) = runs[True][0], runs[False][0]
     assert s1 == s0 == "ok" and q1.get("surface_fit_used") == 1.0
     assert np.allclose(p1[:3, 3], p0[:3, 3]) and np.allclose(p1[:3, 2], p0[:3, 2], atol=1e-9)
-    # (CUDA: atomics order the alignment's sums differently between runs, see conftest.same_results:
-    # 5e-6 deg apart on an H100)
+    # (the twist is read back from two poses: 5e-6 deg apart on an H100 when CUDA's sums were
+    # unordered, before c8633fd; the tolerance stays for the read-back's rounding)
     assert abs(math.degrees(_roll_between(p0, p1)) - q1["surface_roll_deg"]) < 1e-4
