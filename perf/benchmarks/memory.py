@@ -108,6 +108,7 @@ def _batch_run(shots: list[Path], out: Path, device: str) -> dict:
     """``run_batch`` over ``shots`` in this process: resident memory (and on CUDA the allocators'
     live bytes) after each shot."""
     import torch
+    from pipeline import _rss_mib
 
     from stickwarp.pipeline import PipelineConfig, RunConfig
     from stickwarp.pipeline.batch import run_batch
@@ -115,7 +116,7 @@ def _batch_run(shots: list[Path], out: Path, device: str) -> dict:
     rss, gpu = [], []
 
     def on_shot(rec) -> None:
-        rss.append(round(int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20, 1))
+        rss.append(round(_rss_mib(), 1))
         if device.startswith("cuda"):
             import warp as wp
 

@@ -51,6 +51,7 @@ so that configurations can be compared on the same generated shots.
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import statistics
 import sys
@@ -186,8 +187,6 @@ def _generated(shot: str, seed: int, frames: int, device: str, root: Path,
     """``(name, shot folder, truth folder)`` of a generated shot under ``root``, generated once
     (``SHOT-seedN``; ``SHOT3p-seedN`` with three-point loading)."""
     from stickwarp.synth import SynthConfig, generate_shot
-
-    import json
 
     name = f"{shot}{'' if load_profile == 'cantilever' else '3p'}-seed{seed}"
     shot_dir, truth_dir = root / name, root / f"{name}_truth"

@@ -70,7 +70,7 @@ def main() -> None:
     for owner, attr in ((wp.array, "numpy"), (wp, "synchronize"), (wp, "synchronize_device"), (wp, "synchronize_stream")):
         orig = getattr(owner, attr)
 
-        def wrapped(*a, _orig=orig, _attr=attr, **k):
+        def wrapped(*a, _orig=orig, **k):
             count("warp")
             return _orig(*a, **k)
 

@@ -1188,7 +1188,7 @@ def release_cached_plans() -> None:
     """Drops every cached per-template plan and constant (the fits' plans, the deform constants,
     the corner tables, the scaled priors). Their keys are tensors' identities, which no later shot
     shares: :func:`~stickwarp.pipeline.run_shot` calls this when a shot ends, so that a batch does
-    not keep the last four shots' plans and templates (on an H200 ~36 MB of device memory a shot)."""
+    not keep the last four shots' plans and templates (on an H200 ~36 MiB of device memory a shot)."""
     for cache in (_DEFORM_CONSTANTS, _CORNER_TABLES, _SCALED_PRIORS, _VERTEX_FIT_PLANS, _SURFACE_FIT_PLANS):
         cache.clear()
 

@@ -48,7 +48,7 @@ def pipeline_run(generated_shot: tuple[Path, Path], tmp_path_factory: pytest.Tem
     return PipelineRun(shot_dir, truth_dir, out, result, seen)
 
 
-def same_results(a: list, b: list, device: str) -> bool:
+def same_results(a: list, b: list) -> bool:
     """Two runs' ``bend.csv`` rows (text lines, or dicts of strings) are the same: equal, on the CPU
     and on CUDA. (CUDA's float atomics summed in another order each run until session 20, and the
     fits carried the difference on: H200, 2026-12-21, 1e-5 deg on frame 0, 0.046 deg on frame 1.
@@ -58,9 +58,9 @@ def same_results(a: list, b: list, device: str) -> bool:
 
 
 @pytest.fixture
-def assert_same_rows(device):
-    """``assert_same_rows(a, b)``: :func:`same_results` on this run's device."""
+def assert_same_rows():
+    """``assert_same_rows(a, b)``: :func:`same_results`, with both runs' rows in the failure."""
     def check(a: list, b: list) -> None:
-        assert same_results(a, b, device), (a, b)
+        assert same_results(a, b), (a, b)
 
     return check
