@@ -1,5 +1,6 @@
 """CUDA check of the surface fit's graph plan against its launched path on a generated shot: the
-pipeline runs the same frames with ``_SURFACE_FIT_GRAPH`` on (forced) and off (the default), and the first
+pipeline runs the same frames with ``_SURFACE_FIT_GRAPH`` on (the default on CUDA since 2026-12-25), off, and
+off with the vertex fit's graphs off too, and the first
 frame whose status or bend row differs is printed with the surface fit's figures of both runs.
 
     python3 perf/device/surface_graph_check.py [--frames 24] [--shot slap] [--seed 0]

@@ -1170,14 +1170,15 @@ def _vertex_fit_plan(rest: torch.Tensor, arc_m: torch.Tensor | None, *, length_m
                    _VERTEX_FIT_PLANS_MAX)
 
 
-#: :func:`fit_surface_bend`'s iterations replayed as CUDA graphs (:class:`_SurfaceFitPlan`): off by
-#: default (``None``), True forces it (tests: the CPU replays Warp's CPU graphs, bit-equal to the
-#: launched path over whole shots). Its CUDA frame losses (2026-12-22) came from two torch temporaries
-#: made inside the capture (captured with the launches: every replay wrote into memory torch had
-#: handed out since); fixed in session 13, and the graphs are cut at the ray mesh's refits. On an H100
-#: it then kept 24/24 frames ok at 89.8 ms a frame against 90.9 launched, but its rows differ from the
-#: launched path's (it refits one ray mesh, the launched path builds one a call: CUDA's BVHs differ and
-#: so do near-tie ray hits): still off, for 1 %.
+#: :func:`fit_surface_bend`'s iterations replayed as CUDA graphs (:class:`_SurfaceFitPlan`): ``None``
+#: (the default) on CUDA, where every step is a kernel; False: off; True forces it (tests: the CPU
+#: replays Warp's CPU graphs, bit-equal to the launched path over whole shots). Its CUDA frame losses
+#: (2026-12-22) came from two torch temporaries made inside the capture (captured with the launches:
+#: every replay wrote into memory torch had handed out since); fixed in session 13, and the graphs are
+#: cut at the ray mesh's refits. Then, on an H100 at a 90 ms frame, it gained 1 % and its rows differed
+#: from the launched path's, so it stayed off. On an H100 on 2026-12-25 (perf/device/surface_graph_check.py,
+#: slap seed 0, 24 frames) it ran 57.0 ms a frame against 62.4 launched (curve stage 30.6 against
+#: 35.8), 24/24 ok, and bend.csv's 25 rows were equal to the launched path's.
 _SURFACE_FIT_GRAPH: bool | None = None
 #: :class:`_SurfaceFitPlan` by template and fit settings (the plan holds its tensors: no identity reused)
 _SURFACE_FIT_PLANS: dict[tuple, "_SurfaceFitPlan"] = {}
@@ -1221,7 +1222,7 @@ class _SurfaceFitPlan:
     a device-side count: the kernels skip the tail and the torch ops read the live rows, so the
     sums are those of the live points), so a frame allocates and records nothing.
 
-    With :data:`_SURFACE_FIT_GRAPH` (every step a kernel; off by default: see there) the mesh is
+    With :data:`_SURFACE_FIT_GRAPH` (every step a kernel; on CUDA by default: see there) the mesh is
     built once and refitted, and a call's iterations and result cost are **replayed graphs**, cut
     at the mesh's refits (which run between them): ~19 host calls a fit instead of ~170 (captured
     on the second call of a capacity; a failed capture warns and launches directly)."""
@@ -1322,8 +1323,9 @@ class _SurfaceFitPlan:
                                                  lanes, 0],
                                          outputs=[W["centre"], W["bends15"], wp.from_torch(self.mesh_points, dtype=wp.vec3),
                                                   wp.from_torch(self.used_ray, dtype=wp.int32)])
-        # every step a kernel: the iterations replay as graphs (None: off, see _SURFACE_FIT_GRAPH)
-        self.graphed = (bool(_SURFACE_FIT_GRAPH) and self.ne_kernel
+        # every step a kernel: the iterations replay as graphs (None: on CUDA, see _SURFACE_FIT_GRAPH)
+        graph = dev.type == "cuda" if _SURFACE_FIT_GRAPH is None else bool(_SURFACE_FIT_GRAPH)
+        self.graphed = (graph and self.ne_kernel
                         and (self.nearest_kernel or "nearest" not in self.passes)
                         and (self.raycast and self.passes[-1] == "raycast"))
         self.use_graph = self.graphed and (dev.type != "cuda" or cuda_graphs_allowed())
