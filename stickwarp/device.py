@@ -50,8 +50,13 @@ def shared_stream(device: str):
 
     Torch runs on its current stream, Warp on a stream of its own: a tensor written by torch and
     read by a Warp kernel (or a CUDA graph replay, which is issued at once) is otherwise unordered.
-    One fresh, non-default stream for both orders every step and can be captured in CUDA graphs
-    (the legacy default stream cannot). The frame loop runs inside it.
+    One non-default stream for both orders every step and can be captured in CUDA graphs (the
+    legacy default stream cannot). The frame loop runs inside it.
+
+    The stream is the device's one (:data:`_SHARED_STREAMS`), the same for every block: torch keeps
+    a cuBLAS workspace per stream for the process's life (32 MiB on an H100), and a fresh stream a
+    shot made a batch's live device memory grow by exactly that a shot (48.5 -> 80.5 -> 112.5 ->
+    144.5 MiB over four shots, H100, 2026-12-25), up to torch's 32 pooled streams.
 
     Example:
         >>> with shared_stream("cpu"):
@@ -64,14 +69,21 @@ def shared_stream(device: str):
     import warp as wp
 
     outer = torch.cuda.current_stream(device)
-    stream = torch.cuda.Stream(device=device)
+    key = str(torch.device(device) if torch.device(device).index is not None
+              else torch.device("cuda", torch.cuda.current_device()))
+    stream = _SHARED_STREAMS.get(key)
+    if stream is None:
+        stream = _SHARED_STREAMS[key] = torch.cuda.Stream(device=device)
     stream.wait_stream(outer)
     try:
         with torch.cuda.stream(stream), wp.ScopedStream(warp_stream(stream)):
             yield stream
     finally:
-        outer.wait_stream(stream)
-        _WARP_STREAMS.pop(stream.cuda_stream, None)
+        outer.wait_stream(stream)  # (its Warp wrapper stays with it: one per stream, see warp_stream)
+
+
+#: the stream of :func:`shared_stream`, one per CUDA device ("cuda:N"), kept for the process
+_SHARED_STREAMS: dict = {}
 
 
 def host_to_device(values: "np.ndarray | list[float]", dtype: Any, device: Any) -> Any:

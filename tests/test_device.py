@@ -50,3 +50,22 @@ def test_host_to_device_copies_the_values_in_the_dtype(device) -> None:
     assert torch.equal((got * 2.0).cpu(), torch.as_tensor(values) * 2.0)
     got32 = D.host_to_device(list(values), torch.float32, device)
     assert torch.equal(got32.cpu(), torch.as_tensor(values, dtype=torch.float32))
+
+
+def test_shared_stream_is_the_same_stream_for_every_block(device) -> None:
+    """Every run_shot of a batch runs in the device's one shared stream: torch keeps a cuBLAS
+    workspace per stream (32 MiB on an H100), and a fresh stream a shot grew a batch's live device
+    memory by that a shot. Nested blocks (a test's stream around a run) are the same stream too."""
+    import torch
+
+    with D.shared_stream(device) as first:
+        if torch.device(device).type != "cuda":
+            assert first is None
+            return
+        assert torch.cuda.current_stream() == first
+        with D.shared_stream(device) as inner:
+            assert inner == first
+    with D.shared_stream(device) as second:
+        assert second == first
+        x = torch.arange(4.0, device=device) * 2.0  # work on it is ordered and completes
+    assert torch.equal(x.cpu(), torch.tensor([0.0, 2.0, 4.0, 6.0]))
