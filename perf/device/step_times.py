@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def _time_steps(state: dict, steps: dict, cuda: bool) -> None:
@@ -78,38 +79,15 @@ def main() -> None:
 
     wp.config.log_level = wp.LOG_ERROR
     import pipeline as PB
-    from stickwarp.pipeline import run_shot, stages
+    from stage_hooks import wrap_stages
+    from stickwarp.pipeline import run_shot
     from stickwarp.pipeline.config import PipelineConfig, RunConfig
 
     cuda = args.device.startswith("cuda")
     state = {"stage": None}
     wall: dict[str, list[float]] = collections.defaultdict(list)
     steps: dict[str, list[float]] = collections.defaultdict(list)
-    P = stages.Pipeline
-    pinit = P.__init__
-
-    def new_init(self, *a, **k):
-        pinit(self, *a, **k)
-        out = []
-        for name, fn in self.stages:
-            def w(frame, name=name, fn=fn):
-                if frame.index < args.start:
-                    return fn(frame)
-                if cuda:
-                    torch.cuda.synchronize()
-                state["stage"] = name
-                t0 = time.perf_counter()
-                try:
-                    return fn(frame)
-                finally:
-                    if cuda:
-                        torch.cuda.synchronize()
-                    state["stage"] = None
-                    wall[name].append(1e3 * (time.perf_counter() - t0))
-            out.append((name, w))
-        self.stages = out
-
-    P.__init__ = new_init
+    wrap_stages(args.start, wall, state, cuda=cuda)
     _time_steps(state, steps, cuda)
     _, shot_dir, _ = PB._generated(args.shot, args.seed, args.frames, args.device, args.root)
     cfg = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False))

@@ -23,6 +23,7 @@ import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def _site() -> str:
@@ -50,7 +51,8 @@ def main() -> None:
 
     wp.config.log_level = wp.LOG_ERROR
     import pipeline as PB
-    from stickwarp.pipeline import run_shot, stages
+    from stage_hooks import wrap_stages
+    from stickwarp.pipeline import run_shot
     from stickwarp.pipeline.config import PipelineConfig, RunConfig
 
     state = {"stage": None}
@@ -77,39 +79,9 @@ def main() -> None:
         setattr(owner, attr, wrapped)
 
     prof = torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU, torch.profiler.ProfilerActivity.CUDA])
-    P = stages.Pipeline
-    pinit = P.__init__
-
-    def new_init(self, *a, **k):
-        pinit(self, *a, **k)
-        out = []
-        for name, fn in self.stages:
-            def w(frame, name=name, fn=fn):
-                steady = frame.index >= args.start
-                if steady and name == "motion" and frame.index == args.start:
-                    prof.__enter__()
-                if not steady:
-                    return fn(frame)
-                cuda = torch.cuda.is_available()
-                if cuda:
-                    torch.cuda.synchronize()
-                state["stage"] = name
-                t0 = time.perf_counter()
-                with torch.profiler.record_function(f"stage.{name}"):
-                    if cuda:
-                        torch.cuda.set_sync_debug_mode(1)
-                    try:
-                        return fn(frame)
-                    finally:
-                        if cuda:
-                            torch.cuda.set_sync_debug_mode(0)
-                            torch.cuda.synchronize()
-                        state["stage"] = None
-                        wall[name].append(1e3 * (time.perf_counter() - t0))
-            out.append((name, w))
-        self.stages = out
-
-    P.__init__ = new_init
+    # the profiler starts with the first steady frame's first stage
+    wrap_stages(args.start, wall, state, cuda=torch.cuda.is_available(), record=True, sync_debug=True,
+                on_first_steady=prof.__enter__)
     _, shot_dir, _ = PB._generated(args.shot, args.seed, args.frames, args.device, args.root)
     cfg = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False))
     run_shot(shot_dir, args.root / "out", device=args.device, config=cfg)
