@@ -113,7 +113,7 @@ def _batch_run(shots: list[Path], out: Path, device: str) -> dict:
     from stickwarp.pipeline import PipelineConfig, RunConfig
     from stickwarp.pipeline.batch import run_batch
 
-    rss, gpu = [], []
+    rss, gpu, torch_mib, warp_mib = [], [], [], []
 
     def on_shot(rec) -> None:
         rss.append(round(_rss_mib(), 1))
@@ -121,13 +121,18 @@ def _batch_run(shots: list[Path], out: Path, device: str) -> dict:
             import warp as wp
 
             torch.cuda.synchronize(device)
-            gpu.append(round((torch.cuda.memory_allocated(device) + wp.get_mempool_used_mem_current(device)) / 2**20, 1))
+            # each allocator's live bytes apart: which one holds what a shot left behind
+            t, w = torch.cuda.memory_allocated(device) / 2**20, wp.get_mempool_used_mem_current(device) / 2**20
+            torch_mib.append(round(t, 1))
+            warp_mib.append(round(w, 1))
+            gpu.append(round(t + w, 1))
         if rec.status != "ok":
             raise RuntimeError(f"pipeline.memory.batch: shot {rec.shot} failed: {rec.message}")
 
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False))
     run_batch(shots, out, config=config, device=device, on_shot=on_shot)
-    return {"rss_mib_after_shot": rss, "gpu_live_mib_after_shot": gpu or None}
+    return {"rss_mib_after_shot": rss, "gpu_live_mib_after_shot": gpu or None,
+            "gpu_torch_mib_after_shot": torch_mib or None, "gpu_warp_mib_after_shot": warp_mib or None}
 
 
 @benchmark("pipeline.memory.batch")
