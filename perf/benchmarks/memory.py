@@ -113,7 +113,7 @@ def _batch_run(shots: list[Path], out: Path, device: str) -> dict:
     from stickwarp.pipeline import PipelineConfig, RunConfig
     from stickwarp.pipeline.batch import run_batch
 
-    rss, gpu, torch_mib, warp_mib = [], [], [], []
+    rss, torch_mib, warp_mib = [], [], []
 
     def on_shot(rec) -> None:
         rss.append(round(_rss_mib(), 1))
@@ -122,17 +122,19 @@ def _batch_run(shots: list[Path], out: Path, device: str) -> dict:
 
             torch.cuda.synchronize(device)
             # each allocator's live bytes apart: which one holds what a shot left behind
-            t, w = torch.cuda.memory_allocated(device) / 2**20, wp.get_mempool_used_mem_current(device) / 2**20
-            torch_mib.append(round(t, 1))
-            warp_mib.append(round(w, 1))
-            gpu.append(round(t + w, 1))
+            torch_mib.append(torch.cuda.memory_allocated(device) / 2**20)
+            warp_mib.append(wp.get_mempool_used_mem_current(device) / 2**20)
         if rec.status != "ok":
             raise RuntimeError(f"pipeline.memory.batch: shot {rec.shot} failed: {rec.message}")
 
     config = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False))
     run_batch(shots, out, config=config, device=device, on_shot=on_shot)
-    return {"rss_mib_after_shot": rss, "gpu_live_mib_after_shot": gpu or None,
-            "gpu_torch_mib_after_shot": torch_mib or None, "gpu_warp_mib_after_shot": warp_mib or None}
+    if not torch_mib:
+        return {"rss_mib_after_shot": rss, "gpu_live_mib_after_shot": None}
+    return {"rss_mib_after_shot": rss,
+            "gpu_live_mib_after_shot": [round(t + w, 1) for t, w in zip(torch_mib, warp_mib)],
+            "gpu_torch_mib_after_shot": [round(t, 1) for t in torch_mib],
+            "gpu_warp_mib_after_shot": [round(w, 1) for w in warp_mib]}
 
 
 @benchmark("pipeline.memory.batch")

@@ -1189,7 +1189,9 @@ def release_cached_plans() -> None:
     """Drops every cached per-template plan and constant (the fits' plans, the deform constants,
     the corner tables, the scaled priors). Their keys are tensors' identities, which no later shot
     shares: :func:`~stickwarp.pipeline.run_shot` calls this when a shot ends, so that a batch does
-    not keep the last four shots' plans and templates (on an H200 ~36 MiB of device memory a shot)."""
+    not keep the last four shots' plans and templates. (A batch's device memory grew 36 MiB a shot on
+    an H200 without it, but 32 MiB a shot on an H100 with it: most of that was torch's cuBLAS
+    workspace of a new stream a shot, see :func:`stickwarp.device.shared_stream`.)"""
     for cache in (_DEFORM_CONSTANTS, _CORNER_TABLES, _SCALED_PRIORS, _VERTEX_FIT_PLANS, _SURFACE_FIT_PLANS):
         cache.clear()
 

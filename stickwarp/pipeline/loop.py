@@ -306,7 +306,7 @@ def run_shot(
             # shot's pipeline: ~230 MB of host memory a shot (2-core CPU, 10 generated shots in one
             # `stickwarp batch`: 0.8 -> 2.8 GB), and on CUDA its device buffers with it (H200: 247 MiB
             # a shot). The surface fit's plans cached by template go too (no later shot's template
-            # is the same tensor; they held ~36 MiB a shot on the H200).
+            # is the same tensor).
             from stickwarp.bendfit.surface import release_cached_plans
 
             release_cached_plans()
