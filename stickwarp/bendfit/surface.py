@@ -116,7 +116,8 @@ def _sections(bend: torch.Tensor, s: torch.Tensor, reference_m: float) -> torch.
 
 
 def deform_template(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, reference_m: float = 0.6,
-                    table_samples: int = 129, arc_m: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                    table_samples: int = 129, arc_m: torch.Tensor | None = None, sections: bool = True
+                    ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The template surface bent by ``bend``, in the template frame.
 
     Args:
@@ -128,6 +129,8 @@ def deform_template(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, 
         arc_m: (V,) each vertex's arc length, metres (``None``: ``clamp(z, 0, L)``). The blade and
             hosel vertices beside the shaft's end move with the heel's section: pass
             :attr:`stickwarp.synth.scene.StickGeometry.arc_s` (the generator's rule).
+        sections: return the sections; ``False``: ``None`` in their place (the Warp path then
+            neither computes nor copies them).
 
     Returns:
         ``(vertices (..., V, 3), sections (..., V, 3, 3))``: bent vertices and each vertex's section rotation.
@@ -144,11 +147,13 @@ def deform_template(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, 
         True
     """
     if not _use_kernels(rest, bend, arc_m):
-        return deform_template_torch(rest, bend, length_m=length_m, reference_m=reference_m,
+        v, Q = deform_template_torch(rest, bend, length_m=length_m, reference_m=reference_m,
                                      table_samples=table_samples, arc_m=arc_m)
+        return v, (Q if sections else None)
     v, Q = _deform_kernels(rest, bend.reshape(-1, bend.shape[-1]), length_m=length_m, reference_m=reference_m,
-                           table_samples=table_samples, arc_m=arc_m, sections=True)
-    return v.reshape(*bend.shape[:-1], *v.shape[1:]), Q.reshape(*bend.shape[:-1], *Q.shape[1:])
+                           table_samples=table_samples, arc_m=arc_m, sections=sections)
+    v = v.reshape(*bend.shape[:-1], *v.shape[1:])
+    return v, (Q.reshape(*bend.shape[:-1], *Q.shape[1:]) if sections else None)
 
 
 #: threads a bend of ``surface_centreline_table_kernel`` on CUDA: a block loads the bend's tangents
@@ -204,65 +209,98 @@ def _cached(cache: dict, key: tuple, make: "callable", limit: int) -> Any:
     return value
 
 
-#: :func:`_deform_kernels`' per-template constants (the arc lengths, the unposed pose, an unused
-#: sections buffer), by the template's identity; each entry holds its tensors, so no identity is reused
-_DEFORM_CONSTANTS: dict[tuple, dict[str, Any]] = {}
-
-
-def _deform_constants(rest: torch.Tensor, arc_m: torch.Tensor | None, length_m: float) -> dict[str, Any]:
-    f64, dev = torch.float64, rest.device
-    return _cached(_DEFORM_CONSTANTS, (_tensor_key(rest), _tensor_key(arc_m), length_m), lambda: {
-        "held": (rest, arc_m),
-        "arc": rest[:, 2].clamp(0.0, length_m) if arc_m is None else arc_m.to(dev, f64).contiguous(),
-        "eye": torch.eye(3, dtype=f64, device=dev), "zero": torch.zeros(3, dtype=f64, device=dev),
-        "zero_deltas": torch.zeros((1, 6), dtype=f64, device=dev),
-        "no_sections": torch.empty((1, 1, 3, 3), dtype=f64, device=dev)}, 8)
-
-
 def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float, reference_m: float,
                     table_samples: int, arc_m: torch.Tensor | None, sections: bool,
                     pose: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
                     ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The Warp path of :func:`deform_template` and :func:`_posed_batch`: bends (B, 8) float64 ->
     vertices (B, V, 3) and, with ``sections``, rotations (B, V, 3, 3). ``pose``: ``(R (3, 3), t (3,),
-    centre (3,), deltas (B, 6))``, the posed increments of :func:`_posed_batch`."""
-    from stickwarp.kernels import surface as KS
-
-    dev = rest.device
-    wdev, stream = _warp_target(dev)
+    centre (3,), deltas (B, D >= 6))``, the posed increments of :func:`_posed_batch`. Runs on the
+    cached :class:`_DeformPlan` of its shapes and settings."""
     B, V = bends.shape[0], rest.shape[0]
-    f64 = torch.float64
-    rest_c = rest.contiguous()
-    bends_c = bends.contiguous()
-    const = _deform_constants(rest_c, arc_m, float(length_m))
-    s = const["arc"]
-    table = torch.empty((B, table_samples, 3), dtype=f64, device=dev)
-    verts = torch.empty((B, V, 3), dtype=f64, device=dev)
-    Q = torch.empty((B, V, 3, 3), dtype=f64, device=dev) if sections else const["no_sections"]
-    bends_w = wp.from_torch(bends_c, dtype=wp.float64)
-    table_w = wp.from_torch(table, dtype=wp.vec3d)
-    tangents_w = wp.from_torch(torch.empty((B, table_samples, 3), dtype=f64, device=dev), dtype=wp.vec3d)
-    wp.launch(KS.surface_centreline_tangents_kernel, dim=(B, table_samples), device=wdev, stream=stream,
-              inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[tangents_w])
-    lanes = _table_lanes(dev, table_samples)
-    wp.launch(KS.surface_centreline_table_kernel, dim=B * lanes, device=wdev, stream=stream,
-              block_dim=lanes if lanes > 1 else None,
-              inputs=[tangents_w, wp.float64(length_m), lanes], outputs=[table_w])
-    if pose is None:
-        R, t, c, deltas = const["eye"], const["zero"], const["zero"], const["zero_deltas"]
-        posed = 0
-    else:  # read on the device: no host sync per call
-        R, t, c, deltas = (x.to(f64).contiguous() for x in pose)
-        posed = 1
-    rot = wp.from_torch(R.reshape(1, 3, 3), dtype=wp.mat33d)
-    trans, centre = wp.from_torch(t.reshape(1, 3), dtype=wp.vec3d), wp.from_torch(c.reshape(1, 3), dtype=wp.vec3d)
-    step = float(length_m) / (table_samples - 1)
-    wp.launch(KS.surface_deform_kernel, dim=(B, V), device=wdev, stream=stream,
-              inputs=[wp.from_torch(rest_c, dtype=wp.vec3d), wp.from_torch(s, dtype=wp.float64), bends_w, table_w,
-                      wp.float64(reference_m), wp.float64(step), posed, rot, trans, centre,
-                      wp.from_torch(deltas, dtype=wp.float64), int(sections)],
-              outputs=[wp.from_torch(verts, dtype=wp.vec3d), wp.from_torch(Q, dtype=wp.mat33d)])
-    return verts, (Q if sections else None)
+    key = (str(rest.device), V, B, int(table_samples), float(length_m), float(reference_m), arc_m is None,
+           bool(sections), None if pose is None else tuple(pose[3].shape))
+    plan = _cached(_DEFORM_PLANS, key, lambda: _DeformPlan(rest, arc_m, B=B, length_m=length_m,
+                                                           reference_m=reference_m, table_samples=table_samples,
+                                                           sections=sections, pose=pose), _DEFORM_PLANS_MAX)
+    return plan.run(rest, arc_m, bends, pose)
+
+
+class _DeformPlan:
+    """:func:`_deform_kernels`' buffers and recorded launches for one shape of call (vertices,
+    bends, table samples, settings), kept across calls.
+
+    A fresh call wrapped eleven tensors as Warp arrays and packed three launches: ~0.4 ms of host
+    time on the 2-core VM, ~0.6 ms a synchronised call on the H100 (eight a frame in the surface
+    fit's starts, crop and centrelines). A call copies its inputs into the plan's buffers (the
+    template and its arc lengths only when another tensor or a written one comes), replays the
+    launches on torch's stream and returns copies of the outputs: the arithmetic of a fresh call."""
+
+    def __init__(self, rest: torch.Tensor, arc_m: torch.Tensor | None, *, B: int, length_m: float,
+                 reference_m: float, table_samples: int, sections: bool,
+                 pose: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None) -> None:
+        from stickwarp.kernels import surface as KS
+
+        f64, dev = torch.float64, rest.device
+        V, T = rest.shape[0], int(table_samples)
+        self.length_m, self.sections, self.posed = float(length_m), bool(sections), pose is not None
+        self.wdev = _warp_target(dev)[0]
+        self.rest = torch.empty((V, 3), dtype=f64, device=dev)
+        self.arc = torch.empty(V, dtype=f64, device=dev)
+        self.bends = torch.empty((B, N_BEND), dtype=f64, device=dev)
+        self.tangents = torch.empty((B, T, 3), dtype=f64, device=dev)
+        self.table = torch.empty((B, T, 3), dtype=f64, device=dev)
+        self.verts = torch.empty((B, V, 3), dtype=f64, device=dev)
+        self.Q = torch.empty((B, V, 3, 3) if sections else (1, 1, 3, 3), dtype=f64, device=dev)
+        self.R = torch.eye(3, dtype=f64, device=dev).reshape(1, 3, 3)
+        self.t = torch.zeros((1, 3), dtype=f64, device=dev)
+        self.c = torch.zeros((1, 3), dtype=f64, device=dev)
+        self.deltas = torch.zeros((1, 6) if pose is None else tuple(pose[3].shape), dtype=f64, device=dev)
+        self._last_inputs: dict[str, tuple[torch.Tensor, tuple]] = {}
+        bends_w, table_w = wp.from_torch(self.bends, dtype=wp.float64), wp.from_torch(self.table, dtype=wp.vec3d)
+        tangents_w = wp.from_torch(self.tangents, dtype=wp.vec3d)
+        lanes = _table_lanes(dev, T)
+        record = dict(device=self.wdev, record_cmd=True)
+        self.launches = (
+            wp.launch(KS.surface_centreline_tangents_kernel, dim=(B, T), **record,
+                      inputs=[bends_w, wp.float64(length_m), wp.float64(reference_m)], outputs=[tangents_w]),
+            wp.launch(KS.surface_centreline_table_kernel, dim=B * lanes, **record,
+                      block_dim=lanes if lanes > 1 else None, inputs=[tangents_w, wp.float64(length_m), lanes],
+                      outputs=[table_w]),
+            wp.launch(KS.surface_deform_kernel, dim=(B, V), **record,
+                      inputs=[wp.from_torch(self.rest, dtype=wp.vec3d), wp.from_torch(self.arc, dtype=wp.float64),
+                              bends_w, table_w, wp.float64(reference_m), wp.float64(float(length_m) / (T - 1)),
+                              int(self.posed), wp.from_torch(self.R, dtype=wp.mat33d),
+                              wp.from_torch(self.t, dtype=wp.vec3d), wp.from_torch(self.c, dtype=wp.vec3d),
+                              wp.from_torch(self.deltas, dtype=wp.float64), int(sections)],
+                      outputs=[wp.from_torch(self.verts, dtype=wp.vec3d), wp.from_torch(self.Q, dtype=wp.mat33d)]))
+
+    def run(self, rest: torch.Tensor, arc_m: torch.Tensor | None, bends: torch.Tensor,
+            pose: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None
+            ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if _input_changed(self._last_inputs, "rest", rest):
+            self.rest.copy_(rest)
+            if arc_m is None:
+                torch.clamp(self.rest[:, 2], 0.0, self.length_m, out=self.arc)
+        if arc_m is not None and _input_changed(self._last_inputs, "arc", arc_m):
+            self.arc.copy_(arc_m)
+        self.bends.copy_(bends)
+        if pose is not None:  # read on the device: no host sync per call
+            R, t, c, deltas = pose
+            self.R.copy_(R.reshape(1, 3, 3))
+            self.t.copy_(t.reshape(1, 3))
+            self.c.copy_(c.reshape(1, 3))
+            self.deltas.copy_(deltas)
+        stream = _warp_target(self.rest.device)[1]
+        for launch in self.launches:
+            launch.launch(stream)
+        return self.verts.clone(), (self.Q.clone() if self.sections else None)
+
+
+#: :class:`_DeformPlan` by the call's shapes and settings (a few a template: the surface fit's
+#: subsample and full template, the centrelines' samples, the Jacobians' batches)
+_DEFORM_PLANS: dict[tuple, _DeformPlan] = {}
+_DEFORM_PLANS_MAX = 16
 
 
 def deform_template_torch(rest: torch.Tensor, bend: torch.Tensor, *, length_m: float, reference_m: float = 0.6,
@@ -292,7 +330,8 @@ def centreline(fit: SurfaceFit, s: torch.Tensor, *, length_m: float, reference_m
                table_samples: int = 129) -> torch.Tensor:
     """World centreline points (S, 3) float64 of a fit at arc lengths ``s`` (S,) in [0, L], metres."""
     on_axis = torch.stack([torch.zeros_like(s), torch.zeros_like(s), s], -1).to(fit.bend.dtype)
-    c, _ = deform_template(on_axis, fit.bend, length_m=length_m, reference_m=reference_m, table_samples=table_samples)
+    c, _ = deform_template(on_axis, fit.bend, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
+                           sections=False)
     return c @ fit.rotation.T + fit.translation
 
 
@@ -509,7 +548,7 @@ def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torc
     arcs = torch.tensor([0.0 if turn_from_m is None else turn_from_m, float(length_m)], dtype=dt, device=b0.device)
     w = M.curvature_integral(arcs, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)  # (2, 2) rad
     st, sb, *turn = torch.cat([b0[6:8], w[:, 1] - w[:, 0]]).tolist()  # the one host read
-    target = deform_template(rest, b0, length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
+    target = deform_template(rest, b0, length_m=length_m, reference_m=reference_m, sections=False)[0] @ rotation.to(dt).T \
         + translation.to(dt)
     out = []
     for profile in profiles:
@@ -565,7 +604,7 @@ def _overlay(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tens
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The pose of ``moved_bend``'s surface that best overlays ``bend``'s posed one (Kabsch)."""
     dt = rest.dtype
-    target = deform_template(rest, bend.to(dt), length_m=length_m, reference_m=reference_m)[0] @ rotation.to(dt).T \
+    target = deform_template(rest, bend.to(dt), length_m=length_m, reference_m=reference_m, sections=False)[0] @ rotation.to(dt).T \
         + translation.to(dt)
     R, t, _ = _kabsch_onto(rest, target, moved_bend, length_m=length_m, reference_m=reference_m)
     return R, t, moved_bend
@@ -576,7 +615,7 @@ def _kabsch_onto(rest: torch.Tensor, target: torch.Tensor, moved_bend: torch.Ten
     """``(R, t, moved surface (V, 3) unposed)``: the rigid pose of ``moved_bend``'s surface that best
     overlays ``target`` (V, 3), least squares."""
     dt = rest.dtype
-    moved = deform_template(rest, moved_bend, length_m=length_m, reference_m=reference_m)[0]
+    moved = deform_template(rest, moved_bend, length_m=length_m, reference_m=reference_m, sections=False)[0]
     ca, cb = moved.mean(0), target.mean(0)
     U, _, Vt = torch.linalg.svd((moved - ca).T @ (target - cb))
     D = torch.eye(3, dtype=dt, device=rest.device)
@@ -753,7 +792,7 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
                                           table_samples=table_samples, knot_sd_m=knot_sd_m, min_gap_m=min_gap_m,
                                           arc_m=arc_m, use_kernels=use_kernels)
                 v, _ = deform_template(rest.to(torch.float64), b, length_m=length_m, reference_m=reference_m,
-                                       table_samples=table_samples, arc_m=arc_m)
+                                       table_samples=table_samples, arc_m=arc_m, sections=False)
                 e = (v @ R.T + t - target.to(rest.device, torch.float64)).square().sum(-1)
                 fits.append((R, t, b, (e if weights is None else e * weights.to(e)).sum()))
         # the lowest cost, the first of equal ones, chosen on the device (a NaN cost never): no host
@@ -1186,13 +1225,13 @@ _SURFACE_FIT_PLANS_MAX = 4
 
 
 def release_cached_plans() -> None:
-    """Drops every cached per-template plan and constant (the fits' plans, the deform constants,
-    the corner tables, the scaled priors). Their keys are tensors' identities, which no later shot
+    """Drops every cached per-template plan and constant (the fits' and the deform's plans, the
+    corner tables, the scaled priors). Their keys are tensors' identities, which no later shot
     shares: :func:`~stickwarp.pipeline.run_shot` calls this when a shot ends, so that a batch does
     not keep the last four shots' plans and templates. (A batch's device memory grew 36 MiB a shot on
     an H200 without it, but 32 MiB a shot on an H100 with it: most of that was torch's cuBLAS
     workspace of a new stream a shot, see :func:`stickwarp.device.shared_stream`.)"""
-    for cache in (_DEFORM_CONSTANTS, _CORNER_TABLES, _SCALED_PRIORS, _VERTEX_FIT_PLANS, _SURFACE_FIT_PLANS):
+    for cache in (_DEFORM_PLANS, _CORNER_TABLES, _SCALED_PRIORS, _VERTEX_FIT_PLANS, _SURFACE_FIT_PLANS):
         cache.clear()
 
 
@@ -1725,7 +1764,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
         """(V, 3) the start's bent, posed surface (deformed once, on first use)."""
         if not posed_start:
             v0, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
-                                    arc_m=arc)
+                                    arc_m=arc, sections=False)
             posed_start.append(v0 @ R.T + t)
         return posed_start[0]
 
@@ -1914,7 +1953,7 @@ def fit_surface_bend(points: torch.Tensor, rest: torch.Tensor, rest_normals: tor
                 inliers = (w > 0).sum().to(dt)
                 rms = torch.sqrt((w * r * r).sum() / w.sum().clamp_min(1e-12))
     vb, _ = deform_template(rest, b, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
-                            arc_m=arc)
+                            arc_m=arc, sections=False)
     vb = vb @ R.T + t
     cost = torch.full((), float("nan"), dtype=dt, device=dev)
     if passes[-1] == "raycast" and p.shape[0] >= 10:

@@ -656,7 +656,7 @@ class Pipeline:
             points64 = points.double()
             for (Rk, tk, bk), vk in zip(starts, surfaces):
                 if vk is None:
-                    vk = S.deform_template(rest_sub, bk, length_m=self.shaft_length)[0] @ Rk.T + tk
+                    vk = S.deform_template(rest_sub, bk, length_m=self.shaft_length, sections=False)[0] @ Rk.T + tk
                 near |= _within(points64, vk, crop_m, 4096)
             points, crop_m = points[near], None
         kwargs = dict(length_m=self.shaft_length, radii_m=tuple(run.surface_fit_radii_m),

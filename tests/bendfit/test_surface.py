@@ -485,6 +485,37 @@ def test_deform_kernels_match_the_torch_ops(device):
     assert b.grad is not None and bool(torch.isfinite(b.grad).all())
 
 
+
+def test_deform_plans_are_reused_and_their_outputs_are_copies(device):
+    """``deform_template`` replays one cached plan per shape of call: its results are the torch ops'
+    whatever came before on the plan (another template of the same shape, a template written in
+    place, another bend), an earlier call's result is not overwritten by a later call, and
+    ``sections=False`` gives the same vertices without the sections."""
+    g = torch.Generator().manual_seed(5)
+
+    def rest_like() -> torch.Tensor:
+        x = torch.rand(300, 3, generator=g, dtype=torch.float64) * torch.tensor([0.03, 0.02, 1.6], dtype=torch.float64)
+        return x.to(device)
+
+    S._DEFORM_PLANS.clear()
+    rest_a, rest_b = rest_like(), rest_like()
+    bends = [torch.tensor([0.2, -0.1, 0.3, 0.01, 0.02, -0.01, 0.3, 0.6], dtype=torch.float64, device=device)
+             + 0.05 * torch.randn(8, generator=g, dtype=torch.float64).to(device) for _ in range(3)]
+    first, _ = S.deform_template(rest_a, bends[0], length_m=1.45, sections=False)
+    kept = first.clone()
+    cases = [(rest_a, bends[1]), (rest_b, bends[1]), (rest_a, bends[2])]
+    for rest, b in cases:
+        v, Q = S.deform_template(rest, b, length_m=1.45, sections=False)
+        v_ref, _ = S.deform_template_torch(rest, b, length_m=1.45)
+        assert Q is None and float((v - v_ref).abs().max()) < 1e-13
+    rest_a[:, 2] += 0.01  # written in place: the plan copies it again
+    v, _ = S.deform_template(rest_a, bends[0], length_m=1.45, sections=False)
+    assert float((v - S.deform_template_torch(rest_a, bends[0], length_m=1.45)[0]).abs().max()) < 1e-13
+    assert torch.equal(first, kept)  # the first call's result, untouched by the four after it
+    assert len([k for k in S._DEFORM_PLANS if k[1] == 300]) == 1  # one plan for all five (no sections)
+    v_s, Q_s = S.deform_template(rest_b, bends[1], length_m=1.45)
+    assert Q_s is not None and torch.equal(v_s, S.deform_template(rest_b, bends[1], length_m=1.45, sections=False)[0])
+
 def check_normal_equations_blocks(device: str, lanes: int, blocks: int) -> None:
     """``surface_normal_equations_kernel``'s partial sums (a block of ``lanes`` per entry and part of
     the pairs) added in order by ``surface_normal_equations_sum_kernel``: ``A = J^T W J``,
