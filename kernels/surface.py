@@ -262,6 +262,28 @@ def surface_deform_kernel(
         sections[k, i] = surface_section(bends, k, arc[i], reference)
 
 
+@wp.kernel
+def surface_kabsch_kernel(
+    covariance: wp.array(dtype=wp.mat33d),
+    moved_centre: wp.array(dtype=wp.vec3d),
+    target_centre: wp.array(dtype=wp.vec3d),
+    rotation: wp.array(dtype=wp.mat33d),
+    translation: wp.array(dtype=wp.vec3d),
+):
+    """The rigid pose that best overlays one point set on another (Kabsch), from their cross-covariance
+    ``H = sum (a - ca)(b - cb)^T`` and centroids: ``R = V U^T``, ``t = cb - R ca``. ``wp.svd3``'s
+    ``U`` and ``V`` are rotations, the sign on the smallest singular value, so ``R`` is the
+    determinant-corrected ``V diag(1, 1, det) U^T`` of an SVD with orthogonal factors. One thread;
+    torch's 3 x 3 SVD on CUDA waited for the host (the curve stage's top sync site, four a frame)."""
+    U = wp.mat33d()
+    sigma = wp.vec3d()
+    V = wp.mat33d()
+    wp.svd3(covariance[0], U, sigma, V)
+    R = V * wp.transpose(U)
+    rotation[0] = R
+    translation[0] = target_centre[0] - R * moved_centre[0]
+
+
 # --- one damped Gauss-Newton step of ``fit_surface_bend`` after its normal equations -------------
 # Priors, damping, the 14 x 14 solve, the pose's fold and the knots' clamp were ~70 small torch ops
 # per iteration; here one single-thread launch that updates the fit's state in place.

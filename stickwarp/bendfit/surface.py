@@ -617,11 +617,43 @@ def _kabsch_onto(rest: torch.Tensor, target: torch.Tensor, moved_bend: torch.Ten
     dt = rest.dtype
     moved = deform_template(rest, moved_bend, length_m=length_m, reference_m=reference_m, sections=False)[0]
     ca, cb = moved.mean(0), target.mean(0)
-    U, _, Vt = torch.linalg.svd((moved - ca).T @ (target - cb))
+    H = (moved - ca).T @ (target - cb)
+    if _kabsch_kernel(H):
+        R, t = _kabsch_kernels(H, ca, cb)
+        return R, t, moved
+    U, _, Vt = torch.linalg.svd(H)
     D = torch.eye(3, dtype=dt, device=rest.device)
     D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
     R = Vt.T @ D @ U.T
     return R, cb - R @ ca, moved
+
+
+#: :func:`_kabsch_onto`'s pose by ``surface_kabsch_kernel`` (no host sync): ``None`` on CUDA, torch's
+#: SVD on the CPU (its rounding kept there); True / False force it (tests)
+_KABSCH_KERNEL: bool | None = None
+
+
+def _kabsch_kernel(H: torch.Tensor) -> bool:
+    if H.dtype != torch.float64:
+        return False
+    return H.is_cuda if _KABSCH_KERNEL is None else bool(_KABSCH_KERNEL)
+
+
+def _kabsch_kernels(H: torch.Tensor, moved_centre: torch.Tensor, target_centre: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(R (3, 3), t (3,))`` float64 of ``surface_kabsch_kernel`` on torch's stream."""
+    from stickwarp.kernels import surface as KS
+
+    f64, dev = torch.float64, H.device
+    wdev, stream = _warp_target(dev)
+    R = torch.empty((1, 3, 3), dtype=f64, device=dev)
+    t = torch.empty((1, 3), dtype=f64, device=dev)
+    wp.launch(KS.surface_kabsch_kernel, dim=1, device=wdev, stream=stream,
+              inputs=[wp.from_torch(H.to(f64).reshape(1, 3, 3).contiguous(), dtype=wp.mat33d),
+                      wp.from_torch(moved_centre.to(f64).reshape(1, 3).contiguous(), dtype=wp.vec3d),
+                      wp.from_torch(target_centre.to(f64).reshape(1, 3).contiguous(), dtype=wp.vec3d)],
+              outputs=[wp.from_torch(R, dtype=wp.mat33d), wp.from_torch(t, dtype=wp.vec3d)])
+    return R[0], t[0]
 
 
 #: :func:`surface_normals`' vertex -> corner tables on CUDA, by the faces' identity

@@ -334,6 +334,46 @@ def test_profile_starts_are_profile_start_each_with_its_surface(device):
         assert torch.equal(surface, v)
 
 
+def test_kabsch_kernel_matches_torch_svd(device, monkeypatch):
+    """``surface_kabsch_kernel`` (``wp.svd3``: rotations for U and V, the sign on the smallest singular
+    value) against torch's SVD with the determinant correction: cross-covariances of both signs of
+    determinant and of a stick's elongated shape, and the starts of ``profile_starts`` built on it."""
+    g = torch.Generator().manual_seed(11)
+    stick = torch.tensor([0.012, 0.009, 0.5], dtype=torch.float64)
+    for k in range(12):
+        a = torch.randn(200, 3, generator=g, dtype=torch.float64) * (stick if k % 2 else 1.0)
+        R_true = M.rotation_vector_matrix(torch.randn(3, generator=g, dtype=torch.float64))
+        b = a @ R_true.T + torch.randn(3, generator=g, dtype=torch.float64)
+        b = b + 0.02 * torch.randn(200, 3, generator=g, dtype=torch.float64)
+        if k % 3 == 2:
+            b = b * torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)  # a mirror: det(H) < 0
+        a, b = a.to(device), b.to(device)
+        ca, cb = a.mean(0), b.mean(0)
+        H = (a - ca).T @ (b - cb)
+        R, t = S._kabsch_kernels(H, ca, cb)
+        U, _, Vt = torch.linalg.svd(H)
+        D = torch.eye(3, dtype=torch.float64, device=device)
+        D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
+        R_ref = Vt.T @ D @ U.T
+        # svd3's fixed Jacobi sweeps: 1e-11 to 3e-10 on the stick's elongated covariances, 1e-15 on round ones
+        assert float((R - R_ref).abs().max()) < 1e-9, k
+        assert float((t - (cb - R_ref @ ca)).abs().max()) < 1e-9 and abs(float(torch.det(R)) - 1.0) < 1e-12
+    m, st = _state("cantilever")
+    geo = m.stick
+    rest = torch.as_tensor(geo.vertices, dtype=torch.float64, device=device)[::4].contiguous()
+    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
+    R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices[::4], dtype=torch.float64, device=device),
+                                   pose[:3, :3], pose[:3, 3], length_m=geo.heel_s_m, iterations=6)
+    runs = {}
+    for forced in (False, True):
+        monkeypatch.setattr(S, "_KABSCH_KERNEL", forced)
+        runs[forced] = S.profile_starts(rest, R0, t0, b0, ("cantilever", "three_point"), length_m=geo.heel_s_m,
+                                        load_arc_m=m.s_load_m)
+    for (R, t, b, v), (R1, t1, b1, v1) in zip(runs[False], runs[True]):
+        assert torch.equal(b, b1) and float((R - R1).abs().max()) < 1e-9 and float((t - t1).abs().max()) < 1e-9
+        assert float((v - v1).abs().max()) < 1e-9
+
+
 def test_raycast_hits_on_the_excluded_butt_pair_nothing(device):
     """``exclude_below_m`` holds for the rays' hits too: the points seen on the butt's first 0.2 m
     alone give no pair and each costs 1 (a glove there cannot be explained by turning the butt into
