@@ -84,9 +84,13 @@ def timed_run(shot_dir: Path, out_dir: Path, device: str, *, steady_from: int = 
 
     rss: list[float] = []
 
+    failed: list[str] = []
+
     def on_frame(frame) -> None:
         stamps.append((frame.index, time.perf_counter(), dict(frame.stage_ms), frame.ok))
         rss.append(_rss_mib())
+        if not frame.ok:
+            failed.append(f"{frame.index}: {frame.status}")
 
     if device.startswith("cuda"):
         torch.cuda.init()  # in a fresh process the stats call fails otherwise ('Invalid device argument', H200)
@@ -106,6 +110,7 @@ def timed_run(shot_dir: Path, out_dir: Path, device: str, *, steady_from: int = 
         "stage_median_ms": {k: round(v, 3) for k, v in stage.items()},
         "stage_share": {k: round(v / total, 3) for k, v in stage.items()},
         "frames_ok": f"{result.frames_ok}/{result.frames}",
+        "failed_frames": failed,
         "host_peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         # resident memory after the first steady frame and after the last: flat in the frame count
         "host_rss_mib_first_last": [round(rss[min(steady_from, len(rss) - 1)], 1), round(rss[-1], 1)] if rss else None,
