@@ -284,6 +284,52 @@ def surface_kabsch_kernel(
     translation[0] = target_centre[0] - R * moved_centre[0]
 
 
+@wp.kernel
+def surface_glove_distance_kernel(
+    points: wp.array(dtype=wp.vec3d),
+    lines: wp.array2d(dtype=wp.vec3d),
+    arcs: wp.array(dtype=wp.float64),
+    butt: int,
+    reach: wp.float64,
+    zone_lo: wp.float64,
+    zone_hi: wp.float64,
+    band_lo: wp.float64,
+    band_hi: wp.float64,
+    distances: wp.array2d(dtype=wp.float64),
+):
+    """Per cloud point: its distance from each of the K polylines ``lines`` (K, S) whose vertices lie at
+    arc lengths ``arcs`` (S,), kept where its nearest point on the line lies in the zone and the
+    distance in the band, -1 elsewhere (``stickwarp.bendfit.surface.glove_spread``: the same segment
+    rule, the first of equal distances). A point farther than ``reach`` from every line's vertex
+    ``butt`` is -1 for all (the torch path's cheap pass)."""
+    i = wp.tid()
+    p = points[i]
+    K = lines.shape[0]
+    S = lines.shape[1]
+    near = int(0)
+    for k in range(K):
+        if wp.length(p - lines[k, butt]) < reach:
+            near = 1
+    for k in range(K):
+        out = wp.float64(-1.0)
+        if near != 0:
+            best = wp.float64(1.0e300)
+            best_s = wp.float64(0.0)
+            for j in range(S - 1):
+                a = lines[k, j]
+                ab = lines[k, j + 1] - a
+                seg = wp.length(ab)
+                rel = p - a
+                u = wp.clamp(wp.dot(rel, ab) / wp.max(seg * seg, wp.float64(1.0e-18)), wp.float64(0.0), wp.float64(1.0))
+                d = wp.length(rel - u * ab)
+                if d < best:
+                    best = d
+                    best_s = arcs[j] + u * seg
+            if best_s > zone_lo and best_s < zone_hi and best > band_lo and best < band_hi:
+                out = best
+        distances[k, i] = out
+
+
 # --- one damped Gauss-Newton step of ``fit_surface_bend`` after its normal equations -------------
 # Priors, damping, the 14 x 14 solve, the pose's fold and the knots' clamp were ~70 small torch ops
 # per iteration; here one single-thread launch that updates the fit's state in place.

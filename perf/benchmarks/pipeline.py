@@ -375,7 +375,8 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
         return call
 
     if cuda_paths:
-        for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED", "_KABSCH_KERNEL"):
+        for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED", "_KABSCH_KERNEL",
+                     "_GLOVE_KERNEL"):
             patch(S, flag, True)
         patch(RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True))
         patch(RF, "_WITHIN_KERNEL", True)  # the crop's hash-grid launch

@@ -329,10 +329,17 @@ def deform_template_torch(rest: torch.Tensor, bend: torch.Tensor, *, length_m: f
 def centreline(fit: SurfaceFit, s: torch.Tensor, *, length_m: float, reference_m: float = 0.6,
                table_samples: int = 129) -> torch.Tensor:
     """World centreline points (S, 3) float64 of a fit at arc lengths ``s`` (S,) in [0, L], metres."""
-    on_axis = torch.stack([torch.zeros_like(s), torch.zeros_like(s), s], -1).to(fit.bend.dtype)
+    def make() -> tuple[torch.Tensor, torch.Tensor]:
+        return s, torch.stack([torch.zeros_like(s), torch.zeros_like(s), s], -1).to(fit.bend.dtype)
+
+    on_axis = _cached(_ON_AXIS, (_tensor_key(s), fit.bend.dtype), make, 8)[1]  # the same samples every frame
     c, _ = deform_template(on_axis, fit.bend, length_m=length_m, reference_m=reference_m, table_samples=table_samples,
                            sections=False)
     return c @ fit.rotation.T + fit.translation
+
+
+#: :func:`centreline`'s points on the rest axis by the samples' identity (the entry holds them)
+_ON_AXIS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
 
 
 def _nearest_on_polylines(p: torch.Tensor, line: torch.Tensor, arcs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -387,6 +394,10 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
                          f"{zone_m}, {band_m}")
     dt = fits[0].bend.dtype
     dev = fits[0].bend.device
+    reach = max(abs(lo), hi) + float(band_m[1]) + 0.03
+    if _glove_kernel(points, fits):
+        return _glove_spread_kernels(points, fits, length_m=length_m, zone_m=(lo, hi), band_m=band_m,
+                                     reference_m=reference_m, samples=samples, reach_m=reach)
     # arc lengths of the polyline: beyond the butt (negative, straight), then the centreline's
     s_in = torch.linspace(0.0, min(hi + 0.02, length_m), samples, dtype=dt, device=dev)
     back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1] if lo < 0.0 else s_in[:0]
@@ -399,7 +410,6 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
     line = torch.stack(lines)  # (K, S, 3)
     # only points near a butt can be in a zone: one cheap pass, one host read, then a few hundred
     p_all = points.to(dev, dt)
-    reach = max(abs(lo), hi) + float(band_m[1]) + 0.03
     near = ((p_all[:, None, :] - line[None, :, back.shape[0]]).norm(dim=-1) < reach).any(dim=1)
     p_near = p_all[near]
     if p_near.shape[0] == 0:
@@ -415,6 +425,60 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
     med = dd.nanmedian(dim=1, keepdim=True).values
     spread = (dd - med).abs().nanmedian(dim=1).values
     return spread, use.sum(dim=1)
+
+
+#: :func:`glove_spread` by ``surface_glove_distance_kernel`` and one batched centreline (no host sync,
+#: ~25 torch ops instead of ~80): ``None`` on CUDA, the torch ops on the CPU (their rounding kept
+#: there); True / False force it (tests)
+_GLOVE_KERNEL: bool | None = None
+
+
+def _glove_kernel(points: torch.Tensor, fits: list[SurfaceFit]) -> bool:
+    if any(f.bend.dtype != torch.float64 for f in fits) or points.shape[0] == 0:
+        return False
+    return fits[0].bend.is_cuda if _GLOVE_KERNEL is None else bool(_GLOVE_KERNEL)
+
+
+#: :func:`_glove_spread_kernels`' arc lengths by settings and device
+_GLOVE_ARCS: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+
+
+def _glove_spread_kernels(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: float,
+                          zone_m: tuple[float, float], band_m: tuple[float, float], reference_m: float,
+                          samples: int, reach_m: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`glove_spread` with the fits' centrelines in one batch and the points' distances in one
+    launch over the whole cloud (no boolean selection, so no host read): the same figures to float
+    rounding."""
+    from stickwarp.kernels import surface as KS
+
+    lo, hi = zone_m
+    dt, dev = torch.float64, fits[0].bend.device
+
+    def make() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        s_in = torch.linspace(0.0, min(hi + 0.02, length_m), samples, dtype=dt, device=dev)
+        back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1] if lo < 0.0 else s_in[:0]
+        on_axis = torch.stack([torch.zeros_like(s_in), torch.zeros_like(s_in), s_in], -1)
+        return torch.cat([back, s_in]).contiguous(), back[None, :, None].contiguous(), on_axis
+
+    arcs, back, on_axis = _cached(_GLOVE_ARCS, (lo, hi, float(length_m), int(samples), str(dev)), make, 8)
+    bends = torch.stack([f.bend for f in fits])
+    c, _ = deform_template(on_axis, bends, length_m=length_m, reference_m=reference_m, sections=False)
+    c = c @ torch.stack([f.rotation for f in fits]).transpose(-1, -2) + torch.stack([f.translation for f in fits])[:, None]
+    d = c[:, 1] - c[:, 0]
+    tangent = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    line = torch.cat([c[:, :1] + back * tangent[:, None], c], dim=1).contiguous()  # (K, S, 3)
+    p = points.to(dev, dt).contiguous()
+    dd = torch.empty((len(fits), p.shape[0]), dtype=dt, device=dev)
+    wdev, stream = _warp_target(dev)
+    wp.launch(KS.surface_glove_distance_kernel, dim=p.shape[0], device=wdev, stream=stream,
+              inputs=[wp.from_torch(p, dtype=wp.vec3d), wp.from_torch(line, dtype=wp.vec3d),
+                      wp.from_torch(arcs, dtype=wp.float64), int(back.shape[1]), wp.float64(reach_m), wp.float64(lo),
+                      wp.float64(hi), wp.float64(band_m[0]), wp.float64(band_m[1])],
+              outputs=[wp.from_torch(dd, dtype=wp.float64)])
+    use = dd >= 0.0
+    dd = torch.where(use, dd, torch.full_like(dd, float("nan")))
+    med = dd.nanmedian(dim=1, keepdim=True).values
+    return (dd - med).abs().nanmedian(dim=1).values, use.sum(dim=1)
 
 
 def hand_zones(points: torch.Tensor, line: torch.Tensor, *, bin_m: float = 0.05,
@@ -1263,7 +1327,8 @@ def release_cached_plans() -> None:
     not keep the last four shots' plans and templates. (A batch's device memory grew 36 MiB a shot on
     an H200 without it, but 32 MiB a shot on an H100 with it: most of that was torch's cuBLAS
     workspace of a new stream a shot, see :func:`stickwarp.device.shared_stream`.)"""
-    for cache in (_DEFORM_PLANS, _CORNER_TABLES, _SCALED_PRIORS, _VERTEX_FIT_PLANS, _SURFACE_FIT_PLANS):
+    for cache in (_DEFORM_PLANS, _ON_AXIS, _GLOVE_ARCS, _CORNER_TABLES, _SCALED_PRIORS, _VERTEX_FIT_PLANS,
+                  _SURFACE_FIT_PLANS):
         cache.clear()
 
 

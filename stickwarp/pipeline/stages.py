@@ -123,6 +123,7 @@ class Pipeline:
         # the curve is sampled from the butt to the end of its valid range (curve.s_range[1]): past
         # it the quadratic is extrapolated, and the FEM leaves constraints past the samples' end free
         self.curve_u = torch.linspace(0.0, 1.0, 129, device=device)
+        self._surface_s = self.curve_u.double() * self.shaft_length  # the surface fit's centreline samples (m)
         self.viewpoint = torch.as_tensor(np.asarray(viewpoint, dtype=np.float64), device=device)
         names, rest_markers = template.marker_points()
         self.marker_names = names
@@ -620,7 +621,7 @@ class Pipeline:
         passes = len(run.surface_fit_radii_m)
         k = min(max(run.surface_fit_raycast_passes, 0), passes)
         points = frame.data["motion_points"]
-        s = self.curve_u.double() * self.shaft_length
+        s = self._surface_s
         if run.surface_fit_hand_zones and points.shape[0]:
             line = S.centreline(S.SurfaceFit(R, t, b, None, None, None), s, length_m=self.shaft_length)
             keep, held = S.hand_zones(points, line, off_axis_m=tuple(run.surface_fit_hand_band_m),

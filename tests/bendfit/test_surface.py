@@ -958,3 +958,28 @@ def test_glove_spread_is_smallest_for_the_axis_through_the_glove(device):
         assert torch.isnan(empty).all() and int(none.sum()) == 0
     with pytest.raises(ValueError, match="zone_m"):
         S.glove_spread(points, fits, length_m=1.45, zone_m=(0.2, 0.1))
+
+
+def test_glove_spread_kernel_matches_the_torch_ops(device, monkeypatch):
+    """The kernel path of ``glove_spread`` (CUDA's default: the fits' centrelines in one batch, every
+    cloud point's distances in one launch) against the torch ops (the CPU's): bent fits at other
+    poses, a cloud around their butts and beyond, zones with and without the stretch past the butt."""
+    rng = np.random.default_rng(8)
+    dt = torch.float64
+    fits = []
+    for k in range(3):
+        b = torch.tensor([0.3 - 0.1 * k, -0.2, 0.1, 0.02, 0.01 * k, 0.0, 0.1, 0.6], dtype=dt, device=device)
+        R = M.rotation_vector_matrix(torch.tensor([0.02 * k, 0.01, -0.03], dtype=dt, device=device))
+        t = torch.tensor([0.004 * k, -0.003, 0.002], dtype=dt, device=device)
+        fits.append(S.SurfaceFit(R, t, b, torch.zeros((1, 3), dtype=dt, device=device), t[0], t[0]))
+    n = 3000
+    points = np.stack([rng.normal(0.0, 0.05, n), rng.normal(0.0, 0.05, n), rng.uniform(-0.2, 1.0, n)], 1)
+    points = torch.as_tensor(points, device=device)
+    for zone in ((-0.10, 0.20), (0.02, 0.30)):
+        out = {}
+        for forced in (False, True):
+            monkeypatch.setattr(S, "_GLOVE_KERNEL", forced)
+            out[forced] = S.glove_spread(points, fits, length_m=1.45, zone_m=zone)
+        (spread, count), (spread_k, count_k) = out[False], out[True]
+        assert torch.equal(count, count_k) and int(count.min()) > 100, (count, count_k)
+        assert float((spread - spread_k).abs().max()) < 1e-12, (spread, spread_k)
