@@ -315,15 +315,22 @@ def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch, 
     S._VERTEX_FIT_PLANS.clear()
 
 
-def test_profile_starts_are_profile_start_each_with_its_surface(device):
-    """``profile_starts``: per profile exactly ``profile_start``'s result (one host read for all),
-    with the start's posed surface."""
-    m, st = _state("three_point")
+def _subsampled_start(profile: str, device):
+    """The generator's peak bend of ``profile`` on every fourth vertex: ``(shot model, geometry,
+    rest (V, 3), the model's start R0, t0, b0 fitted to it)``."""
+    m, st = _state(profile)
     g = m.stick
     rest = torch.as_tensor(g.vertices, dtype=torch.float64, device=device)[::4].contiguous()
     pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
     R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices[::4], dtype=torch.float64, device=device),
                                    pose[:3, :3], pose[:3, 3], length_m=g.heel_s_m, iterations=6)
+    return m, g, rest, R0, t0, b0
+
+
+def test_profile_starts_are_profile_start_each_with_its_surface(device):
+    """``profile_starts``: per profile exactly ``profile_start``'s result (one host read for all),
+    with the start's posed surface."""
+    m, g, rest, R0, t0, b0 = _subsampled_start("three_point", device)
     profiles = ("cantilever", "three_point", "between")
     many = S.profile_starts(rest, R0, t0, b0, profiles, length_m=g.heel_s_m, load_arc_m=m.s_load_m)
     assert len(many) == 3 and S.profile_starts(rest, R0, t0, b0, (), length_m=g.heel_s_m, load_arc_m=1.6) == []
@@ -358,12 +365,7 @@ def test_kabsch_kernel_matches_torch_svd(device, monkeypatch):
         # svd3's fixed Jacobi sweeps: 1e-11 to 3e-10 on the stick's elongated covariances, 1e-15 on round ones
         assert float((R - R_ref).abs().max()) < 1e-9, k
         assert float((t - (cb - R_ref @ ca)).abs().max()) < 1e-9 and abs(float(torch.det(R)) - 1.0) < 1e-12
-    m, st = _state("cantilever")
-    geo = m.stick
-    rest = torch.as_tensor(geo.vertices, dtype=torch.float64, device=device)[::4].contiguous()
-    pose = torch.as_tensor(st.pose, dtype=torch.float64, device=device)
-    R0, t0, b0 = S.fit_to_vertices(rest, torch.as_tensor(st.stick_vertices[::4], dtype=torch.float64, device=device),
-                                   pose[:3, :3], pose[:3, 3], length_m=geo.heel_s_m, iterations=6)
+    m, geo, rest, R0, t0, b0 = _subsampled_start("cantilever", device)
     runs = {}
     for forced in (False, True):
         monkeypatch.setattr(S, "_KABSCH_KERNEL", forced)
