@@ -270,18 +270,86 @@ def surface_kabsch_kernel(
     rotation: wp.array(dtype=wp.mat33d),
     translation: wp.array(dtype=wp.vec3d),
 ):
-    """The rigid pose that best overlays one point set on another (Kabsch), from their cross-covariance
-    ``H = sum (a - ca)(b - cb)^T`` and centroids: ``R = V U^T``, ``t = cb - R ca``. ``wp.svd3``'s
-    ``U`` and ``V`` are rotations, the sign on the smallest singular value, so ``R`` is the
-    determinant-corrected ``V diag(1, 1, det) U^T`` of an SVD with orthogonal factors. One thread;
-    torch's 3 x 3 SVD on CUDA waited for the host (the curve stage's top sync site, four a frame)."""
+    """Per pair of point sets: the rigid pose that best overlays one on the other (Kabsch), from their
+    cross-covariance ``H = sum (a - ca)(b - cb)^T`` and centroids: ``R = V U^T``, ``t = cb - R ca``.
+    ``wp.svd3``'s ``U`` and ``V`` are rotations, the sign on the smallest singular value, so ``R``
+    is the determinant-corrected ``V diag(1, 1, det) U^T`` of an SVD with orthogonal factors. One
+    thread a pair; torch's 3 x 3 SVD on CUDA waited for the host (the curve stage's top sync site,
+    four a frame)."""
+    i = wp.tid()
     U = wp.mat33d()
     sigma = wp.vec3d()
     V = wp.mat33d()
-    wp.svd3(covariance[0], U, sigma, V)
+    wp.svd3(covariance[i], U, sigma, V)
     R = V * wp.transpose(U)
-    rotation[0] = R
-    translation[0] = target_centre[0] - R * moved_centre[0]
+    rotation[i] = R
+    translation[i] = target_centre[i] - R * moved_centre[i]
+
+
+@wp.func
+def surface_profile_kappa(three_point: int, turn: wp.float64, st: wp.float64, sb: wp.float64, sl: wp.float64,
+                          s0: wp.float64, length: wp.float64, reference: wp.float64) -> wp.vec3d:
+    """``(a, b, c)`` of one bending component along one loading's profile whose turn from ``s0`` to
+    the heel is ``turn`` (``stickwarp.bendfit.surface._profile_bend``, the same expressions)."""
+    two = wp.float64(2.0)
+    if three_point == 0:  # cantilever: largest at the top knot, zero at the load sl
+        unit = ((sl - s0) * (sl - s0) - (sl - length) * (sl - length)) / (two * (sl - st))
+        k0 = turn / unit
+        slope = -k0 / (sl - st)
+        return wp.vec3d(k0 + slope * (reference - st), slope, wp.float64(0.0))
+    unit = wp.float64(0.0)
+    if s0 < sb:
+        unit = ((sb - st) * (sb - st) - (s0 - st) * (s0 - st)) / (two * (sb - st)) \
+            + ((sl - sb) * (sl - sb) - (sl - length) * (sl - length)) / (two * (sl - sb))
+    else:
+        unit = ((sl - s0) * (sl - s0) - (sl - length) * (sl - length)) / (two * (sl - sb))
+    kp = turn / unit
+    slope = kp / (sb - st)
+    return wp.vec3d(slope * (reference - st), slope, -slope - kp / (sl - sb))
+
+
+@wp.kernel
+def surface_profile_bends_kernel(
+    start: wp.array(dtype=wp.float64),
+    kinds: wp.array(dtype=wp.int32),
+    turn_from: wp.float64,
+    has_turn_from: int,
+    length: wp.float64,
+    load_arc: wp.float64,
+    reference: wp.float64,
+    bends: wp.array2d(dtype=wp.float64),
+):
+    """Per profile (``kinds``: 0 cantilever, 1 three-point, 2 their average): the bend parameters of
+    ``stickwarp.bendfit.surface.profile_starts`` from the start's (8,), read on the device: the
+    start's turn from ``turn_from`` (its top knot where that lies lower; the butt without one) to
+    the heel, per component, along the profile's curvature, the knots kept."""
+    p = wp.tid()
+    st = start[6]
+    sb = start[7]
+    s_from = wp.float64(0.0)
+    s0 = st
+    if has_turn_from != 0:
+        s_from = turn_from
+        s0 = wp.max(turn_from, st)
+    sl = wp.max(load_arc, sb + wp.float64(1.0e-3))
+    kind = kinds[p]
+    for comp in range(2):
+        a = start[3 * comp]
+        b = start[3 * comp + 1]
+        c = start[3 * comp + 2]
+        turn = surface_curvature_integral(length, st, sb, a, b, c, reference) \
+            - surface_curvature_integral(s_from, st, sb, a, b, c, reference)
+        k = wp.vec3d()
+        if kind == 2:
+            k = wp.float64(0.5) * (surface_profile_kappa(0, turn, st, sb, sl, s0, length, reference)
+                                   + surface_profile_kappa(1, turn, st, sb, sl, s0, length, reference))
+        else:
+            k = surface_profile_kappa(kind, turn, st, sb, sl, s0, length, reference)
+        bends[p, 3 * comp] = k[0]
+        bends[p, 3 * comp + 1] = k[1]
+        bends[p, 3 * comp + 2] = k[2]
+    bends[p, 6] = st
+    bends[p, 7] = sb
 
 
 @wp.kernel

@@ -609,6 +609,9 @@ def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torc
     # the device) to the heel
     if turn_from_m is not None:
         turn_from_m = min(float(turn_from_m), float(length_m) - 1e-3)
+    if _kabsch_kernel(b0):
+        return _profile_starts_kernels(rest, rotation, translation, b0, profiles, length_m=length_m,
+                                       load_arc_m=load_arc_m, reference_m=reference_m, turn_from_m=turn_from_m)
     arcs = torch.tensor([0.0 if turn_from_m is None else turn_from_m, float(length_m)], dtype=dt, device=b0.device)
     w = M.curvature_integral(arcs, b0[_KNOTS], b0[_KAPPA].reshape(2, 3), reference_m)  # (2, 2) rad
     st, sb, *turn = torch.cat([b0[6:8], w[:, 1] - w[:, 0]]).tolist()  # the one host read
@@ -621,6 +624,44 @@ def profile_starts(rest: torch.Tensor, rotation: torch.Tensor, translation: torc
         R, t, moved = _kabsch_onto(rest, target, b, length_m=length_m, reference_m=reference_m)
         out.append((R, t, b, moved @ R.T + t))
     return out
+
+
+#: :func:`_profile_starts_kernels`' profile codes (``surface_profile_bends_kernel``'s ``kinds``)
+_PROFILE_KINDS = {"cantilever": 0, "three_point": 1, "between": 2}
+#: the codes of a tuple of profiles on a device
+_PROFILE_CODES: dict[tuple, torch.Tensor] = {}
+
+
+def _profile_starts_kernels(rest: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, b0: torch.Tensor,
+                            profiles: tuple[str, ...], *, length_m: float, load_arc_m: float, reference_m: float,
+                            turn_from_m: float | None) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """:func:`profile_starts` with no host read (CUDA's default, with :func:`_kabsch_onto`'s kernel):
+    the profiles' bends by ``surface_profile_bends_kernel`` from the start on the device, their
+    surfaces in one batch, their poses in one Kabsch launch. The same figures to float rounding."""
+    from stickwarp.kernels import surface as KS
+
+    bad = [p for p in profiles if p not in _PROFILE_KINDS]
+    if bad:
+        raise ValueError(f"profile_start: profile: expected 'cantilever', 'three_point' or 'between', got {bad[0]!r}")
+    f64, dev = torch.float64, rest.device
+    codes = _cached(_PROFILE_CODES, (tuple(profiles), str(dev)),
+                    lambda: torch.tensor([_PROFILE_KINDS[p] for p in profiles], dtype=torch.int32, device=dev), 8)
+    P = len(profiles)
+    start = b0.to(f64).contiguous()
+    bends = torch.empty((P, N_BEND), dtype=f64, device=dev)
+    wdev, stream = _warp_target(dev)
+    wp.launch(KS.surface_profile_bends_kernel, dim=P, device=wdev, stream=stream,
+              inputs=[wp.from_torch(start, dtype=wp.float64), wp.from_torch(codes, dtype=wp.int32),
+                      wp.float64(0.0 if turn_from_m is None else turn_from_m), int(turn_from_m is not None),
+                      wp.float64(length_m), wp.float64(load_arc_m), wp.float64(reference_m)],
+              outputs=[wp.from_torch(bends, dtype=wp.float64)])
+    target = deform_template(rest, start, length_m=length_m, reference_m=reference_m, sections=False)[0] \
+        @ rotation.to(f64).T + translation.to(f64)
+    moved = deform_template(rest, bends, length_m=length_m, reference_m=reference_m, sections=False)[0]  # (P, V, 3)
+    ca, cb = moved.mean(1), target.mean(0)
+    R, t = _kabsch_kernels((moved - ca[:, None]).transpose(1, 2) @ (target - cb), ca, cb.expand(P, 3))
+    surfaces = moved @ R.transpose(1, 2) + t[:, None]
+    return [(R[k], t[k], bends[k], surfaces[k]) for k in range(P)]
 
 
 def _profile_bend(b0: torch.Tensor, profile: str, *, length_m: float, load_arc_m: float,
@@ -683,8 +724,8 @@ def _kabsch_onto(rest: torch.Tensor, target: torch.Tensor, moved_bend: torch.Ten
     ca, cb = moved.mean(0), target.mean(0)
     H = (moved - ca).T @ (target - cb)
     if _kabsch_kernel(H):
-        R, t = _kabsch_kernels(H, ca, cb)
-        return R, t, moved
+        R, t = _kabsch_kernels(H[None], ca[None], cb[None])
+        return R[0], t[0], moved
     U, _, Vt = torch.linalg.svd(H)
     D = torch.eye(3, dtype=dt, device=rest.device)
     D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
@@ -692,8 +733,9 @@ def _kabsch_onto(rest: torch.Tensor, target: torch.Tensor, moved_bend: torch.Ten
     return R, cb - R @ ca, moved
 
 
-#: :func:`_kabsch_onto`'s pose by ``surface_kabsch_kernel`` (no host sync): ``None`` on CUDA, torch's
-#: SVD on the CPU (its rounding kept there); True / False force it (tests)
+#: :func:`_kabsch_onto`'s pose by ``surface_kabsch_kernel`` and :func:`profile_starts`' bends by
+#: ``surface_profile_bends_kernel`` (no host sync): ``None`` on CUDA, torch's SVD and the host's
+#: arithmetic on the CPU (their rounding kept there); True / False force it (tests)
 _KABSCH_KERNEL: bool | None = None
 
 
@@ -705,19 +747,21 @@ def _kabsch_kernel(H: torch.Tensor) -> bool:
 
 def _kabsch_kernels(H: torch.Tensor, moved_centre: torch.Tensor, target_centre: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(R (3, 3), t (3,))`` float64 of ``surface_kabsch_kernel`` on torch's stream."""
+    """``(R (P, 3, 3), t (P, 3))`` float64 of ``surface_kabsch_kernel`` on torch's stream, from the
+    cross-covariances ``H`` (P, 3, 3) and the centroids (P, 3) of P pairs of point sets."""
     from stickwarp.kernels import surface as KS
 
     f64, dev = torch.float64, H.device
+    P = H.shape[0]
     wdev, stream = _warp_target(dev)
-    R = torch.empty((1, 3, 3), dtype=f64, device=dev)
-    t = torch.empty((1, 3), dtype=f64, device=dev)
-    wp.launch(KS.surface_kabsch_kernel, dim=1, device=wdev, stream=stream,
-              inputs=[wp.from_torch(H.to(f64).reshape(1, 3, 3).contiguous(), dtype=wp.mat33d),
-                      wp.from_torch(moved_centre.to(f64).reshape(1, 3).contiguous(), dtype=wp.vec3d),
-                      wp.from_torch(target_centre.to(f64).reshape(1, 3).contiguous(), dtype=wp.vec3d)],
+    R = torch.empty((P, 3, 3), dtype=f64, device=dev)
+    t = torch.empty((P, 3), dtype=f64, device=dev)
+    wp.launch(KS.surface_kabsch_kernel, dim=P, device=wdev, stream=stream,
+              inputs=[wp.from_torch(H.to(f64).contiguous(), dtype=wp.mat33d),
+                      wp.from_torch(moved_centre.to(f64).contiguous(), dtype=wp.vec3d),
+                      wp.from_torch(target_centre.to(f64).contiguous(), dtype=wp.vec3d)],
               outputs=[wp.from_torch(R, dtype=wp.mat33d), wp.from_torch(t, dtype=wp.vec3d)])
-    return R[0], t[0]
+    return R, t
 
 
 #: :func:`surface_normals`' vertex -> corner tables on CUDA, by the faces' identity

@@ -1278,7 +1278,9 @@ def _retry(frame: Frame, quality: dict) -> None:
 def _to_host(*tensors: torch.Tensor) -> list[np.ndarray]:
     """Float64 host copies of several device tensors with one transfer (one synchronisation on a
     GPU instead of one per tensor), each in its own shape."""
-    flat = torch.cat([x.detach().reshape(-1).to(torch.float64) for x in tensors]).cpu().numpy()
+    # (a float64 tensor that needs no gradient as it is: each detach or cast is a dispatch, ~20 a frame)
+    flat = torch.cat([x.reshape(-1) if x.dtype == torch.float64 and not x.requires_grad
+                      else x.detach().reshape(-1).to(torch.float64) for x in tensors]).cpu().numpy()
     out, k = [], 0
     for x in tensors:
         out.append(flat[k:k + x.numel()].reshape(tuple(x.shape)))

@@ -357,7 +357,7 @@ def test_kabsch_kernel_matches_torch_svd(device, monkeypatch):
         a, b = a.to(device), b.to(device)
         ca, cb = a.mean(0), b.mean(0)
         H = (a - ca).T @ (b - cb)
-        R, t = S._kabsch_kernels(H, ca, cb)
+        R, t = (x[0] for x in S._kabsch_kernels(H[None], ca[None], cb[None]))
         U, _, Vt = torch.linalg.svd(H)
         D = torch.eye(3, dtype=torch.float64, device=device)
         D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
@@ -366,14 +366,19 @@ def test_kabsch_kernel_matches_torch_svd(device, monkeypatch):
         assert float((R - R_ref).abs().max()) < 1e-9, k
         assert float((t - (cb - R_ref @ ca)).abs().max()) < 1e-9 and abs(float(torch.det(R)) - 1.0) < 1e-12
     m, geo, rest, R0, t0, b0 = _subsampled_start("cantilever", device)
-    runs = {}
-    for forced in (False, True):
-        monkeypatch.setattr(S, "_KABSCH_KERNEL", forced)
-        runs[forced] = S.profile_starts(rest, R0, t0, b0, ("cantilever", "three_point"), length_m=geo.heel_s_m,
-                                        load_arc_m=m.s_load_m)
-    for (R, t, b, v), (R1, t1, b1, v1) in zip(runs[False], runs[True]):
-        assert torch.equal(b, b1) and float((R - R1).abs().max()) < 1e-9 and float((t - t1).abs().max()) < 1e-9
-        assert float((v - v1).abs().max()) < 1e-9
+    profiles = ("cantilever", "three_point", "between")
+    for turn_from in (None, 0.2, 0.9):  # 0.9: past the bottom knot (the three-point profile's other branch)
+        runs = {}
+        for forced in (False, True):  # the host's arithmetic and torch's SVD; the kernels
+            monkeypatch.setattr(S, "_KABSCH_KERNEL", forced)
+            runs[forced] = S.profile_starts(rest, R0, t0, b0, profiles, length_m=geo.heel_s_m,
+                                            load_arc_m=m.s_load_m, turn_from_m=turn_from)
+        for (R, t, b, v), (R1, t1, b1, v1) in zip(runs[False], runs[True]):
+            assert float((b - b1).abs().max()) <= 1e-12 * float(b.abs().max()), (turn_from, b, b1)
+            assert float((R - R1).abs().max()) < 1e-9 and float((t - t1).abs().max()) < 1e-9
+            assert float((v - v1).abs().max()) < 1e-9
+    with pytest.raises(ValueError, match="profile"):
+        S.profile_starts(rest, R0, t0, b0, ("cantilever", "bogus"), length_m=geo.heel_s_m, load_arc_m=m.s_load_m)
 
 
 def test_raycast_hits_on_the_excluded_butt_pair_nothing(device):
