@@ -960,6 +960,52 @@ def surface_posed_vertex(
 
 
 @wp.kernel
+def surface_vertex_candidate_kernel(
+    mode: int,
+    k: int,
+    start_pose: wp.array(dtype=wp.float64),
+    starts: wp.array2d(dtype=wp.float64),
+    means: wp.array2d(dtype=wp.float64),
+    stats: wp.array(dtype=wp.float64),
+    state: wp.array(dtype=wp.float64),
+    mean: wp.array(dtype=wp.float64),
+    results: wp.array2d(dtype=wp.float64),
+):
+    """One thread between the bottom-knot candidates of ``fit_to_vertices`` in one replay (the
+    plan's state: R 9, t 3, bend 8). ``mode`` 0: candidate ``k``'s start (the start pose, its bend
+    and prior mean) into the state; 1: the state and its cost (``stats[2]``) into ``results[k]``;
+    2: the candidate of lowest cost (the first of equal ones, a NaN cost never; all NaN: the first)
+    back into the state, its prior mean the knots it reached (as a fresh call from it)."""
+    if mode == 0:
+        for i in range(12):
+            state[i] = start_pose[i]
+        for i in range(8):
+            state[12 + i] = starts[k, i]
+            mean[i] = means[k, i]
+    elif mode == 1:
+        for i in range(20):
+            results[k, i] = state[i]
+        results[k, 20] = stats[2]
+    else:
+        best = int(0)
+        best_cost = wp.float64(0.0)
+        found = int(0)
+        for j in range(results.shape[0]):
+            c = results[j, 20]
+            if not wp.isnan(c):
+                if found == 0 or c < best_cost:
+                    best = j
+                    best_cost = c
+                    found = 1
+        for i in range(20):
+            state[i] = results[best, i]
+        for i in range(6):
+            mean[i] = wp.float64(0.0)
+        mean[6] = state[18]
+        mean[7] = state[19]
+
+
+@wp.kernel
 def surface_vertex_prepare_kernel(
     bend: wp.array(dtype=wp.float64),
     deltas: wp.array2d(dtype=wp.float64),

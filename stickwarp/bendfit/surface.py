@@ -910,6 +910,13 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
             plan = _vertex_fit_plan(rest, arc_m, length_m=length_m, reference_m=reference_m,
                                     table_samples=table_samples, min_gap_m=min_gap_m)
             plan = plan if plan.fused else None
+        if plan is not None and iterations > 0 and _VERTEX_FIT_ONE_REPLAY:  # candidates and best fit: one replay
+            dt, dev = torch.float64, rest.device
+            w = torch.ones(rest.shape[0], dtype=dt, device=dev) if weights is None else weights.to(dev, dt)
+            _, inv_var = _bend_prior(rest.new_zeros(N_BEND), knot_sd_m=knot_sd_m, curvature_sd_per_m=10.0,
+                                     slope_sd_per_m2=50.0)
+            return plan.run_candidates(target.to(dev, dt), rotation.to(dev, dt), translation.to(dev, dt), w, inv_var,
+                                       bottom_knot_candidates_m, candidate_iterations, iterations)
         if plan is not None:  # the candidates' fits and costs in the plan's graphs: no torch op between
             dt, dev = torch.float64, rest.device
             tgt = target.to(dev, dt)
@@ -1038,6 +1045,7 @@ class _KernelFit:
         if state is None:
             state = torch.empty(20, dtype=dt, device=dev)
         state.copy_(torch.cat([R.to(dt).reshape(9), t.to(dt).reshape(3), b.to(dt)]))
+        self.state = state
         self.R3, self.t3, self.b = state[:9].view(1, 3, 3), state[9:12].view(1, 3), state[12:20]
         self.R, self.t = self.R3[0], self.t3[0]  # views of the state the step kernel writes
         self.rest = rest.contiguous()
@@ -1221,7 +1229,10 @@ class _VertexFitPlan:
         # of the start and one graph launch); the CPU keeps the torch ops' rounding
         fused = dev.type == "cuda" if _VERTEX_FIT_FUSED is None else bool(_VERTEX_FIT_FUSED)
         self.fused = fused and self.ne_kernel
-        self._graphs: dict[tuple[int, bool], Any] = {}  # (iterations, with_cost) -> captured graph
+        self._graphs: dict[tuple, Any] = {}  # (iterations, with_cost) or a candidates' key -> captured graph
+        self._candidate_launches: dict[tuple, list] = {}
+        self._keep_candidates: list = []  # the candidates' buffers the recorded launches use
+        self._start_pose = torch.empty(12, dtype=dt, device=dev)
         self._last_inputs: dict[str, tuple[torch.Tensor, tuple]] = {}
         self._eager_counts: set[tuple[int, bool]] = set()
         if self.fused:
@@ -1288,6 +1299,63 @@ class _VertexFitPlan:
         # the plan's state is the next call's: the caller gets copies
         return fit.R.clone(), fit.t.clone(), fit.b.clone()
 
+    def run_candidates(self, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, w: torch.Tensor,
+                       inv_var: torch.Tensor, bottom_knots_m: tuple[float, ...], candidate_iterations: int,
+                       iterations: int) -> tuple:
+        """:func:`fit_to_vertices` without a start bend, in one replay (fused plans only): each bottom
+        knot's candidate (straight, top knot 0.05 m) ``candidate_iterations`` steps from the pose
+        ``(R, t)`` and its cost, the lowest-cost candidate then ``iterations`` more steps with its
+        knots as the prior's mean. The kernels of :meth:`run`'s calls, one per candidate and one
+        from the best, in the same order (the same bits); candidates chosen on the device. Returns
+        ``(R, t, b)`` copies."""
+        if not self.fused:
+            raise ValueError("_VertexFitPlan.run_candidates: needs the fused iterations")
+        fit = self.fit
+        knots = tuple(float(x) for x in bottom_knots_m)
+        key = ("candidates", knots, int(candidate_iterations), int(iterations))
+        launches = self._candidate_launches.get(key)
+        if launches is None:
+            launches = self._candidate_launches[key] = self._record_candidates(knots, int(candidate_iterations),
+                                                                             int(iterations))
+        self._start_pose[:9].copy_(R.reshape(9))
+        self._start_pose[9:].copy_(t.reshape(3))
+        if self._changed("inv_var", inv_var):
+            self.inv_var.copy_(inv_var)
+        if self._changed("w", w):
+            fit.wsum.copy_(w.sum().reshape(1))
+            self.ww.copy_(w.repeat_interleave(3))
+        if self._changed("target", target):
+            self.target.copy_(target.reshape(-1, 3))
+        with wp.ScopedStream(_warp_target(fit.device)[1], sync_enter=False):
+            self._replay(key, lambda: [launch.launch() for launch in launches])
+        return fit.R.clone(), fit.t.clone(), fit.b.clone()
+
+    def _record_candidates(self, knots: tuple[float, ...], candidate_iterations: int, iterations: int) -> list:
+        """The launches of :meth:`run_candidates` for one set of candidates and counts."""
+        fit = self.fit
+        dt, dev = torch.float64, fit.device
+        K = len(knots)
+        starts = torch.zeros((K, N_BEND), dtype=dt, device=dev)
+        starts[:, 6] = 0.05
+        starts[:, 7] = torch.tensor(knots, dtype=dt, device=dev)
+        means = torch.zeros_like(starts)
+        means[:, 6:] = starts[:, 6:]  # the prior's mean: the start's knots (as a fresh call's)
+        results = torch.empty((K, 21), dtype=dt, device=dev)
+        self._keep_candidates.append((starts, means, results))
+        W = {name: wp.from_torch(x, dtype=wp.float64) for name, x in (
+            ("start_pose", self._start_pose), ("starts", starts), ("means", means), ("stats", self._scratch),
+            ("state", fit.state), ("mean", self.mean), ("results", results))}
+
+        def step(mode: int, k: int) -> Any:
+            return fit.record(fit.KS.surface_vertex_candidate_kernel, 1, [mode, k, W["start_pose"], W["starts"],
+                                                                          W["means"], W["stats"]],
+                              [W["state"], W["mean"], W["results"]])
+
+        launches = []
+        for k in range(K):
+            launches += [step(0, k)] + self.iteration * candidate_iterations + self.evaluation + [step(1, k)]
+        return launches + [step(2, 0)] + self.iteration * iterations
+
     def _changed(self, name: str, x: torch.Tensor) -> bool:
         """Whether input ``name`` differs from the last call's (the candidates of one call share
         their target, weights and prior): :func:`_input_changed`."""
@@ -1297,19 +1365,23 @@ class _VertexFitPlan:
         """``iterations`` fused iterations on the plan's buffers (and the result's evaluation):
         launched, or on CUDA from the second call of a kind on replayed as one captured graph (the
         first call loads the modules)."""
-        key = (iterations, with_cost)
+        self._replay((iterations, with_cost), lambda: self._launch(iterations, with_cost))
+
+    def _replay(self, key: tuple, launch: "callable") -> None:
+        """``launch()`` (the plan's recorded launches of one kind), or on CUDA from the second call of
+        a kind on its captured graph."""
         graph = self._graphs.get(key)
         if graph is not None:
             wp.capture_launch(graph)
             return
         if self.use_graph and key in self._eager_counts:
-            graph = _capture(self.fit.wdev, lambda: self._launch(iterations, with_cost), "the vertex fit")
+            graph = _capture(self.fit.wdev, launch, "the vertex fit")
             if graph is not None:
                 self._graphs[key] = graph
                 return
             self.use_graph = False  # launched directly from now on: slower, the same results
         self._eager_counts.add(key)
-        self._launch(iterations, with_cost)
+        launch()
 
     def _launch(self, iterations: int, with_cost: bool) -> None:
         for _ in range(iterations):
@@ -1326,6 +1398,10 @@ _VERTEX_FIT_PLANS: dict[tuple, _VertexFitPlan] = {}
 #: the plan's fused iterations (every step a Warp launch, CUDA graphs on CUDA): None = on CUDA only
 _VERTEX_FIT_FUSED: bool | None = None
 _VERTEX_FIT_PLANS_MAX = 4
+#: :func:`fit_to_vertices`' bottom-knot candidates and the best one's fit as one replay of the fused
+#: plan (:meth:`_VertexFitPlan.run_candidates`; ~80 torch ops and six graph launches a call before);
+#: False: a plan call per candidate and one from the best (the same bits; tests)
+_VERTEX_FIT_ONE_REPLAY = True
 
 
 def _vertex_fit_kernels(rest: torch.Tensor, target: torch.Tensor, R: torch.Tensor, t: torch.Tensor, b: torch.Tensor,

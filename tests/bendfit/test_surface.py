@@ -734,6 +734,30 @@ def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, 
     assert float((v @ fused[0].T + fused[1] - target).norm(dim=-1).max()) < 0.01  # and it fits
 
 
+def test_vertex_fit_candidates_in_one_replay_are_the_calls_they_replace(device, monkeypatch, one_stream):
+    """The fused plan's bottom-knot candidates and the best one's fit as one replay
+    (``run_candidates``: the candidates chosen on the device) give the bits of a plan call per
+    candidate and one from the best (the host's choice), twice in a row (CUDA: the second a graph),
+    from another pose, and with weights."""
+    monkeypatch.setattr(S, "_NORMAL_EQUATIONS_KERNEL", True)
+    monkeypatch.setattr(S, "_VERTEX_FIT_FUSED", True)
+    g, rest, target, arc, pose, R1, t1 = _vertex_fit_case(device)
+    weights = torch.linspace(0.5, 1.5, rest.shape[0], dtype=torch.float64, device=device)
+    S._VERTEX_FIT_PLANS.clear()
+    cases = [(R1, t1, None), (R1, t1, None), (pose[:3, :3], pose[:3, 3], None), (R1, t1, weights)]
+    for R, t, w in cases:
+        kw = dict(length_m=g.heel_s_m, arc_m=arc, iterations=6, weights=w)
+        monkeypatch.setattr(S, "_VERTEX_FIT_ONE_REPLAY", True)
+        one = S.fit_to_vertices(rest, target, R, t, **kw)
+        monkeypatch.setattr(S, "_VERTEX_FIT_ONE_REPLAY", False)
+        calls = S.fit_to_vertices(rest, target, R, t, **kw)
+        for a, b in zip(one, calls):
+            assert torch.equal(a, b), (a, b)
+    (plan,) = S._VERTEX_FIT_PLANS.values()
+    assert len(plan._candidate_launches) == 1
+    S._VERTEX_FIT_PLANS.clear()
+
+
 @pytest.mark.parametrize("fused", [None, True])
 def test_vertex_fit_plan_is_reused_and_its_results_are_copies(fused, device, monkeypatch):
     """``fit_to_vertices`` keeps one kernel plan per template across calls: a second call with
