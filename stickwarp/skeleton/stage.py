@@ -263,4 +263,7 @@ def _as_tensor(x: torch.Tensor | np.ndarray, device: str, name: str) -> torch.Te
     t = x if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x))
     if t.ndim != 2 or t.shape[1] != 3:
         raise ValueError(f"{name}: expected an (N, 3) array, got shape {tuple(t.shape)}")
-    return t.to(device=torch.device(device), dtype=torch.float32)
+    dev = torch.device(device)
+    if t.dtype == torch.float32 and t.device.type == dev.type and (dev.index is None or t.device.index == dev.index):
+        return t  # as it is: a no-op cast is still a dispatch (12 a frame)
+    return t.to(device=dev, dtype=torch.float32)
