@@ -334,11 +334,14 @@ def test_profile_starts_are_profile_start_each_with_its_surface(device):
     profiles = ("cantilever", "three_point", "between")
     many = S.profile_starts(rest, R0, t0, b0, profiles, length_m=g.heel_s_m, load_arc_m=m.s_load_m)
     assert len(many) == 3 and S.profile_starts(rest, R0, t0, b0, (), length_m=g.heel_s_m, load_arc_m=1.6) == []
+    # CUDA batches the profiles (one Kabsch launch, batched matmuls): cuBLAS may sum a batch of three
+    # in another order than a batch of one, so the poses agree there to rounding, on the CPU exactly
+    close = (lambda a, c: float((a - c).abs().max()) < 1e-9) if torch.device(device).type == "cuda" else torch.equal
     for profile, (R, t, b, surface) in zip(profiles, many):
         R1, t1, b1 = S.profile_start(rest, R0, t0, b0, profile, length_m=g.heel_s_m, load_arc_m=m.s_load_m)
-        assert torch.equal(R, R1) and torch.equal(t, t1) and torch.equal(b, b1)
+        assert close(R, R1) and close(t, t1) and torch.equal(b, b1)
         v = S.deform_template(rest, b, length_m=g.heel_s_m)[0] @ R.T + t
-        assert torch.equal(surface, v)
+        assert close(surface, v)
 
 
 def test_kabsch_kernel_matches_torch_svd(device, monkeypatch):
