@@ -219,7 +219,8 @@ def _deform_kernels(rest: torch.Tensor, bends: torch.Tensor, *, length_m: float,
     cached :class:`_DeformPlan` of its shapes and settings."""
     B, V = bends.shape[0], rest.shape[0]
     key = (str(rest.device), V, B, int(table_samples), float(length_m), float(reference_m), arc_m is None,
-           bool(sections), None if pose is None else tuple(pose[3].shape))
+           bool(sections), None if pose is None else tuple(pose[3].shape),
+           _table_lanes(rest.device, table_samples))  # (tests switch the lanes: a plan records its own)
     plan = _cached(_DEFORM_PLANS, key, lambda: _DeformPlan(rest, arc_m, B=B, length_m=length_m,
                                                            reference_m=reference_m, table_samples=table_samples,
                                                            sections=sections, pose=pose), _DEFORM_PLANS_MAX)
