@@ -323,25 +323,22 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
 
     On CUDA the curve stage is host-bound (~30 us a torch op on the H200): its op count is its time,
     and this counts it on any machine. ``cuda_paths``: the CUDA defaults' kernel paths forced on a
-    CPU run (the surface fit's nearest pairs, normal equations and fused vertex plan, the refine and
-    skin kernels, the crop's hash-grid launch, the table's blocks, the seen-through count without
-    the CPU's cull), so a CPU count is the CUDA path's but for its CUDA graphs: what CUDA replays as
+    CPU run (:func:`stickwarp.pipeline.diagnose.cuda_paths_forced`), so a CPU count is the CUDA
+    path's but for its CUDA graphs: what CUDA replays as
     one graph (the vertex plan's iterations, the skeleton's) counts its launches here. Returns ``{"frames", "torch_per_frame",
     "warp_calls_per_frame" (launches and recordings), "torch_top", "warp_top": ["calls a frame  where", ...]}``.
     """
     import collections
+    import contextlib
     import functools
     import sys
 
     import warp as wp
     from torch.overrides import TorchFunctionMode
 
-    import importlib
-
-    import stickwarp.bendfit.surface as S
-    import stickwarp.pipeline.refine as RF
     from stickwarp.pipeline import run_shot
     from stickwarp.pipeline import stages as stages_mod
+    from stickwarp.pipeline.diagnose import cuda_paths_forced
 
     counts: collections.Counter = collections.Counter()
     warp_counts: collections.Counter = collections.Counter()
@@ -361,7 +358,7 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
 
     saved = []
 
-    def patch(obj, name, value):  # (an older checkout may lack a switch: counted as it is)
+    def patch(obj, name, value):
         if hasattr(obj, name):
             saved.append((obj, name, getattr(obj, name)))
             setattr(obj, name, value)
@@ -374,26 +371,6 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
             return fn(*a, **k)
         return call
 
-    if cuda_paths:
-        for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED", "_KABSCH_KERNEL",
-                     "_GLOVE_KERNEL"):
-            patch(S, flag, True)
-        patch(RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True))
-        patch(RF, "_WITHIN_KERNEL", True)  # the crop's hash-grid launch
-        patch(S, "_TABLE_LANES", 32)  # the centreline table's blocks
-        # CUDA counts the whole cloud's seen-through rays without the CPU's cull
-        from stickwarp.bendfit import visibility as VI
-
-        patch(VI.SeenThrough, "count_cloud",
-              lambda self, points, surfaces, viewpoint, **k: self.count(points, surfaces, viewpoint, **k))
-        try:
-            SK = importlib.import_module("stickwarp.pipeline.skin")
-        except ImportError:
-            SK = None
-        if SK is not None:
-            skin_init = SK.PlaneSectionSkin.__init__
-            patch(SK.PlaneSectionSkin, "__init__",
-                  lambda self, *a, **k: skin_init(self, *a, **{**k, "use_kernels": True}))
     patch(wp, "launch", counted(wp.launch))
     patch(wp, "capture_launch", counted(wp.capture_launch))
     patch(wp.Launch, "launch", counted(wp.Launch.launch))
@@ -412,7 +389,8 @@ def ops(shot: str, seed: int, frames: int, device: str, root: Path, config_file:
     patch(stages_mod.Pipeline, f"_{stage}", wrapped)
     try:
         name, shot_dir, _ = _generated(shot, seed, frames, device, root, load_profile)
-        run_shot(shot_dir, root / f"{name}_ops", device=device, config=_config_file(config_file))
+        with cuda_paths_forced() if cuda_paths else contextlib.nullcontext():
+            run_shot(shot_dir, root / f"{name}_ops", device=device, config=_config_file(config_file))
     finally:
         for obj, attr, value in reversed(saved):
             setattr(obj, attr, value)

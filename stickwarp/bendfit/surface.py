@@ -399,9 +399,7 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
     if _glove_kernel(points, fits):
         return _glove_spread_kernels(points, fits, length_m=length_m, zone_m=(lo, hi), band_m=band_m,
                                      reference_m=reference_m, samples=samples, reach_m=reach)
-    # arc lengths of the polyline: beyond the butt (negative, straight), then the centreline's
-    s_in = torch.linspace(0.0, min(hi + 0.02, length_m), samples, dtype=dt, device=dev)
-    back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1] if lo < 0.0 else s_in[:0]
+    s_in, back = _glove_arcs(lo, hi, length_m, samples, dt, dev)
     arcs = torch.cat([back, s_in])
     lines = []
     for fit in fits:
@@ -426,6 +424,15 @@ def glove_spread(points: torch.Tensor, fits: list[SurfaceFit], *, length_m: floa
     med = dd.nanmedian(dim=1, keepdim=True).values
     spread = (dd - med).abs().nanmedian(dim=1).values
     return spread, use.sum(dim=1)
+
+
+def _glove_arcs(lo: float, hi: float, length_m: float, samples: int, dt: torch.dtype, dev: Any
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`glove_spread`'s polyline arc lengths: ``(the centreline's samples over the zone (S,),
+    the straight ones beyond the butt (3,), negative; none where the zone starts at the butt)``."""
+    s_in = torch.linspace(0.0, min(hi + 0.02, length_m), samples, dtype=dt, device=dev)
+    back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1] if lo < 0.0 else s_in[:0]
+    return s_in, back
 
 
 #: :func:`glove_spread` by ``surface_glove_distance_kernel`` and one batched centreline (no host sync,
@@ -456,8 +463,7 @@ def _glove_spread_kernels(points: torch.Tensor, fits: list[SurfaceFit], *, lengt
     dt, dev = torch.float64, fits[0].bend.device
 
     def make() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        s_in = torch.linspace(0.0, min(hi + 0.02, length_m), samples, dtype=dt, device=dev)
-        back = torch.linspace(lo - 0.02, 0.0, 4, dtype=dt, device=dev)[:-1] if lo < 0.0 else s_in[:0]
+        s_in, back = _glove_arcs(lo, hi, length_m, samples, dt, dev)
         on_axis = torch.stack([torch.zeros_like(s_in), torch.zeros_like(s_in), s_in], -1)
         return torch.cat([back, s_in]).contiguous(), back[None, :, None].contiguous(), on_axis
 
@@ -740,10 +746,11 @@ def _kabsch_onto(rest: torch.Tensor, target: torch.Tensor, moved_bend: torch.Ten
 _KABSCH_KERNEL: bool | None = None
 
 
-def _kabsch_kernel(H: torch.Tensor) -> bool:
-    if H.dtype != torch.float64:
+def _kabsch_kernel(x: torch.Tensor) -> bool:
+    """Whether the pose kernels (:data:`_KABSCH_KERNEL`) run for float64 inputs like ``x``."""
+    if x.dtype != torch.float64:
         return False
-    return H.is_cuda if _KABSCH_KERNEL is None else bool(_KABSCH_KERNEL)
+    return x.is_cuda if _KABSCH_KERNEL is None else bool(_KABSCH_KERNEL)
 
 
 def _kabsch_kernels(H: torch.Tensor, moved_centre: torch.Tensor, target_centre: torch.Tensor
@@ -853,16 +860,22 @@ def _bend_prior(bend0: torch.Tensor, *, knot_sd_m: float, curvature_sd_per_m: fl
     """(mean (8,), inverse variances (8,)) of the weak Gaussian prior on the bend. The inverse
     variances (and the mean's zeros) are made once per settings and device: the same tensor each
     call, not to be written."""
-    dt, dev = bend0.dtype, bend0.device
+    zeros, inv_var = _bend_prior_constants(bend0.dtype, bend0.device, knot_sd_m=knot_sd_m,
+                                           curvature_sd_per_m=curvature_sd_per_m, slope_sd_per_m2=slope_sd_per_m2)
+    return torch.cat([zeros, bend0[_KNOTS]]), inv_var
 
+
+def _bend_prior_constants(dt: torch.dtype, dev: Any, *, knot_sd_m: float, curvature_sd_per_m: float,
+                          slope_sd_per_m2: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_bend_prior`'s constants: ``(zeros (6,), inverse variances (8,))``, made once per
+    settings and device."""
     def make() -> tuple[torch.Tensor, torch.Tensor]:
         sd = torch.tensor([curvature_sd_per_m, slope_sd_per_m2, slope_sd_per_m2] * 2 + [knot_sd_m] * 2, dtype=dt,
                           device=dev)
         return torch.zeros(6, dtype=dt, device=dev), 1.0 / (sd * sd)
 
     key = (dt, str(dev), float(curvature_sd_per_m), float(slope_sd_per_m2), float(knot_sd_m))
-    zeros, inv_var = _cached(_BEND_PRIORS, key, make, 16)
-    return torch.cat([zeros, bend0[_KNOTS]]), inv_var
+    return _cached(_BEND_PRIORS, key, make, 16)
 
 
 #: :func:`_bend_prior`'s constants by settings and device
@@ -913,9 +926,9 @@ def fit_to_vertices(rest: torch.Tensor, target: torch.Tensor, rotation: torch.Te
             plan = plan if plan.fused else None
         if plan is not None and iterations > 0 and _VERTEX_FIT_ONE_REPLAY:  # candidates and best fit: one replay
             dt, dev = torch.float64, rest.device
-            w = torch.ones(rest.shape[0], dtype=dt, device=dev) if weights is None else weights.to(dev, dt)
-            _, inv_var = _bend_prior(rest.new_zeros(N_BEND), knot_sd_m=knot_sd_m, curvature_sd_per_m=10.0,
-                                     slope_sd_per_m2=50.0)
+            w = plan.ones if weights is None else weights.to(dev, dt)  # (the plan's: its sums kept across calls)
+            _, inv_var = _bend_prior_constants(dt, dev, knot_sd_m=knot_sd_m, curvature_sd_per_m=10.0,
+                                               slope_sd_per_m2=50.0)
             return plan.run_candidates(target.to(dev, dt), rotation.to(dev, dt), translation.to(dev, dt), w, inv_var,
                                        bottom_knot_candidates_m, candidate_iterations, iterations)
         if plan is not None:  # the candidates' fits and costs in the plan's graphs: no torch op between
@@ -1234,8 +1247,9 @@ class _VertexFitPlan:
         self._candidate_launches: dict[tuple, list] = {}
         self._keep_candidates: list = []  # the candidates' buffers the recorded launches use
         self._start_pose = torch.empty(12, dtype=dt, device=dev)
+        self.ones = torch.ones(V, dtype=dt, device=dev)  # the weights of a call without any
         self._last_inputs: dict[str, tuple[torch.Tensor, tuple]] = {}
-        self._eager_counts: set[tuple[int, bool]] = set()
+        self._eager_counts: set[tuple] = set()
         if self.fused:
             from stickwarp.device import cuda_graphs_allowed
 

@@ -20,6 +20,7 @@ Host-side numpy only, outside the timed stages (it reads the frame's views in ``
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from pathlib import Path
@@ -28,7 +29,45 @@ from typing import Any
 import numpy as np
 
 __all__ = ["diagnose_shot", "format_diagnosis", "point_polyline_distance", "tangent_at", "replay_surface_fit",
-           "vertex_error_parts", "run_vertex_error_parts"]
+           "vertex_error_parts", "run_vertex_error_parts", "cuda_paths_forced"]
+
+
+@contextlib.contextmanager
+def cuda_paths_forced():
+    """Inside the block the CUDA defaults' kernel paths run on any device, so that a CPU run takes
+    the CUDA path's algorithm (not its bits: a GPU sums in other orders): the surface fit's nearest
+    pairs, normal equations and fused vertex plan (its candidates in one replay), the Kabsch and
+    profile-bend kernels, the glove spread's kernel, the refine and skin kernels, the crop's hash
+    grid, the centreline table's blocks, and the seen-through count without the CPU's cull. The
+    cached plans, which choose their paths when made, are dropped on entry and on exit. Used by
+    ``perf/benchmarks/pipeline.py ops`` (the CUDA path's launch count on any machine) and the
+    pipeline test that compares the two paths' angles."""
+    import functools
+
+    from stickwarp.bendfit import surface as S
+    from stickwarp.bendfit import visibility as VI
+    from stickwarp.pipeline import refine as RF
+    from stickwarp.pipeline import skin as SK
+
+    skin_init = SK.PlaneSectionSkin.__init__
+    patches = [(S, flag, True) for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED",
+                                            "_KABSCH_KERNEL", "_GLOVE_KERNEL")]
+    patches += [(S, "_TABLE_LANES", 32), (RF, "_WITHIN_KERNEL", True),
+                (RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True)),
+                (SK.PlaneSectionSkin, "__init__",
+                 lambda self, *a, **k: skin_init(self, *a, **{**k, "use_kernels": True})),
+                (VI.SeenThrough, "count_cloud",
+                 lambda self, points, surfaces, viewpoint, **k: self.count(points, surfaces, viewpoint, **k))]
+    saved = [(obj, name, getattr(obj, name)) for obj, name, _ in patches]
+    S.release_cached_plans()
+    try:
+        for obj, name, value in patches:
+            setattr(obj, name, value)
+        yield
+    finally:
+        for obj, name, value in reversed(saved):
+            setattr(obj, name, value)
+        S.release_cached_plans()
 
 
 def point_polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -274,17 +274,7 @@ class _RefusedCapture:
         return False
 
 
-@pytest.fixture
-def one_stream(device):
-    """The test on one fresh CUDA stream shared by torch and Warp, as the frame loop runs
-    (:func:`stickwarp.device.shared_stream`; torch's legacy default stream cannot be captured)."""
-    from stickwarp.device import shared_stream
-
-    with shared_stream(device):
-        yield
-
-
-def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch, one_stream):
+def test_vertex_fit_plan_replays_its_iterations_as_a_graph(device, monkeypatch):
     """The fused plan's second call of an iteration count is captured (CUDA) and gives what the
     first, launched, call gave; where a capture fails (on the CPU: graphs forced on and a capture
     that raises) the plan warns and launches directly, with the same results."""
@@ -737,7 +727,7 @@ def test_vertex_fit_kernels_match_the_torch_reference(candidates, cuda_kernels, 
     assert float((v @ fused[0].T + fused[1] - target).norm(dim=-1).max()) < 0.01  # and it fits
 
 
-def test_vertex_fit_candidates_in_one_replay_are_the_calls_they_replace(device, monkeypatch, one_stream):
+def test_vertex_fit_candidates_in_one_replay_are_the_calls_they_replace(device, monkeypatch):
     """The fused plan's bottom-knot candidates and the best one's fit as one replay
     (``run_candidates``: the candidates chosen on the device) give the bits of a plan call per
     candidate and one from the best (the host's choice), twice in a row (CUDA: the second a graph),
@@ -833,7 +823,7 @@ def _same_fit(a, b) -> None:
         assert torch.equal(x, y), (name, x, y)
 
 
-def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypatch, one_stream):
+def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypatch):
     """The surface fit's plan with every step a kernel (the CUDA defaults, forced here): its points
     in padded buffers with a device-side count and a call's iterations replayed as graphs (Warp's
     CPU graphs on the CPU) give exactly what the plan without graphs gives, launched: for
@@ -890,7 +880,7 @@ def test_surface_fit_plan_pads_its_points_and_replays_one_graph(device, monkeypa
     S._SURFACE_FIT_PLANS.clear()
 
 
-def test_surface_fit_plan_runs_no_torch_op_inside_its_capture(device, monkeypatch, one_stream):
+def test_surface_fit_plan_runs_no_torch_op_inside_its_capture(device, monkeypatch):
     """Nothing but Warp launches inside the graphed surface plan's capture: a torch
     op there, on torch's stream, is captured with the launches, and every replay then writes into
     memory torch has freed and handed out since (on CUDA one result element came back zeroed).
@@ -930,7 +920,7 @@ def test_surface_fit_plan_runs_no_torch_op_inside_its_capture(device, monkeypatc
     S._SURFACE_FIT_PLANS.clear()
 
 
-def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkeypatch, one_stream):
+def test_surface_fit_plan_launches_directly_where_a_capture_fails(device, monkeypatch):
     """A graph capture that raises part-way (forced here: the second segment's, after a refit)
     makes the plan warn, close what it opened and launch its kernels directly from then on, with
     the same results."""

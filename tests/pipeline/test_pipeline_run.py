@@ -122,47 +122,26 @@ def test_range_is_causal_and_runs_are_deterministic(pipeline_run, tmp_path: Path
     assert summary["frames"] == 4
 
 
-def test_the_cuda_kernel_paths_forced_on_the_cpu_read_the_cpu_angles(pipeline_run, tmp_path: Path, device: str,
-                                                                     monkeypatch) -> None:
+def test_the_cuda_kernel_paths_forced_on_the_cpu_read_the_cpu_angles(pipeline_run, tmp_path: Path,
+                                                                     device: str) -> None:
     """The CUDA defaults' kernel paths, forced on a CPU run of the session's shot, read the CPU
     path's angles with the same statuses, within 1 deg on every frame and 0.25 deg on average: what a
     machine without a GPU can check of those paths end to end (a wrong pick or a broken kernel reads
     degrees off, or fails frames).
 
-    The paths: the surface fit's pairs, normal equations and fused vertex plan (its candidates in one
-    replay), the Kabsch and profile-bend kernels, the glove spread's kernel, the refine and skin
-    kernels, the crop's grid, the table's blocks, the seen-through count without the CPU's cull.
-    They differ from the CPU's by rounding, which the tracking carries on, and now and then into
-    another basin (2026-12-25): on slap seed 0's first 12 frames by at most 0.063 deg; on this 6-frame
-    shot by at most 0.06 deg but on its last frame, 0.50 deg (A-B 7.04 against 6.54; the truth 7.27)."""
+    The paths are :func:`stickwarp.pipeline.diagnose.cuda_paths_forced`'s. They differ from the
+    CPU's by rounding, which the tracking carries on, and now and then into another basin
+    (2026-12-25): on slap seed 0's first 12 frames by at most 0.063 deg; on this 6-frame shot by at
+    most 0.06 deg but on its last frame, 0.50 deg (A-B 7.04 against 6.54; the truth 7.27)."""
     if device != "cpu":
         pytest.skip("on CUDA these are the defaults")
-    import functools
-
-    import stickwarp.bendfit.surface as S
-    import stickwarp.pipeline.refine as RF
-    import stickwarp.pipeline.skin as SK
-    from stickwarp.bendfit import visibility as VI
     from stickwarp.io import read_bend_csv
     from stickwarp.pipeline import PipelineConfig, RunConfig, run_shot
+    from stickwarp.pipeline.diagnose import cuda_paths_forced
 
-    for flag in ("_NEAREST_PAIRS_KERNEL", "_NORMAL_EQUATIONS_KERNEL", "_VERTEX_FIT_FUSED", "_KABSCH_KERNEL",
-                 "_GLOVE_KERNEL"):
-        monkeypatch.setattr(S, flag, True)
-    monkeypatch.setattr(S, "_TABLE_LANES", 32)
-    monkeypatch.setattr(RF, "_WITHIN_KERNEL", True)
-    monkeypatch.setattr(RF, "refine_visible", functools.partial(RF.refine_visible, use_kernels=True))
-    skin_init = SK.PlaneSectionSkin.__init__
-    monkeypatch.setattr(SK.PlaneSectionSkin, "__init__",
-                        lambda self, *a, **k: skin_init(self, *a, **{**k, "use_kernels": True}))
-    monkeypatch.setattr(VI.SeenThrough, "count_cloud",
-                        lambda self, points, surfaces, viewpoint, **k: self.count(points, surfaces, viewpoint, **k))
     quiet = PipelineConfig(run=RunConfig(plot=False, overlay_video=False, recording=False))
-    S.release_cached_plans()  # the plans decide their paths when made
-    try:
+    with cuda_paths_forced():
         run_shot(pipeline_run.shot_dir, tmp_path / "cuda_paths", device=device, config=quiet)
-    finally:
-        S.release_cached_plans()
     got = read_bend_csv(tmp_path / "cuda_paths" / "bend.csv")
     ref = read_bend_csv(pipeline_run.out_dir / "bend.csv")
     assert [r["status"] for r in got] == [r["status"] for r in ref]
